@@ -2,14 +2,32 @@
 
 Importing wormjax turns on JAX's float64 mode (``jax_enable_x64``): every array the
 package makes is float64, and the model's stiffness ratios (1e8 N/m beside 1e-3 kg m^2)
-need it. Code that imported jax before wormjax keeps working; arrays it made in float32
-before the import stay float32, and wormjax refuses them where it receives them.
+need it. Arrays made in float32 before the import stay float32; wormjax converts what it
+receives to float64 and never casts down.
 """
 
 import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from wormjax import fluctuation, system  # noqa: E402
+from wormjax import fluctuation, mesh, system  # noqa: E402
+from wormjax.geometry import check as check_geometry  # noqa: E402
+from wormjax.mesh import DOF_NAMES  # noqa: E402
+from wormjax.model import (  # noqa: E402
+    Assembly,
+    assemble,
+    back_driving_efficiency,
+    efficiency,
+    load_report,
+    mesh_fluctuation,
+    self_locking_friction,
+    static_equilibrium,
+)
+from wormjax.params import Params  # noqa: E402
+from wormjax.presets import consistent_preset, paper_preset, preset  # noqa: E402
 
-__all__ = ["fluctuation", "system"]
+__all__ = [
+    "Assembly", "DOF_NAMES", "Params", "assemble", "back_driving_efficiency", "check_geometry",
+    "consistent_preset", "efficiency", "fluctuation", "load_report", "mesh", "mesh_fluctuation",
+    "paper_preset", "preset", "self_locking_friction", "static_equilibrium", "system",
+]

@@ -13,6 +13,7 @@ _jax.config.update("jax_enable_x64", True)
 from wormjax import fluctuation, mesh, system  # noqa: E402
 from wormjax.geometry import check as check_geometry  # noqa: E402
 from wormjax.mesh import DOF_NAMES  # noqa: E402
+from wormjax.modal import modes  # noqa: E402
 from wormjax.model import (  # noqa: E402
     Assembly,
     assemble,
@@ -28,6 +29,6 @@ from wormjax.presets import consistent_preset, paper_preset, preset  # noqa: E40
 
 __all__ = [
     "Assembly", "DOF_NAMES", "Params", "assemble", "back_driving_efficiency", "check_geometry",
-    "consistent_preset", "efficiency", "fluctuation", "load_report", "mesh", "mesh_fluctuation",
+    "consistent_preset", "efficiency", "fluctuation", "load_report", "mesh", "mesh_fluctuation", "modes",
     "paper_preset", "preset", "self_locking_friction", "static_equilibrium", "system",
 ]

@@ -37,8 +37,9 @@ _FINITE = "finite"
 
 
 def _field(unit: str, doc: str, check: str = _POSITIVE, length_power: int = 0):
-    """A parameter field: ``unit`` for the docs, ``length_power`` the exponent of metres
-    in that unit (used by the unit-scaling tests), ``check`` what validate() demands."""
+    """A parameter field: ``unit`` for the docs, ``check`` what validate() demands, and
+    ``length_power`` the exponent of length in the unit written in base units (kg, m, s):
+    N/m = kg/s^2 has 0, N m/rad = kg m^2/s^2 has 2. The unit-scaling tests use it."""
     return dataclasses.field(
         metadata=dict(unit=unit, doc=doc, check=check, length_power=length_power)
     )
@@ -67,21 +68,21 @@ class Params:
     worm_base_radius: float = _field("m", "R_bw of (28)-(31)", length_power=1)
     wheel_base_radius: float = _field("m", "R_bg of (28)-(31)", length_power=1)
     # --- bearing and shaft stiffnesses -------------------------------------------------
-    k_x1: float = _field("N/m", "worm bearing, radial (X)", length_power=-1)
-    k_y1: float = _field("N/m", "worm shaft, axial (Y)", length_power=-1)
-    k_z1: float = _field("N/m", "worm bearing, radial (Z)", length_power=-1)
-    k_x2: float = _field("N/m", "wheel shaft, axial (X)", length_power=-1)
-    k_y2: float = _field("N/m", "wheel bearing, radial (Y)", length_power=-1)
-    k_z2: float = _field("N/m", "wheel bearing, radial (Z)", length_power=-1)
-    k_wx: float = _field("N m/rad", "worm bearing tilting about X", length_power=1)
-    k_wz: float = _field("N m/rad", "worm bearing tilting about Z", length_power=1)
-    k_gy: float = _field("N m/rad", "wheel bearing tilting about Y", length_power=1)
-    k_gz: float = _field("N m/rad", "wheel bearing tilting about Z", length_power=1)
-    k_wy: float = _field("N m/rad", "worm-motor shaft torsion", length_power=1)
-    k_gx: float = _field("N m/rad", "wheel-receiver shaft torsion", length_power=1)
+    k_x1: float = _field("N/m", "worm bearing, radial (X)")
+    k_y1: float = _field("N/m", "worm shaft, axial (Y)")
+    k_z1: float = _field("N/m", "worm bearing, radial (Z)")
+    k_x2: float = _field("N/m", "wheel shaft, axial (X)")
+    k_y2: float = _field("N/m", "wheel bearing, radial (Y)")
+    k_z2: float = _field("N/m", "wheel bearing, radial (Z)")
+    k_wx: float = _field("N m/rad", "worm bearing tilting about X", length_power=2)
+    k_wz: float = _field("N m/rad", "worm bearing tilting about Z", length_power=2)
+    k_gy: float = _field("N m/rad", "wheel bearing tilting about Y", length_power=2)
+    k_gz: float = _field("N m/rad", "wheel bearing tilting about Z", length_power=2)
+    k_wy: float = _field("N m/rad", "worm-motor shaft torsion", length_power=2)
+    k_gx: float = _field("N m/rad", "wheel-receiver shaft torsion", length_power=2)
     # --- teeth ----------------------------------------------------------------------------
-    k_w: float = _field("N/m", "worm tooth stiffness of one pair, (18)", length_power=-1)
-    k_g: float = _field("N/m", "wheel tooth stiffness of one pair, (19)", length_power=-1)
+    k_w: float = _field("N/m", "worm tooth stiffness of one pair, (18)")
+    k_g: float = _field("N/m", "wheel tooth stiffness of one pair, (19)")
     # --- masses and inertias -------------------------------------------------------------
     m1: float = _field("kg", "mass of block 1 (worm)")
     m2: float = _field("kg", "mass of block 2 (wheel)")

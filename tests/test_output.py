@@ -1,0 +1,244 @@
+"""Results folder refusal and atomic writes that survive interruption."""
+
+import csv
+import json
+import math
+import os
+import stat
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wormjax import output as O
+
+
+def _interrupting_write(exc):
+    """A replacement of the low-level write that writes part of the data, then raises."""
+    def write(f, data):
+        f.write(bytes(data[: max(1, len(data) // 2)]))
+        f.flush()
+        raise exc
+    return write
+
+
+WRITERS = [
+    ("a.txt", lambda p: O.write_text(p, "new text " * 1000)),
+    ("a.json", lambda p: O.write_json(p, {"x": list(range(1000))})),
+    ("a.csv", lambda p: O.write_csv(p, ["i", "x"], [(i, i / 3) for i in range(1000)])),
+]
+
+
+@pytest.mark.parametrize("name, write", WRITERS)
+@pytest.mark.parametrize("exc", [KeyboardInterrupt(), OSError(28, "No space left on device")])
+def test_interrupted_write_keeps_the_old_file(tmp_path, monkeypatch, name, write, exc):
+    target = tmp_path / name
+    target.write_bytes(b"old content")
+    monkeypatch.setattr(O, "_write_all", _interrupting_write(exc))
+    with pytest.raises(type(exc)):
+        write(target)
+    assert target.read_bytes() == b"old content"
+    assert os.listdir(tmp_path) == [name]  # no temporary file left
+
+
+@pytest.mark.parametrize("name, write", WRITERS)
+def test_interrupted_write_leaves_no_new_file(tmp_path, monkeypatch, name, write):
+    monkeypatch.setattr(O, "_write_all", _interrupting_write(KeyboardInterrupt()))
+    with pytest.raises(KeyboardInterrupt):
+        write(tmp_path / name)
+    assert os.listdir(tmp_path) == []
+
+
+def test_the_interrupting_write_really_wrote_partially(tmp_path, monkeypatch):
+    # guard for the tests above: the patched write is the one used, and it writes data
+    seen = []
+
+    def spy(f, data):
+        seen.append(len(data))
+        _interrupting_write(KeyboardInterrupt())(f, data)
+
+    monkeypatch.setattr(O, "_write_all", spy)
+    with pytest.raises(KeyboardInterrupt):
+        O.write_text(tmp_path / "t.txt", "x" * 100)
+    assert seen == [100]
+
+
+def test_interrupted_npz_keeps_the_old_file(tmp_path, monkeypatch):
+    target = tmp_path / "h.npz"
+    O.write_npz(target, a=np.arange(3.0))
+
+    def savez(f, **arrays):
+        f.write(b"PK\x03\x04 partial zip")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(O.np, "savez", savez)
+    with pytest.raises(KeyboardInterrupt):
+        O.write_npz(target, a=np.arange(5.0))
+    monkeypatch.undo()
+    with np.load(target) as data:
+        np.testing.assert_array_equal(data["a"], np.arange(3.0))
+    assert os.listdir(tmp_path) == ["h.npz"]
+
+
+def test_interrupted_figure_keeps_the_old_file(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    fig = Figure()
+    fig.add_subplot().plot([0, 1], [1, 0])
+    target = tmp_path / "f.png"
+    target.write_bytes(b"old png")
+    monkeypatch.setattr(O, "_write_all", _interrupting_write(KeyboardInterrupt()))
+    with pytest.raises(KeyboardInterrupt):
+        O.write_figure(target, fig)
+    assert target.read_bytes() == b"old png"
+    assert os.listdir(tmp_path) == ["f.png"]
+    monkeypatch.undo()
+    O.write_figure(target, fig)
+    assert target.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_successful_writes_replace_and_leave_nothing_else(tmp_path):
+    target = tmp_path / "a.txt"
+    O.write_text(target, "one")
+    O.write_text(target, "two")
+    assert target.read_text() == "two"
+    assert os.listdir(tmp_path) == ["a.txt"]
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX permissions")
+def test_new_file_has_ordinary_permissions(tmp_path):
+    target = O.write_text(tmp_path / "a.txt", "x")
+    assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~O._umask()
+
+
+def test_json_handles_numpy_jax_and_non_finite(tmp_path):
+    obj = {
+        "f": np.float64(1.5), "i": np.int32(3), "b": np.bool_(True), "arr": np.arange(3),
+        "jax": jnp.array([[1.0, 2.0]]), "jax_scalar": jnp.float64(0.25),
+        "nan": math.nan, "inf": np.inf, "ninf": -math.inf, "arr_nan": np.array([1.0, np.nan]),
+        "c": np.complex128(1 + 2j), "t": (1, 2), 3: "int key",
+    }
+    path = O.write_json(tmp_path / "r.json", obj)
+    text = path.read_text()
+    assert "NaN" in text and "Infinity" in text
+    data = json.loads(text, parse_constant=lambda s: pytest.fail(f"non-strict JSON token {s}"))
+    assert data == {
+        "f": 1.5, "i": 3, "b": True, "arr": [0, 1, 2], "jax": [[1.0, 2.0]], "jax_scalar": 0.25,
+        "nan": "NaN", "inf": "Infinity", "ninf": "-Infinity", "arr_nan": [1.0, "NaN"],
+        "c": {"real": 1.0, "imag": 2.0}, "t": [1, 2], "3": "int key",
+    }
+    assert math.isinf(float(data["ninf"])) and math.isnan(float(data["nan"]))
+    with pytest.raises(TypeError):
+        O.write_json(tmp_path / "bad.json", {"x": object()})
+    assert not (tmp_path / "bad.json").exists()
+
+
+def test_json_of_params():
+    import wormjax
+
+    data = O.to_jsonable(wormjax.paper_preset())
+    assert data["mu"] == 0.05 and data["fluctuation"]["kind"] == "rectangular"
+
+
+def test_npz_and_csv_read_back(tmp_path):
+    O.write_npz(tmp_path / "h.npz", t=jnp.linspace(0, 1, 5), q=np.ones((5, 2)))
+    with np.load(tmp_path / "h.npz") as data:
+        np.testing.assert_array_equal(data["t"], np.linspace(0, 1, 5))
+        assert data["q"].shape == (5, 2)
+    with pytest.raises(TypeError):
+        O.write_npz(tmp_path / "o.npz", x=np.array([{}], dtype=object))
+    O.write_csv(tmp_path / "s.csv", ["mu", "peak", "note"], [(0.1, 1 / 3, None), (np.float64(0.2), math.nan, "x")])
+    with open(tmp_path / "s.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["mu", "peak", "note"]
+    assert float(rows[1][1]) == 1 / 3 and rows[1][2] == ""
+    assert rows[2][0] == "0.2" and rows[2][1] == "nan"
+    with pytest.raises(ValueError):
+        O.write_csv(tmp_path / "bad.csv", ["a", "b"], [(1,)])
+
+
+# --- results folder ---------------------------------------------------------------------------
+
+
+def _snapshot(folder):
+    return {name: ((folder / name).read_bytes(), (folder / name).stat().st_mtime_ns)
+            for name in sorted(os.listdir(folder))}
+
+
+def test_non_empty_folder_is_refused_and_untouched(tmp_path):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "summary.json").write_text('{"old": 1}')
+    (folder / "notes.txt").write_text("keep me")
+    before = _snapshot(folder)
+    with pytest.raises(O.ResultsFolderError) as info:
+        O.prepare_results_folder(folder)
+    assert str(folder) in str(info.value) and "not empty" in str(info.value)
+    with pytest.raises(O.ResultsFolderError):
+        O.ResultsFolder(folder, overwrite=False)
+    assert _snapshot(folder) == before
+
+
+def test_folder_is_created_only_at_the_first_write(tmp_path):
+    folder = O.prepare_results_folder(tmp_path / "a" / "run")
+    assert not (tmp_path / "a").exists()
+    path = folder.write_json("sub/summary.json", {"ok": True})
+    assert path == tmp_path / "a" / "run" / "sub" / "summary.json"
+    folder.write_text("notes.txt", "second write in our own folder is fine")
+    assert folder.written == ["sub/summary.json", "notes.txt"]
+
+
+def test_folder_filled_between_check_and_first_write_is_refused(tmp_path):
+    folder = O.ResultsFolder(tmp_path / "run")
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "other.txt").write_text("someone else")
+    with pytest.raises(O.ResultsFolderError):
+        folder.write_text("a.txt", "x")
+    assert os.listdir(tmp_path / "run") == ["other.txt"]
+
+
+def test_empty_folder_is_accepted(tmp_path):
+    (tmp_path / "run").mkdir()
+    O.ResultsFolder(tmp_path / "run").write_text("a.txt", "x")
+    assert (tmp_path / "run" / "a.txt").read_text() == "x"
+
+
+def test_overwrite_replaces_same_names_only(tmp_path):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "a.txt").write_text("old")
+    (folder / "b.txt").write_text("other")
+    O.ResultsFolder(folder, overwrite=True).write_text("a.txt", "new")
+    assert (folder / "a.txt").read_text() == "new" and (folder / "b.txt").read_text() == "other"
+
+
+def test_folder_path_that_is_a_file_is_refused(tmp_path):
+    (tmp_path / "run").write_text("a file")
+    with pytest.raises(O.ResultsFolderError):
+        O.ResultsFolder(tmp_path / "run", overwrite=True)
+    assert (tmp_path / "run").read_text() == "a file"
+
+
+@pytest.mark.parametrize("name", ["../escape.txt", "/abs.txt", ""])
+def test_names_must_stay_inside(tmp_path, name):
+    folder = O.ResultsFolder(tmp_path / "run")
+    with pytest.raises(ValueError):
+        folder.write_text(name, "x")
+    assert not (tmp_path / "escape.txt").exists()
+
+
+# --- terminal table ---------------------------------------------------------------------------
+
+
+def test_summary_table_alignment():
+    text = O.summary_table([{"case": "a", "mu": 0.05, "peak": 1.23456789e-5},
+                            {"case": "long name", "mu": 0.1, "peak": np.float64(2e-5), "n": 3}])
+    assert text == (
+        "case         mu         peak  n\n"
+        "---------  ----  -----------  -\n"
+        "a          0.05  1.23457e-05\n"
+        "long name   0.1        2e-05  3"
+    )
+    assert O.summary_table([(1, "x")], columns=["n", "s"], title="T") == "T\nn  s\n-  -\n1  x"
+    with pytest.raises(ValueError):
+        O.summary_table([(1, 2)])

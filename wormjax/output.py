@@ -1,0 +1,406 @@
+"""Results folders and atomic file writers.
+
+Every writer builds its content in a temporary file in the target's directory and moves
+it over the target with :func:`os.replace`, so a reader (or a later run) sees either the
+complete old file or the complete new one; an exception or a KeyboardInterrupt in the
+middle removes the temporary file and leaves the target as it was.
+
+JSON: numpy and JAX scalars and arrays become numbers and (nested) lists; non-finite
+floats become the strings ``"NaN"``, ``"Infinity"`` and ``"-Infinity"`` (strict JSON has
+no such numbers; Python's ``float()`` reads these strings back); complex numbers become
+``{"real": x, "imag": y}``.
+
+Example:
+    >>> import tempfile, os
+    >>> folder = ResultsFolder(os.path.join(tempfile.mkdtemp(), "run"))
+    >>> path = folder.write_json("summary.json", {"peak": float("nan")})
+    >>> open(path).read()
+    '{\\n  "peak": "NaN"\\n}\\n'
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import numbers
+import os
+import stat
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path, PurePath
+
+import numpy as np
+
+CHUNK_SIZE = 1 << 16  # bytes per write call of the atomic writer
+NAN_JSON = "NaN"
+INF_JSON = "Infinity"
+
+
+class ResultsFolderError(RuntimeError):
+    """The results folder cannot be used (not empty without overwrite, or not a folder)."""
+
+
+# --- atomic writing ------------------------------------------------------------------------
+
+_umask_cache: list[int] = []
+
+
+def _umask() -> int:
+    if not _umask_cache:
+        mask = None
+        try:  # Linux: read it without changing it
+            with open("/proc/self/status") as f:
+                for line in f:
+                    if line.startswith("Umask:"):
+                        mask = int(line.split()[1], 8)
+        except (OSError, ValueError):
+            pass
+        if mask is None:
+            mask = os.umask(0o022)
+            os.umask(mask)
+        _umask_cache.append(mask)
+    return _umask_cache[0]
+
+
+def _write_all(f, data: bytes) -> None:
+    """Write ``data`` to the open file in chunks (the low-level write of every writer)."""
+    view = memoryview(data)
+    for start in range(0, len(view), CHUNK_SIZE):
+        f.write(view[start:start + CHUNK_SIZE])
+
+
+def _fsync_dir(directory: str) -> None:
+    if os.name != "posix":
+        return
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path, fill) -> Path:
+    """Call ``fill(f)`` on a binary temporary file next to ``path``, then move it onto
+    ``path``. On any exception (KeyboardInterrupt included) the temporary file is removed
+    and ``path`` is untouched. Returns ``path`` as a :class:`Path`."""
+    target = Path(path)
+    directory = os.path.dirname(os.path.abspath(target))
+    if target.is_dir():
+        raise IsADirectoryError(f"cannot write {target}: it is a folder")
+    if target.exists():
+        mode = stat.S_IMODE(target.stat().st_mode)
+    else:
+        mode = 0o666 & ~_umask()
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            fill(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, mode)
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(directory)
+    return target
+
+
+def write_bytes(path, data: bytes) -> Path:
+    """Atomically write ``data`` to ``path``."""
+    data = bytes(data)
+    return atomic_write(path, lambda f: _write_all(f, data))
+
+
+def write_text(path, text: str) -> Path:
+    """Atomically write ``text`` (UTF-8) to ``path``."""
+    if not isinstance(text, str):
+        raise TypeError(f"write_text needs a str, got {type(text).__name__}")
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def _json_float(x: float):
+    if math.isnan(x):
+        return NAN_JSON
+    if math.isinf(x):
+        return INF_JSON if x > 0 else "-" + INF_JSON
+    return x
+
+
+def _json_key(key) -> str:
+    if isinstance(key, str):
+        return str(key)
+    if isinstance(key, np.generic):
+        key = key.item()
+    if isinstance(key, (bool, int, float)):
+        return str(key)
+    raise TypeError(f"JSON object keys must be strings or numbers, got {type(key).__name__} {key!r}")
+
+
+def to_jsonable(obj):
+    """``obj`` with numpy/JAX values, tuples, paths and dataclasses turned into plain JSON
+    values (see the module docstring for non-finite and complex numbers)."""
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj if not isinstance(obj, str) else str(obj)
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    if isinstance(obj, numbers.Integral):
+        return int(obj)
+    if isinstance(obj, numbers.Real):
+        return _json_float(float(obj))
+    if isinstance(obj, numbers.Complex):
+        return {"real": _json_float(float(obj.real)), "imag": _json_float(float(obj.imag))}
+    if isinstance(obj, Mapping):
+        return {_json_key(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, PurePath):
+        return str(obj)
+    if isinstance(obj, (bytes, bytearray)):
+        raise TypeError("cannot write bytes to JSON")
+    if hasattr(obj, "__array__"):  # numpy and JAX arrays
+        arr = np.asarray(obj)
+        if arr.dtype.kind in "OV":
+            raise TypeError(f"cannot write an array of dtype {arr.dtype} to JSON")
+        return to_jsonable(arr.tolist())
+    if hasattr(obj, "to_dict") and callable(obj.to_dict):  # e.g. wormjax.Params
+        return to_jsonable(obj.to_dict())
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {"kind": obj.kind} if isinstance(getattr(obj, "kind", None), str) else {}
+        out.update({f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)})
+        return out
+    raise TypeError(f"cannot write {type(obj).__name__} {obj!r} to JSON")
+
+
+def dumps_json(obj, *, indent: int | None = 2) -> str:
+    """Strict JSON text (no NaN tokens) of ``obj`` via :func:`to_jsonable`, ending in a newline."""
+    return json.dumps(to_jsonable(obj), indent=indent, allow_nan=False, ensure_ascii=False) + "\n"
+
+
+def write_json(path, obj, *, indent: int | None = 2) -> Path:
+    """Atomically write ``obj`` as JSON (see :func:`to_jsonable`)."""
+    return write_bytes(path, dumps_json(obj, indent=indent).encode("utf-8"))
+
+
+def write_npz(path, **arrays) -> Path:
+    """Atomically write the named arrays to an uncompressed ``.npz`` file at exactly
+    ``path`` (no suffix is added). Object arrays are refused (they would need pickle)."""
+    converted = {}
+    for name, value in arrays.items():
+        arr = np.asarray(value)
+        if arr.dtype.kind == "O":
+            raise TypeError(f"write_npz: array {name!r} has dtype object")
+        converted[name] = arr
+    return atomic_write(path, lambda f: np.savez(f, **converted))
+
+
+def _csv_cell(value):
+    if value is None:
+        return ""
+    if isinstance(value, np.generic) or (hasattr(value, "__array__") and np.ndim(value) == 0):
+        value = np.asarray(value).item()
+    if isinstance(value, float):
+        return repr(value)
+    return value
+
+
+def write_csv(path, header, rows) -> Path:
+    """Atomically write a CSV file: one header row, then ``rows`` (each as long as the
+    header). Floats are written with ``repr`` (full precision, ``nan``/``inf`` as such),
+    ``None`` as an empty cell."""
+    header = list(header)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    for i, row in enumerate(rows):
+        row = list(row)
+        if len(row) != len(header):
+            raise ValueError(f"write_csv: row {i} has {len(row)} cells, the header {len(header)}")
+        writer.writerow([_csv_cell(v) for v in row])
+    return write_bytes(path, buffer.getvalue().encode("utf-8"))
+
+
+def write_figure(path, fig, *, dpi: float | None = None) -> Path:
+    """Atomically write a matplotlib figure as PNG (the figure is rendered in memory first,
+    so an error while rendering leaves nothing behind)."""
+    if not hasattr(fig, "savefig"):
+        raise TypeError(f"write_figure needs a matplotlib Figure, got {type(fig).__name__}")
+    buffer = io.BytesIO()
+    kwargs = {} if dpi is None else {"dpi": dpi}
+    fig.savefig(buffer, format="png", **kwargs)
+    return write_bytes(path, buffer.getvalue())
+
+
+# --- results folder --------------------------------------------------------------------------
+
+
+class ResultsFolder:
+    """A folder for the results of one run.
+
+    Constructing it checks, without writing anything, that ``path`` is usable: it must not
+    exist, or be an empty folder, or ``overwrite`` must be true (then files of the same
+    names are replaced and other files are left as they are). The folder itself is created
+    at the first write. Names are relative paths inside the folder (subfolders allowed).
+
+    Example:
+        >>> import tempfile, os
+        >>> folder = ResultsFolder(os.path.join(tempfile.mkdtemp(), "run"))  # checks only
+        >>> _ = folder.write_text("notes.txt", "ok")
+        >>> folder.written
+        ['notes.txt']
+    """
+
+    def __init__(self, path, *, overwrite: bool = False):
+        self.path = Path(path)
+        self.overwrite = bool(overwrite)
+        self.written: list[str] = []
+        self._started = False
+        self.check()
+
+    def __repr__(self) -> str:
+        return f"ResultsFolder({str(self.path)!r}, overwrite={self.overwrite})"
+
+    def check(self) -> "ResultsFolder":
+        """Raise :class:`ResultsFolderError` if the folder cannot be used; writes nothing."""
+        p = self.path
+        if p.exists() or p.is_symlink():
+            if not p.is_dir():
+                raise ResultsFolderError(f"results folder {p}: exists and is not a folder")
+            if not self.overwrite and not self._started:
+                entries = sorted(os.listdir(p))
+                if entries:
+                    shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+                    raise ResultsFolderError(
+                        f"results folder {p} is not empty ({len(entries)} entries: {shown}); "
+                        "choose another folder or allow overwriting"
+                    )
+        return self
+
+    def start(self) -> Path:
+        """Check again and create the folder (done by the first write)."""
+        if not self._started:
+            self.check()
+            self.path.mkdir(parents=True, exist_ok=True)
+            self._started = True
+        return self.path
+
+    def file(self, name) -> Path:
+        """The path of ``name`` inside the folder (no absolute paths, no ``..``)."""
+        rel = PurePath(name)
+        if rel.is_absolute() or ".." in rel.parts or not rel.parts:
+            raise ValueError(f"results file name must be a relative path inside the folder, got {name!r}")
+        return self.path / rel
+
+    def _target(self, name) -> Path:
+        self.start()
+        target = self.file(name)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        return target
+
+    def _done(self, name, target: Path) -> Path:
+        self.written.append(str(PurePath(name)))
+        return target
+
+    def write_json(self, name, obj, **kwargs) -> Path:
+        return self._done(name, write_json(self._target(name), obj, **kwargs))
+
+    def write_npz(self, name, **arrays) -> Path:
+        return self._done(name, write_npz(self._target(name), **arrays))
+
+    def write_csv(self, name, header, rows) -> Path:
+        return self._done(name, write_csv(self._target(name), header, rows))
+
+    def write_text(self, name, text: str) -> Path:
+        return self._done(name, write_text(self._target(name), text))
+
+    def write_figure(self, name, fig, **kwargs) -> Path:
+        return self._done(name, write_figure(self._target(name), fig, **kwargs))
+
+
+def prepare_results_folder(path, overwrite: bool = False) -> ResultsFolder:
+    """Check a results folder before any computation (raises :class:`ResultsFolderError`);
+    nothing is created until the first write."""
+    return ResultsFolder(path, overwrite=overwrite)
+
+
+# --- terminal table ----------------------------------------------------------------------------
+
+
+def _cell_text(value, precision: int) -> tuple[str, bool]:
+    """(text, is_number) of a table cell."""
+    if value is None:
+        return "", False
+    if isinstance(value, np.generic) or (hasattr(value, "__array__") and np.ndim(value) == 0):
+        value = np.asarray(value).item()
+    if isinstance(value, bool):
+        return str(value), False
+    if isinstance(value, numbers.Integral):
+        return str(int(value)), True
+    if isinstance(value, numbers.Real):
+        return f"{float(value):.{precision}g}", True
+    if isinstance(value, numbers.Complex):
+        return f"{complex(value):.{precision}g}", True
+    return str(value), False
+
+
+def summary_table(rows, columns=None, *, precision: int = 6, title: str | None = None) -> str:
+    """An aligned plain-text table for the terminal.
+
+    rows: dicts (``columns`` defaults to their keys in first-seen order; missing cells are
+    blank) or sequences (then ``columns`` is required). Numbers are right-aligned and
+    written with ``precision`` significant digits, everything else left-aligned.
+
+    Example:
+        >>> print(summary_table([{"mu": 0.05, "peak": 1.23456789e-5}, {"mu": 0.1, "peak": 2e-5}]))
+          mu         peak
+        ----  -----------
+        0.05  1.23457e-05
+         0.1        2e-05
+    """
+    rows = list(rows)
+    if columns is None:
+        columns = []
+        for row in rows:
+            if not isinstance(row, Mapping):
+                raise ValueError("summary_table: rows that are not dicts need columns")
+            for key in row:
+                if key not in columns:
+                    columns.append(key)
+    columns = list(columns)
+    cells = []
+    for i, row in enumerate(rows):
+        if isinstance(row, Mapping):
+            values = [row.get(c) for c in columns]
+        else:
+            values = list(row)
+            if len(values) != len(columns):
+                raise ValueError(f"summary_table: row {i} has {len(values)} cells, columns {len(columns)}")
+        cells.append([_cell_text(v, precision) for v in values])
+    headers = [str(c) for c in columns]
+    widths = [len(h) for h in headers]
+    for row in cells:
+        for j, (text, _) in enumerate(row):
+            widths[j] = max(widths[j], len(text))
+    numeric = [bool(cells) and all(row[j][1] or row[j][0] == "" for row in cells) for j in range(len(columns))]
+
+    def line(texts, right):
+        parts = [t.rjust(w) if r else t.ljust(w) for t, w, r in zip(texts, widths, right)]
+        return "  ".join(parts).rstrip()
+
+    out = [] if title is None else [title]
+    out.append(line(headers, numeric))
+    out.append("  ".join("-" * w for w in widths))
+    for row in cells:
+        out.append(line([t for t, _ in row], [is_num for _, is_num in row]))
+    return "\n".join(out)

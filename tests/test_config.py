@@ -96,7 +96,7 @@ def test_empty_config_is_the_default_preset_and_defaults():
     assert c.params == wormjax.paper_preset()
     assert c.formulation == C.DEFAULT_FORMULATION and c.preset == "paper" and c.wheel == "bronze"
     s = c.simulation
-    assert (s.t_end, s.dt, s.settle_time, s.every, s.gamma, s.beta) == (2.0, 1e-5, 0.5, 1, 0.5, 0.25)
+    assert (s.t_end, s.dt, s.settle_time, s.every, s.gamma, s.beta) == (2.0, wormjax.simulation.DEFAULT_DT, 0.5, 1, 0.5, 0.25)
     assert s.dofs == wormjax.DOF_NAMES
     assert c.sweep is None and c.tune is None
 

@@ -20,7 +20,7 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
 
     [simulation]
     t_end = 2.0                 # s, > 0
-    dt = 1e-5                   # s, > 0 and <= t_end
+    dt = 5e-6                   # s, > 0 and <= t_end
     settle_time = 0.5           # s, >= 0 and < t_end; reductions (peaks, RMS) after it
     dofs = ["theta_gx", "x1"]   # histories kept, names of DOF_NAMES; default all 14
     every = 1                   # keep every k-th step, integer >= 1
@@ -92,6 +92,7 @@ import numpy as np
 from wormjax import fluctuation as _fluctuation
 from wormjax import params as _params
 from wormjax import presets as _presets
+from wormjax import simulation as _simulation
 from wormjax.mesh import DOF_NAMES, FORMULATIONS
 from wormjax.params import DEGREE, RPM, SCALAR_FIELDS, Params
 
@@ -100,9 +101,9 @@ DEFAULT_PRESET = "paper"
 DEFAULT_WHEEL = "bronze"
 DEFAULT_FORMULATION = "consistent"
 
-DEFAULT_T_END = 2.0  # s
-DEFAULT_DT = 1e-5  # s
-DEFAULT_SETTLE_TIME = 0.5  # s
+DEFAULT_T_END = _simulation.DEFAULT_T_END  # s
+DEFAULT_DT = _simulation.DEFAULT_DT  # s
+DEFAULT_SETTLE_TIME = _simulation.DEFAULT_SETTLE_TIME  # s
 DEFAULT_EVERY = 1
 DEFAULT_DOFS = DOF_NAMES
 DEFAULT_GAMMA = 0.5

@@ -18,7 +18,10 @@ Rules for the values the paper leaves out (docs/model.md lists them with their n
 - literal-route contact point: l_w = R_w (the worm's arm in (22)), l_g = 0 (middle of the
   line of action), p_w = p_g = 0, gamma = 0, base radii R cos(phi);
 - friction mu = 0.05 (the low end of the paper's range, below self-locking);
-- damping: mesh damping ratio 0.05 along the line of action, no Rayleigh damping.
+- damping: mesh damping ratio 0.05 along the line of action, Rayleigh beta = 1e-6 s
+  (1 % of critical at the first bearing mode, 3.2 kHz; it damps the modes the mesh does
+  not reach, so the default drive is strictly Floquet-stable), no alpha (it would brake
+  the free rotation).
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ MOTOR_POWER = 370.0  # W
 MOTOR_INERTIA = 1.0e-3  # kg m^2
 DEFAULT_MU = 0.05
 DEFAULT_MESH_DAMPING_RATIO = 0.05
+DEFAULT_RAYLEIGH_BETA = 1.0e-6  # s
 
 # Table 2 of the paper, with the repeated labels read as in MODEL_NOTES note 3.
 TABLE_2 = dict(
@@ -107,7 +111,7 @@ def derived_values(*, module, worm_starts, wheel_teeth, worm_pitch_radius, wheel
         wheel_base_radius=r_g * math.cos(pressure_angle),
         mu=DEFAULT_MU,
         rayleigh_alpha=0.0,
-        rayleigh_beta=0.0,
+        rayleigh_beta=DEFAULT_RAYLEIGH_BETA,
         mesh_damping_ratio=DEFAULT_MESH_DAMPING_RATIO,
         fluctuation=_fluctuation.Rectangular(contact_ratio=eps),
         worm_length=worm_length,

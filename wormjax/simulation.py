@@ -1,0 +1,249 @@
+"""One run of the drive: assemble, integrate, and read what a gear engineer reads first.
+
+The response's ``q`` is the solution of the equations as assembled (absolute
+coordinates). Besides it, every run carries channels (running peaks, extremes, RMS and,
+where kept, histories):
+
+- ``vib.<dof>``: vibration of each DOF about the static equilibrium at the mean mesh
+  stiffness (the state with no rigid-body component, docs/model.md section 4). "Peak
+  amplitude" in wormjax always means the peak of these after the settling time.
+- ``F_n``: the normal mesh load f(t) k_wg (d . q) (N), and its components ``F_x``,
+  ``F_y``, ``F_z`` of (1)-(3). F_n < 0 would mean the flanks separate, which the linear
+  model does not represent: ``F_n`` min tells whether it stays in contact.
+- ``delta``: the mesh deflection d . q (m).
+- ``transmission_error``: R_g (theta_gx - theta_wy / i), i the model's speed ratio, about
+  its static value (m, along the wheel's pitch circle): the dynamic transmission error.
+- ``bearing_x1`` ... ``bearing_gz``: the loads the bearings carry, k q (N or N m).
+
+Every run is reported with the Floquet radius of its discretised system (note 11),
+warnings about the time step, and the first non-finite step if there is one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wormjax import mesh as _mesh
+from wormjax import model as _model
+from wormjax import newmark as _newmark
+from wormjax import stability as _stability
+
+# Default step for the paper preset: halving it changes every peak amplitude by less than
+# 1 % (tests/test_simulate.py::test_default_time_step_is_converged, docs/model.md).
+DEFAULT_DT = 5e-6
+DEFAULT_T_END = 2.0
+DEFAULT_SETTLE_TIME = 0.5
+
+VIBRATION_PREFIX = "vib."
+BEARING_CHANNELS = (
+    ("bearing_x1", "x1", "k_x1"), ("bearing_y1", "y1", "k_y1"), ("bearing_z1", "z1", "k_z1"),
+    ("bearing_x2", "x2", "k_x2"), ("bearing_y2", "y2", "k_y2"), ("bearing_z2", "z2", "k_z2"),
+    ("bearing_wx", "theta_wx", "k_wx"), ("bearing_wz", "theta_wz", "k_wz"),
+    ("bearing_gy", "theta_gy", "k_gy"), ("bearing_gz", "theta_gz", "k_gz"),
+)
+MESH_CHANNELS = ("F_n", "F_x", "F_y", "F_z", "delta", "transmission_error")
+CHANNEL_UNITS = {
+    "F_n": "N", "F_x": "N", "F_y": "N", "F_z": "N", "delta": "m", "transmission_error": "m",
+    **{name: ("N" if not dof.startswith("theta") else "N m") for name, dof, _ in BEARING_CHANNELS},
+    **{VIBRATION_PREFIX + dof: unit for dof, unit in zip(_mesh.DOF_NAMES, _mesh.DOF_UNITS)},
+}
+
+
+def channel_names() -> tuple:
+    """Names of every channel a run carries, in order."""
+    return (tuple(VIBRATION_PREFIX + d for d in _mesh.DOF_NAMES) + MESH_CHANNELS
+            + tuple(name for name, _, _ in BEARING_CHANNELS))
+
+
+def drive_observables(params, assembly, static=None) -> _newmark.Observables:
+    """The channels of the module docstring as linear observables of q."""
+    n = _mesh.N_DOF
+    static = _model.static_equilibrium(assembly) if static is None else static
+    eye = jnp.eye(n)
+    d = assembly.deflection_vector
+    k = assembly.pair_stiffness
+    t11, t12, t13 = _mesh.projections(params, params.mu)
+    r = assembly.rigid_mode
+    i_wy, i_gx = _mesh.dof_index("theta_wy"), _mesh.dof_index("theta_gx")
+    te_row = params.wheel_pitch_radius * (eye[i_gx] - (r[i_gx] / r[i_wy]) * eye[i_wy])
+    bearing_rows = jnp.stack([getattr(params, kname) * eye[_mesh.dof_index(dof)]
+                              for _, dof, kname in BEARING_CHANNELS])
+    rows = jnp.concatenate([
+        eye,
+        jnp.stack([k * d, t11 * k * d, t12 * k * d, t13 * k * d, d, te_row]),
+        bearing_rows,
+    ])
+    ref = jnp.concatenate([static, jnp.zeros(5), (te_row @ static)[None], jnp.zeros(len(BEARING_CHANNELS))])
+    scaled = (False,) * n + (True, True, True, True, False, False) + (False,) * len(BEARING_CHANNELS)
+    return _newmark.observables(channel_names(), rows, ref, scaled=scaled)
+
+
+@dataclasses.dataclass(frozen=True)
+class DriveResponse:
+    """A run of the drive (a pytree; vmap and grad go through it).
+
+    t: (k,) times (s); q, v, a: (k, n_kept) histories of the kept DOFs (absolute
+    coordinates, the solution as assembled); dof_names: their names.
+    channels: :class:`wormjax.newmark.Stats` of every channel (see module docstring);
+    y: (k, n_channels) channel histories where kept; channel_names: their names.
+    static: (14,) the static equilibrium the vibration is measured from.
+    final: state at the last step. first_nonfinite: -1 or the first bad step.
+    floquet: :class:`wormjax.stability.FloquetReport` (None under tracing or when off).
+    warnings: what the run found worth saying (time step, stability, contact loss).
+    """
+
+    t: jax.Array | None
+    q: jax.Array | None
+    v: jax.Array | None
+    a: jax.Array | None
+    y: jax.Array | None
+    channels: _newmark.Stats
+    static: jax.Array
+    final: _newmark.State
+    first_nonfinite: jax.Array
+    dof_names: tuple = ()
+    channel_names: tuple = ()
+    formulation: str = "consistent"
+    dt: float = 0.0
+    n_steps: int = 0
+    settle_time: float = 0.0
+    floquet: object = None
+    warnings: tuple = ()
+
+    def peak(self, name: str):
+        """Peak after the settling time: of the vibration about equilibrium for a DOF name
+        (``"theta_gx"``), else of the channel (``"F_n"``)."""
+        return self._stat(name, "peak")
+
+    def rms(self, name: str):
+        return self._stat(name, "rms")
+
+    def extremes(self, name: str):
+        """(min, max) of a channel after the settling time."""
+        return self._stat(name, "min"), self._stat(name, "max")
+
+    def _stat(self, name, kind):
+        key = VIBRATION_PREFIX + name if name in _mesh.DOF_NAMES else name
+        if key not in self.channel_names:
+            raise KeyError(f"no channel {name!r}; DOFs: {' '.join(_mesh.DOF_NAMES)}; "
+                           f"channels: {' '.join(MESH_CHANNELS)} and bearing_*")
+        return getattr(self.channels, kind)[..., self.channels.names.index(key)]
+
+    def channel(self, name: str):
+        """History of a channel (DOF names give the vibration about equilibrium)."""
+        key = VIBRATION_PREFIX + name if name in _mesh.DOF_NAMES else name
+        if self.y is None:
+            raise ValueError("no history was kept (history=False)")
+        return self.y[..., self.channel_names.index(key)]
+
+    def summary(self) -> dict:
+        """Plain-Python summary: peaks of every DOF and channel, extremes of the mesh load."""
+        out = {
+            "formulation": self.formulation, "dt": self.dt, "n_steps": self.n_steps,
+            "t_end": self.n_steps * self.dt, "settle_time": self.settle_time,
+            "peak_amplitude": {d: float(self.peak(d)) for d in _mesh.DOF_NAMES},
+            "channels": {c: {"peak": float(self.peak(c)), "min": float(self._stat(c, "min")),
+                             "max": float(self._stat(c, "max")), "rms": float(self.rms(c)),
+                             "unit": CHANNEL_UNITS[c]}
+                         for c in MESH_CHANNELS + tuple(n for n, _, _ in BEARING_CHANNELS)},
+            "warnings": list(self.warnings),
+        }
+        if self.floquet is not None:
+            out["floquet"] = {"radius": self.floquet.radius, "growth_over_run": self.floquet.growth,
+                              "stable": self.floquet.stable, "message": self.floquet.message}
+        return out
+
+
+jax.tree_util.register_dataclass(
+    DriveResponse,
+    data_fields=["t", "q", "v", "a", "y", "channels", "static", "final", "first_nonfinite"],
+    meta_fields=["dof_names", "channel_names", "formulation", "dt", "n_steps", "settle_time",
+                 "floquet", "warnings"],
+)
+
+
+def _traced(tree) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
+
+
+def simulate(params, *, t_end: float = DEFAULT_T_END, dt: float = DEFAULT_DT,
+             formulation: str = "consistent", settle_time: float = DEFAULT_SETTLE_TIME,
+             dofs=None, every: int = 1, t_start: float = 0.0, t_stop: float | None = None,
+             history: bool = True, velocities: bool = False, accelerations: bool = False,
+             gamma: float = 0.5, beta: float = 0.25, q0=None, v0=None,
+             floquet: bool = True, progress=None, chunk_steps: int | None = None) -> DriveResponse:
+    """Simulate the drive from rest in static equilibrium (or from q0, v0).
+
+    t_end, dt: horizon and step (s). settle_time: peaks and RMS use t >= settle_time (s).
+    dofs: DOF names whose histories are kept (default all); every: keep every k-th step;
+    t_start, t_stop: history window (s); history=False keeps only the reductions (memory
+    independent of the number of steps). gamma, beta: Newmark parameters.
+    q0, v0: initial state (default: the static equilibrium at f(0), at rest).
+    floquet: compute and report the Floquet radius of the discretised system.
+    progress: callable(fraction, steps_done, total) called between chunks.
+
+    Example:
+        >>> import wormjax
+        >>> r = wormjax.simulate(wormjax.paper_preset(), t_end=0.05, dt=1e-5, settle_time=0.0)
+        >>> r.q.shape, bool(r.peak("theta_gx") > 0)
+        ((5001, 14), True)
+    """
+    assembly = _model.assemble(params, formulation)
+    static = _model.static_equilibrium(assembly)
+    save = _newmark.Save(
+        dofs=dofs, observables=drive_observables(params, assembly, static), history=history,
+        every=every, t_start=t_start, t_stop=t_stop, velocities=velocities,
+        accelerations=accelerations, settle_time=settle_time,
+    )
+    concrete = not _traced((params, q0, v0))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,
+                                 q0=q0, v0=v0, save=save, progress=progress, chunk_steps=chunk_steps)
+    found = [str(w.message) for w in caught]
+    report = None
+    if floquet and concrete:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            report = _stability.floquet_report(assembly.system, dt, t_end=t_end, gamma=gamma, beta=beta)
+        found += [str(w.message) for w in caught]
+        if not report.stable:
+            found.append(f"Floquet: {report.message}; peak amplitudes of this run are not meaningful")
+    response = DriveResponse(
+        t=out.t, q=out.q, v=out.v, a=out.a, y=out.y, channels=out.stats, static=static,
+        final=out.final, first_nonfinite=out.first_nonfinite, dof_names=out.dof_names,
+        channel_names=out.observable_names, formulation=formulation, dt=out.dt,
+        n_steps=out.n_steps, settle_time=float(settle_time), floquet=report,
+    )
+    if concrete:
+        fn_min = float(response.extremes("F_n")[0])
+        if fn_min < 0.0:
+            found.append(f"the normal mesh load falls to {fn_min:.4g} N < 0: the flanks would separate, "
+                         f"which this linear model does not represent")
+        response = dataclasses.replace(response, warnings=tuple(found))
+        for message in found:
+            warnings.warn(message, stacklevel=2)
+    return response
+
+
+def floquet_radius(params, dt: float = DEFAULT_DT, *, formulation: str = "consistent",
+                   gamma: float = 0.5, beta: float = 0.25, steps_per_period: int | None = None):
+    """Floquet radius of the discretised drive over one mesh period (differentiable,
+    vmappable); > 1 means a free vibration grows by that factor every period.
+
+    steps_per_period: steps in one mesh period; needed where the worm speed is traced
+    (e.g. vmapped), since it fixes the length of the scan. Default round(T / dt).
+
+    Example:
+        >>> import wormjax
+        >>> bool(wormjax.floquet_radius(wormjax.paper_preset()) < 1.0)
+        True
+    """
+    assembly = _model.assemble(params, formulation)
+    return _stability.floquet_radius(assembly.system, dt, gamma=gamma, beta=beta,
+                                     steps_per_period=steps_per_period)

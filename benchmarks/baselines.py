@@ -34,13 +34,13 @@ def fluctuation_values(system, n_steps: int, dt: float):
 def newmark_dense(
     M, C, Kc, u, w, F, f_values, *, dt, q0, v0, gamma=0.5, beta=0.25,
     dofs=None, observables=None, every=1, settle_step=0, history=True,
-    load_direction=None, load_values=None,
+    load_direction=None, load_values=None, velocities=False, accelerations=False,
 ):
     """Newmark (gamma, beta) with a dense solve per step; returns a dict of numpy arrays.
 
     f_values: (n_steps + 1,) f at t_k = k dt. observables: None or (matrix (m, n), ref (m,),
     scaled (m,) bools). load_values: (n_steps + 1,) g(t_k) for the optional load g(t) F_dir.
-    Keys: t, q (history of the kept DOFs), y (observables), peak, max, min, rms, mean
+    Keys: t, q, v, a (histories of the kept DOFs; v, a where asked), y (observables), peak, max, min, rms, mean
     (over samples k >= settle_step, channels = kept DOFs then observables), q_end, v_end,
     a_end.
     """
@@ -70,9 +70,9 @@ def newmark_dense(
     m = len(dofs) + O.shape[0]
     peak, hi, lo = np.zeros(m), np.full(m, -np.inf), np.full(m, np.inf)
     sq, total = np.zeros(m), np.zeros(m)
-    t_hist, q_hist, y_hist = [], [], []
+    t_hist, q_hist, v_hist, a_hist, y_hist = [], [], [], [], []
 
-    def record(k, q, f):
+    def record(k, q, v, a, f):
         nonlocal peak, hi, lo, sq, total
         y = channels(q, f)
         if k >= settle_step:
@@ -84,9 +84,13 @@ def newmark_dense(
         if history and k % every == 0:
             t_hist.append(k * dt)
             q_hist.append(q[dofs].copy())
+            if velocities:
+                v_hist.append(v[dofs].copy())
+            if accelerations:
+                a_hist.append(a[dofs].copy())
             y_hist.append(y[len(dofs):].copy())
 
-    record(0, q, f_values[0])
+    record(0, q, v, a, f_values[0])
     for k in range(1, n_steps + 1):
         f = f_values[k]
         rhs = F + g[k] * Fd + M @ (a0 * q + a2 * v + a3 * a) + C @ (a1 * q + a4 * v + a5 * a)
@@ -94,10 +98,11 @@ def newmark_dense(
         a_new = a0 * (q_new - q) - a2 * v - a3 * a
         v = v + dt * ((1.0 - gamma) * a + gamma * a_new)
         q, a = q_new, a_new
-        record(k, q, f)
+        record(k, q, v, a, f)
     count = n_steps + 1 - settle_step
     return {
-        "t": np.asarray(t_hist), "q": np.asarray(q_hist), "y": np.asarray(y_hist),
+        "t": np.asarray(t_hist), "q": np.asarray(q_hist), "v": np.asarray(v_hist),
+        "a": np.asarray(a_hist), "y": np.asarray(y_hist),
         "peak": peak, "max": hi, "min": lo, "rms": np.sqrt(sq / count), "mean": total / count,
         "q_end": q, "v_end": v, "a_end": a,
     }

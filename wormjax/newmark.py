@@ -389,6 +389,10 @@ def _operators(system, dt, gamma, beta, load_direction=None) -> _Operators:
     )
 
 
+# dt, gamma and beta are traced: one compilation serves every step size.
+_operators_jit = jax.jit(_operators)
+
+
 def _phi(f, sigma):
     # Sherman-Morrison weight: (A + f u w^T)^-1 = A^-1 - phi A^-1 u w^T A^-1.
     return f / (1.0 + f * sigma)
@@ -464,8 +468,12 @@ def check_time_step(system, dt, *, min_steps_per_period: float = 10.0, participa
     """
     if _is_traced(system):
         return []
+    try:  # inside a jit trace even the mean of a concrete shape is abstract
+        level = float(system.fluctuation.mean())
+    except jax.errors.ConcretizationTypeError:
+        return []
     M = np.asarray(system.M)
-    K = np.asarray(system.Kc) + float(system.fluctuation.mean()) * np.outer(
+    K = np.asarray(system.Kc) + level * np.outer(
         np.asarray(system.kt_force), np.asarray(system.kt_deflection))
     u = np.asarray(system.kt_force)
     lam, modes = np.linalg.eig(np.linalg.solve(M, K))
@@ -562,6 +570,8 @@ def _check_system(system):
             raise ValueError(f"system.{name} must have shape {shape}, got {jnp.shape(arr)}")
         if jnp.result_type(arr) != jnp.float64:
             raise TypeError(f"system.{name} must be float64, got {jnp.result_type(arr)}")
+        if not _is_traced(arr) and not np.all(np.isfinite(np.asarray(arr))):
+            raise ValueError(f"system.{name} must be finite, got non-finite entries")
     return n
 
 
@@ -569,6 +579,8 @@ def _check_vector(name, value, n):
     arr = jnp.asarray(value, dtype=jnp.float64)
     if arr.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
+    if not _is_traced(arr) and not np.all(np.isfinite(np.asarray(arr))):
+        raise ValueError(f"{name} must be finite, got {np.asarray(arr)}")
     return arr
 
 
@@ -719,7 +731,8 @@ def integrate(
         velocities=bool(save.velocities), accelerations=bool(save.accelerations),
         has_load=load is not None, unroll=int(unroll), progress=progress,
     )
-    out = _run(system, q0, v0, save.observables, load, plan)
+    ops = _operators_jit(system, dt, gamma, beta, None if load is None else load.direction)
+    out = _run(system, ops, q0, v0, save.observables, load, plan)
     if not _is_traced(out.first_nonfinite):
         bad = int(out.first_nonfinite)
         if bad >= 0:
@@ -729,10 +742,9 @@ def integrate(
     return out
 
 
-def _run_impl(system, q0, v0, obs, load, plan: _Plan) -> Response:
+def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
     dt, n_steps = plan.dt, plan.n_steps
     n = q0.shape[0]
-    ops = _operators(system, dt, plan.gamma, plan.beta, None if load is None else load.direction)
     w = system.kt_deflection
     dofs = jnp.asarray(plan.dofs, dtype=jnp.int32)
     n_ch = len(plan.dofs) + (0 if obs is None else obs.size)
@@ -827,7 +839,7 @@ def _run_impl(system, q0, v0, obs, load, plan: _Plan) -> Response:
             def outer(carry, start):
                 carry, rec = body(carry, start)
                 if plan.progress is not None:
-                    jax.debug.callback(report, start + c)
+                    jax.debug.callback(report, start + c, ordered=True)
                 return carry, rec
 
             starts = k0 + c * jnp.arange(n_full)
@@ -837,7 +849,7 @@ def _run_impl(system, q0, v0, obs, load, plan: _Plan) -> Response:
         if rest:
             carry, rec = make_chunk(rest, keep)(carry, jnp.asarray(k0 + n_full * c))
             if plan.progress is not None:
-                jax.debug.callback(report, jnp.asarray(k1))
+                jax.debug.callback(report, jnp.asarray(k1), ordered=True)
             if keep:
                 records.append(rec)
         return carry, records

@@ -33,6 +33,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import warnings
 
@@ -161,6 +162,7 @@ def monodromy(system, dt, *, gamma=0.5, beta=0.25, steps_per_period=None) -> Mon
     return _monodromy_full(system, dt_used, gamma, beta, steps)
 
 
+@functools.partial(jax.jit, static_argnames=("gamma", "beta", "steps"))
 def _monodromy_full(system, dt, gamma, beta, steps):
     ops = _newmark._operators(system, dt, gamma, beta)
     f = _period_inputs(system, steps, dt)
@@ -222,6 +224,11 @@ def _elastic_multipliers(system, Psi):
     return lam[order]
 
 
+@functools.partial(jax.jit, static_argnames=("gamma", "beta", "steps"))
+def _multipliers(system, dt, gamma, beta, steps):
+    return _elastic_multipliers(system, _monodromy_reduced(system, dt, gamma, beta, steps))
+
+
 def floquet_multipliers(system, dt, *, gamma=0.5, beta=0.25, steps_per_period=None):
     """Elastic Floquet multipliers of the discretised system, sorted by decreasing modulus.
 
@@ -237,7 +244,7 @@ def floquet_multipliers(system, dt, *, gamma=0.5, beta=0.25, steps_per_period=No
     """
     gamma, beta = _check(system, gamma, beta)
     steps, dt_used = _steps_per_period(system, dt, steps_per_period)
-    return _elastic_multipliers(system, _monodromy_reduced(system, dt_used, gamma, beta, steps))
+    return _multipliers(system, dt_used, gamma, beta, steps)
 
 
 def floquet_radius(system, dt, *, gamma=0.5, beta=0.25, steps_per_period=None):
@@ -294,7 +301,7 @@ def floquet_report(system, dt, *, t_end=None, gamma=0.5, beta=0.25, steps_per_pe
     """
     gamma, beta = _check(system, gamma, beta)
     steps, dt_used = _steps_per_period(system, dt, steps_per_period)
-    lam = np.asarray(_elastic_multipliers(system, _monodromy_reduced(system, dt_used, gamma, beta, steps)))
+    lam = np.asarray(_multipliers(system, dt_used, gamma, beta, steps))
     radius = float(np.max(np.abs(lam)))
     period = float(system.mesh_period)
     growth = None

@@ -155,8 +155,12 @@ class Save:
     t_start, t_stop: time window of the history (s); t_stop None = to the end.
     velocities, accelerations: also keep v and a histories of the kept DOFs.
     settle_time: reductions use the samples with t >= settle_time (s), to skip transients.
+    power: None, or an order p > 0 of the power mean also reduced (``Stats.smooth_peak``).
 
-    Reductions (always computed, per channel): peak |y|, max y, min y, RMS and mean.
+    Reductions (always computed, per channel): peak |y|, max y, min y, RMS and mean; with
+    ``power`` also the power mean ``(mean |y|^p)^(1/p)`` over the same samples, a smooth
+    peak (p = 2 is the RMS; it rises to the peak as p -> infinity). It is kept as a running
+    log-sum-exp of ``p log|y|`` shifted by its running maximum (O(1) memory, no overflow).
 
     Example:
         >>> Save(dofs=("x1", "theta_R"), every=10, settle_time=0.5).every
@@ -172,6 +176,7 @@ class Save:
     velocities: bool = False
     accelerations: bool = False
     settle_time: float = 0.0
+    power: float | None = None
 
 
 _register(Save, ["observables"])
@@ -225,6 +230,7 @@ class Stats:
 
     peak: max |y|; max, min: extremes; rms: sqrt(mean y^2); mean: mean y. Arrays (n_channels,)
     in the order of ``names`` (the kept DOFs, then the observables).
+    smooth_peak: power mean ``(mean |y|^p)^(1/p)`` of order ``Save.power`` (None without).
     """
 
     peak: jax.Array
@@ -233,6 +239,7 @@ class Stats:
     rms: jax.Array
     mean: jax.Array
     names: tuple = ()
+    smooth_peak: jax.Array | None = None
 
     def of(self, name: str) -> dict:
         """The reductions of one channel as a dict."""
@@ -240,7 +247,7 @@ class Stats:
         return {k: getattr(self, k)[..., i] for k in ("peak", "max", "min", "rms", "mean")}
 
 
-_register(Stats, ["peak", "max", "min", "rms", "mean"])
+_register(Stats, ["peak", "max", "min", "rms", "mean", "smooth_peak"])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -528,6 +535,7 @@ class _Plan:
     has_load: bool
     unroll: int
     progress: Callable | None
+    power: float | None = None
 
 
 def _check_number(name, value, *, positive=True):
@@ -712,6 +720,7 @@ def integrate(
     chunk = min(chunk, n_steps)
     if not isinstance(unroll, (int, np.integer)) or unroll < 1:
         raise ValueError(f"unroll must be an integer >= 1, got {unroll!r}")
+    power = None if save.power is None else _check_number("save.power", save.power)
 
     if q0 is None:
         f0 = system.fluctuation(jnp.asarray(0.0))
@@ -729,7 +738,7 @@ def integrate(
         dt=dt, gamma=gamma, beta=beta, n_steps=n_steps, chunk=chunk, dofs=dofs, history=history,
         every=every, k_first=k_first, k_last=k_last, k_settle=_step_index(settle, dt, "ceil"),
         velocities=bool(save.velocities), accelerations=bool(save.accelerations),
-        has_load=load is not None, unroll=int(unroll), progress=progress,
+        has_load=load is not None, unroll=int(unroll), progress=progress, power=power,
     )
     ops = _operators_jit(system, dt, gamma, beta, None if load is None else load.direction)
     out = _run(system, ops, q0, v0, save.observables, load, plan)
@@ -779,15 +788,28 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
         return rec
 
     def reduce(red, y, mask):
-        peak, hi, lo, sq, total = red
+        peak, hi, lo, sq, total = red[:5]
         m = mask[:, None]
-        return (
+        out = (
             jnp.maximum(peak, jnp.max(jnp.where(m, jnp.abs(y), 0.0), axis=0)),
             jnp.maximum(hi, jnp.max(jnp.where(m, y, -jnp.inf), axis=0)),
             jnp.minimum(lo, jnp.min(jnp.where(m, y, jnp.inf), axis=0)),
             sq + jnp.sum(jnp.where(m, y * y, 0.0), axis=0),
             total + jnp.sum(jnp.where(m, y, 0.0), axis=0),
         )
+        if plan.power is None:
+            return out
+        # Running log-sum-exp of p log|y| with a max shift: (shift, sum of exp(p log|y| - shift)).
+        # The shift is a constant of the gradient (the value does not depend on it).
+        shift, acc = red[5:]
+        y2 = y * y
+        live = m & (y2 > 0.0)
+        z = jnp.where(live, (0.5 * plan.power) * jnp.log(jnp.where(live, y2, 1.0)), -jnp.inf)
+        new = jax.lax.stop_gradient(jnp.maximum(shift, jnp.max(z, axis=0)))
+        base = jnp.where(jnp.isfinite(new), new, 0.0)
+        acc = acc * jnp.exp(jnp.where(jnp.isfinite(shift), shift - base, -jnp.inf)) \
+            + jnp.sum(jnp.exp(z - base), axis=0)
+        return out + (new, acc)
 
     def step(z, x):
         f_now, phi_next, g_now, g_next = x
@@ -858,6 +880,8 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
     z = jnp.concatenate([q0, v0])
     empty = jnp.zeros(n_ch)
     red = (empty, empty - jnp.inf, empty + jnp.inf, empty, empty)
+    if plan.power is not None:
+        red = red + (empty - jnp.inf, empty)
     if plan.k_settle == 0:
         red = reduce(red, channels(q0[None], f0), jnp.ones(1, dtype=bool))
     carry = (z, red, jnp.where(jnp.all(jnp.isfinite(z)), -1, 0))
@@ -874,13 +898,19 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
     else:
         carry, _ = segment(carry, 0, n_steps, False)
 
-    z, (peak, hi, lo, sq, total), bad = carry
+    z, red, bad = carry
+    peak, hi, lo, sq, total = red[:5]
     count = n_steps + 1 - plan.k_settle
+    smooth = None
+    if plan.power is not None:
+        shift, acc = red[5:]
+        base = jnp.where(jnp.isfinite(shift), shift, 0.0)
+        smooth = jnp.exp((base + jnp.log(acc / count)) / plan.power)
     names = tuple(system.dof_names) or tuple(f"q{i}" for i in range(n))
     kept_names = tuple(names[i] for i in plan.dofs)
     obs_names = () if obs is None else obs.names
     stats = Stats(peak=peak, max=hi, min=lo, rms=jnp.sqrt(sq / count), mean=total / count,
-                  names=kept_names + obs_names)
+                  names=kept_names + obs_names, smooth_peak=smooth)
     kN = jnp.full(1, n_steps)
     q_end, v_end = z[:n], z[n:]
     a_end = _acceleration(ops, q_end[None], v_end[None], f_at(kN), g_at(kN), w)[0]

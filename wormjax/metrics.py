@@ -1,0 +1,209 @@
+"""Scalar figures of a drive run, differentiable with respect to every leaf of Params.
+
+- :func:`peak_amplitude`: peak |y| after the settling time of a DOF's vibration about the
+  static equilibrium (channel ``vib.<dof>``) or of any other channel (``"F_n"``, ...),
+  exact (``smooth=None``) or smooth (``smooth="lse"``).
+- :func:`rms_amplitude`, :func:`mesh_force_extremes`: RMS of a channel, (min, max) of F_n.
+- :func:`metric`: the metric names of a configuration file (``"peak:theta_gx"``,
+  ``"rms:x1"``, ``"efficiency"``, ``"back_driving_efficiency"``, ``"floquet_radius"``)
+  and ``"min_mesh_force"``.
+
+Every function runs with ``history=False``: memory does not grow with the number of steps,
+and reverse mode stores about ``n_steps / chunk_steps + chunk_steps`` states (the
+checkpointed chunks of :func:`wormjax.newmark.integrate`; default chunk ~ sqrt(n_steps)).
+
+Smooth peak
+-----------
+``smooth="lse"`` returns the power mean of order ``p = sharpness`` of |y| over the ``N``
+samples with ``t >= settle_time``::
+
+    P_p = (1/N sum_i |y_i|^p)^(1/p) = exp((logsumexp_i(p log|y_i|) - log N) / p)
+
+computed inside the time-stepping scan as a running log-sum-exp of ``p log|y_i|`` shifted
+by its running maximum (O(1) memory in the number of steps, no overflow). It is smooth in
+the parameters (wherever y_i != 0), scale-free (P_p(c y) = |c| P_p(y)), and bounded by the
+exact peak ``max|y|``::
+
+    (n / N)^(1/p) max|y| <= P_p <= max|y|,
+
+n the number of samples within the top of the signal; P_p increases with p, equals the RMS at
+p = 2 and converges to ``max|y|`` as p -> infinity. For a sinusoid sampled densely,
+``P_p / max|y| ~ (2 / (pi p))^(1 / (2p))``: 0.984 at p = 100, 0.996 at p = 500.
+``smooth="pnorm"`` is the same quantity.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from wormjax import config as _config
+from wormjax import mesh as _mesh
+from wormjax import model as _model
+from wormjax import newmark as _newmark
+from wormjax import simulation as _simulation
+
+DEFAULT_SHARPNESS = 100.0
+SMOOTH_KINDS = (None, "lse", "pnorm")
+EXTRA_METRICS = ("min_mesh_force", "max_mesh_force")
+METRIC_KINDS = _config.DOF_METRICS + ("smooth_peak",)
+
+
+def channel_key(name: str) -> str:
+    """``"theta_gx"`` -> ``"vib.theta_gx"``; other channel names are returned as they are."""
+    key = _simulation.VIBRATION_PREFIX + name if name in _mesh.DOF_NAMES else name
+    if key not in _simulation.channel_names():
+        raise KeyError(f"no channel {name!r}; DOFs: {' '.join(_mesh.DOF_NAMES)}; channels: "
+                       f"{' '.join(_simulation.channel_names()[_mesh.N_DOF:])}")
+    return key
+
+
+def _check_smooth(smooth, sharpness):
+    if smooth not in SMOOTH_KINDS:
+        raise ValueError(f"smooth must be one of {SMOOTH_KINDS}, got {smooth!r}")
+    if smooth is not None:
+        s = float(sharpness)
+        if not (s > 0.0 and s < float("inf")):
+            raise ValueError(f"sharpness must be a finite number > 0, got {sharpness!r}")
+        return s
+    return None
+
+
+def run_stats(params, *, t_end=2.0, dt=_simulation.DEFAULT_DT, settle_time=0.5,
+              formulation="consistent", power=None, chunk_steps=None,
+              gamma=0.5, beta=0.25) -> _newmark.Stats:
+    """The running reductions (:class:`wormjax.newmark.Stats`) of every channel of a run from
+    rest in static equilibrium, without histories; ``power``: order of the smooth peak."""
+    assembly = _model.assemble(params, formulation)
+    static = _model.static_equilibrium(assembly)
+    save = _newmark.Save(
+        dofs=(), observables=_simulation.drive_observables(params, assembly, static),
+        history=False, settle_time=settle_time, power=power,
+    )
+    out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,
+                             save=save, chunk_steps=chunk_steps, check_dt=False)
+    return out.stats
+
+
+def _stat(stats, name, kind):
+    return getattr(stats, kind)[..., stats.names.index(channel_key(name))]
+
+
+def peak_amplitude(params, dof: str, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
+                   settle_time: float = 0.5, formulation: str = "consistent", smooth=None,
+                   sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None):
+    """Peak |vibration| of ``dof`` about the static equilibrium after ``settle_time``
+    (or of a channel such as ``"F_n"``), a scalar differentiable in every leaf of params.
+
+    smooth: None for the exact max (its gradient is that of the sample attaining it);
+    ``"lse"`` for the power mean of order ``sharpness`` (see the module docstring), smooth
+    and <= the exact peak, converging to it as sharpness -> infinity.
+
+    Example:
+        >>> import jax, wormjax
+        >>> p = wormjax.paper_preset()
+        >>> g = jax.grad(lambda q: peak_amplitude(q, "theta_gx", t_end=0.01, dt=1e-5,
+        ...                                       settle_time=0.0))(p)
+        >>> bool(jax.numpy.isfinite(g.mu))
+        True
+    """
+    channel_key(dof)
+    power = _check_smooth(smooth, sharpness)
+    stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
+                      power=power, chunk_steps=chunk_steps)
+    return _stat(stats, dof, "peak" if power is None else "smooth_peak")
+
+
+def rms_amplitude(params, dof: str, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
+                  settle_time: float = 0.5, formulation: str = "consistent",
+                  chunk_steps: int | None = None):
+    """RMS after ``settle_time`` of a DOF's vibration about equilibrium (or of a channel)."""
+    channel_key(dof)
+    stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
+                      chunk_steps=chunk_steps)
+    return _stat(stats, dof, "rms")
+
+
+def mesh_force_extremes(params, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
+                        settle_time: float = 0.5, formulation: str = "consistent",
+                        chunk_steps: int | None = None):
+    """(min, max) of the normal mesh load F_n (N) after ``settle_time``; min < 0 means the
+    flanks would separate."""
+    stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
+                      chunk_steps=chunk_steps)
+    return _stat(stats, "F_n", "min"), _stat(stats, "F_n", "max")
+
+
+def parse(name: str) -> tuple[str, str | None]:
+    """A metric name -> (kind, channel or None). Config names (``"peak:theta_gx"``,
+    ``"efficiency"``, ...) plus ``"min_mesh_force"``, ``"max_mesh_force"``, ``"smooth_peak:<dof>"``
+    and ``"peak:<channel>"`` for a non-DOF channel (``"peak:F_n"``)."""
+    if not isinstance(name, str):
+        raise TypeError(f"a metric name must be a string, got {name!r}")
+    if name in EXTRA_METRICS:
+        return name, None
+    kind, sep, ch = name.partition(":")
+    if sep and kind in METRIC_KINDS:
+        try:
+            channel_key(ch)
+        except KeyError as err:
+            raise ValueError(f"unknown DOF or channel {ch!r} in metric {name!r}") from err
+        return kind, ch
+    return _config.parse_metric(name)
+
+
+def needs_run(name: str) -> bool:
+    """True when the metric needs a time integration."""
+    kind, _ = parse(name)
+    return kind in METRIC_KINDS or kind in EXTRA_METRICS
+
+
+def metric(params, name: str, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
+           settle_time: float = 0.5, formulation: str = "consistent",
+           sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None,
+           steps_per_period: int | None = None):
+    """One metric by name (see :func:`parse`), a differentiable scalar.
+
+    dt is the time step of the run and of the Floquet radius; ``steps_per_period`` is passed
+    to :func:`wormjax.floquet_radius` (needed where worm_speed is traced).
+    """
+    return metrics(params, (name,), t_end=t_end, dt=dt, settle_time=settle_time,
+                   formulation=formulation, sharpness=sharpness, chunk_steps=chunk_steps,
+                   steps_per_period=steps_per_period)[0]
+
+
+def metrics(params, names, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
+            settle_time: float = 0.5, formulation: str = "consistent",
+            sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None,
+            steps_per_period: int | None = None) -> tuple:
+    """Several metrics from at most one time integration (shared by every run metric)."""
+    parsed = [parse(n) for n in names]
+    stats = None
+    if any(k in METRIC_KINDS or k in EXTRA_METRICS for k, _ in parsed):
+        smooth = any(k == "smooth_peak" for k, _ in parsed)
+        power = _check_smooth("lse", sharpness) if smooth else None
+        stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time,
+                          formulation=formulation, power=power, chunk_steps=chunk_steps)
+    out = []
+    for kind, ch in parsed:
+        if kind in METRIC_KINDS:
+            out.append(_stat(stats, ch, kind))
+        elif kind == "min_mesh_force":
+            out.append(_stat(stats, "F_n", "min"))
+        elif kind == "max_mesh_force":
+            out.append(_stat(stats, "F_n", "max"))
+        elif kind == "efficiency":
+            out.append(jnp.asarray(_model.efficiency(params, formulation)))
+        elif kind == "back_driving_efficiency":
+            out.append(jnp.asarray(_model.back_driving_efficiency(params, formulation)))
+        elif kind == "floquet_radius":
+            out.append(_simulation.floquet_radius(params, dt, formulation=formulation,
+                                                  steps_per_period=steps_per_period))
+        else:  # pragma: no cover - parse() only returns the kinds above
+            raise ValueError(f"unknown metric {kind!r}")
+    return tuple(out)
+
+
+def value_and_grad(params, name: str, **kwargs):
+    """``jax.value_and_grad`` of :func:`metric`: (value, Params of gradients)."""
+    return jax.value_and_grad(lambda p: metric(p, name, **kwargs))(params)

@@ -1,0 +1,189 @@
+"""Figures of runs, sweeps, modes and tuning (matplotlib, Agg backend).
+
+Only the command line and the studies import this module; the core modules never do, so
+the simulator works without a display and without matplotlib being imported. Every
+function returns a ``matplotlib.figure.Figure``; write it with
+:func:`wormjax.output.write_figure` (atomic) or ``ResultsFolder.write_figure``.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from wormjax.simulation import CHANNEL_UNITS, VIBRATION_PREFIX  # noqa: E402
+
+
+def _unit(name: str) -> str:
+    return CHANNEL_UNITS.get(name, CHANNEL_UNITS.get(VIBRATION_PREFIX + name, ""))
+
+
+def time_histories(t, series: dict, *, title: str | None = None, settle_time: float | None = None):
+    """One panel per entry of ``series`` (name -> (k,) history), against t (s)."""
+    names = list(series)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.9 * len(names) + 0.6), sharex=True, squeeze=False)
+    for ax, name in zip(axes[:, 0], names):
+        ax.plot(np.asarray(t), np.asarray(series[name]), lw=0.6)
+        ax.set_ylabel(f"{name}\n[{_unit(name)}]", fontsize=8)
+        ax.grid(alpha=0.3)
+        if settle_time:
+            ax.axvline(settle_time, color="0.5", ls=":", lw=0.8)
+    axes[-1, 0].set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def amplitude_spectrum(t, x):
+    """(frequencies Hz, one-sided amplitude) of a uniformly sampled history (mean removed, Hann)."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    x = x - x.mean()
+    window = np.hanning(len(x))
+    spectrum = np.fft.rfft(x * window)
+    amp = 2.0 * np.abs(spectrum) / window.sum()
+    freqs = np.fft.rfftfreq(len(x), d=float(t[1] - t[0]))
+    return freqs, amp
+
+
+def spectra(t, series: dict, mesh_frequency: float, *, harmonics: int = 8, natural=None,
+            title: str | None = None):
+    """Amplitude spectra of ``series`` with the mesh-frequency harmonics k f_mesh marked
+    (dashed) and, if given, natural frequencies (dotted, Hz)."""
+    names = list(series)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.9 * len(names) + 0.6), sharex=True, squeeze=False)
+    f_max = (harmonics + 0.5) * mesh_frequency
+    for ax, name in zip(axes[:, 0], names):
+        freqs, amp = amplitude_spectrum(t, series[name])
+        keep = freqs <= f_max
+        ax.semilogy(freqs[keep], np.maximum(amp[keep], 1e-300), lw=0.7)
+        for k in range(1, harmonics + 1):
+            ax.axvline(k * mesh_frequency, color="C3", ls="--", lw=0.6, alpha=0.6)
+        for f in () if natural is None else natural:
+            if 0 < f <= f_max:
+                ax.axvline(f, color="C2", ls=":", lw=0.8)
+        ax.set_ylabel(f"|{name}|\n[{_unit(name)}]", fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+    axes[-1, 0].set_xlabel(f"frequency [Hz]  (dashed: k f_mesh, f_mesh = {mesh_frequency:.4g} Hz)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def campbell(rpm, natural, mesh_frequency_per_rpm: float, *, harmonics: int = 4, operating_rpm=None,
+             f_max: float | None = None, title: str | None = None):
+    """Interference diagram: natural frequencies (horizontal lines, Hz) against the lines
+    k f_mesh(n) over motor speeds n (rpm); crossings are the resonant speeds."""
+    rpm = np.asarray(rpm, dtype=float)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    top = harmonics * mesh_frequency_per_rpm * rpm.max() * 1.05 if f_max is None else f_max
+    for f in natural:
+        if f <= top:
+            ax.axhline(f, color="0.4", lw=0.7)
+            ax.text(rpm.max(), f, f" {f:.4g} Hz", va="center", fontsize=7)
+    for k in range(1, harmonics + 1):
+        ax.plot(rpm, k * mesh_frequency_per_rpm * rpm, lw=1.2, label=f"{k} x f_mesh")
+        for f in natural:
+            n = f / (k * mesh_frequency_per_rpm)
+            if rpm.min() <= n <= rpm.max():
+                ax.plot(n, f, "o", ms=4, color="C3")
+    if operating_rpm is not None:
+        ax.axvline(operating_rpm, color="k", ls="--", lw=0.8, label=f"operating {operating_rpm:.4g} rpm")
+    ax.set_ylim(0, top)
+    ax.set_xlim(rpm.min(), rpm.max())
+    ax.set_xlabel("motor (worm) speed [rpm]")
+    ax.set_ylabel("frequency [Hz]")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def sweep_curves(x, curves: dict, *, xlabel: str, stability=None, title: str | None = None,
+                 logy: bool = False):
+    """One panel per metric (name -> {label: (n,) values}) against x; if ``stability``
+    ({label: (n,) Floquet radii}) is given, points with radius > 1 are drawn hollow."""
+    names = list(curves)
+    fig, axes = plt.subplots(len(names), 1, figsize=(7, 2.4 * len(names) + 0.6), sharex=True, squeeze=False)
+    x = np.asarray(x, dtype=float)
+    for ax, name in zip(axes[:, 0], names):
+        for i, (label, y) in enumerate(curves[name].items()):
+            y = np.asarray(y, dtype=float)
+            ax.plot(x, y, "-", color=f"C{i}", lw=1.0, label=label)
+            radius = None if stability is None else stability.get(label)
+            if radius is None:
+                ax.plot(x, y, "o", color=f"C{i}", ms=4)
+            else:
+                radius = np.asarray(radius, dtype=float)
+                ok = radius <= 1.0
+                ax.plot(x[ok], y[ok], "o", color=f"C{i}", ms=4)
+                ax.plot(x[~ok], y[~ok], "o", mfc="none", color=f"C{i}", ms=6)
+        if logy:
+            ax.set_yscale("log")
+        ax.set_ylabel(name, fontsize=8)
+        ax.grid(alpha=0.3)
+        if len(curves[name]) > 1:
+            ax.legend(fontsize=7)
+    axes[-1, 0].set_xlabel(xlabel)
+    if title:
+        fig.suptitle(title + ("" if stability is None else "  (hollow: Floquet radius > 1)"), fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def sensitivity_bars(names, autodiff, finite_difference=None, *, title: str | None = None):
+    """Ranked horizontal bars of normalised sensitivities d log peak / d log p."""
+    autodiff = np.asarray(autodiff, dtype=float)
+    order = np.argsort(np.abs(autodiff))
+    fig, ax = plt.subplots(figsize=(7, 0.35 * len(names) + 1.2))
+    y = np.arange(len(names))
+    ax.barh(y, autodiff[order], height=0.4, label="autodiff", color="C0")
+    if finite_difference is not None:
+        fd = np.asarray(finite_difference, dtype=float)
+        ax.barh(y + 0.4, fd[order], height=0.4, label="finite difference", color="C1")
+    ax.set_yticks(y + (0.2 if finite_difference is not None else 0.0))
+    ax.set_yticklabels([names[i] for i in order], fontsize=8)
+    ax.axvline(0, color="k", lw=0.6)
+    ax.set_xlabel("d log(peak) / d log(p)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="x")
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def tuning_path(path, names, *, title: str | None = None):
+    """Objective, Floquet radius and normalised parameters per iteration of a tuning run
+    (``path``: list of dicts with 'objective', 'floquet_radius' and the parameter values)."""
+    it = np.arange(len(path))
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    axes[0].semilogy(it, [p["peak"] for p in path], "o-", ms=3)
+    axes[0].set_ylabel("peak amplitude")
+    axes[1].plot(it, [p["floquet_radius"] for p in path], "o-", ms=3)
+    axes[1].axhline(1.0, color="C3", ls="--", lw=0.8)
+    axes[1].set_ylabel("Floquet radius")
+    for name in names:
+        v = np.array([p[name] for p in path])
+        axes[2].plot(it, v / v[0], "o-", ms=3, label=name)
+    axes[2].set_ylabel("value / start")
+    axes[2].legend(fontsize=8)
+    axes[2].set_xlabel("iteration")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def close(fig) -> None:
+    plt.close(fig)

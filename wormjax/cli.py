@@ -117,7 +117,7 @@ def _parse_param(items) -> dict:
     return out
 
 
-def build_config(args, *, sweep: dict | None = None, tune: dict | None = None):
+def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, tune_defaults: dict | None = None):
     """The checked :class:`wormjax.config.Config` of a command line (raises ConfigError)."""
     from wormjax import config as _config
 
@@ -156,10 +156,12 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None):
             if "values" in sweep:
                 table["values"] = sweep["values"]
             table.update({k: v for k, v in sweep.items() if k != "values"})
-    if tune:
+    if tune is not None:
         table = data.setdefault("tune", {})
         if isinstance(table, dict):
             table.update(tune)
+            for key, value in (tune_defaults or {}).items():
+                table.setdefault(key, value)
     return _config.from_dict(data, source=source)
 
 
@@ -451,15 +453,10 @@ def cmd_tune(args) -> int:
         tune_table["steps"] = args.steps
     if args.learning_rate is not None:
         tune_table["learning_rate"] = args.learning_rate
-    cfg = build_config(args, tune=tune_table or None)
+    cfg = build_config(args, tune=tune_table, tune_defaults={
+        "objective": tune.DEFAULT_OBJECTIVE, "parameters": list(tune.DEFAULT_PARAMETERS),
+        "learning_rate": tune.DEFAULT_LEARNING_RATE, "steps": tune.DEFAULT_STEPS})
     tc = cfg.tune
-    if tc is None:
-        from wormjax import config as _config
-
-        cfg = build_config(args, tune={"objective": tune.DEFAULT_OBJECTIVE,
-                                       "parameters": list(tune.DEFAULT_PARAMETERS), **tune_table})
-        tc = cfg.tune
-        del _config
     bounds = tune.default_bounds(cfg.params, tc.parameters)
     bounds.update(tc.bounds_dict())
     tune.check_bounds(cfg.params, bounds)

@@ -1,0 +1,167 @@
+"""Gradient-based design tuning with optax, subject to Floquet stability.
+
+Minimises the smooth peak amplitude (:func:`wormjax.metrics.peak_amplitude` with
+``smooth="lse"``) of one DOF over chosen parameters, each kept inside its bounds by the
+reparametrisation
+
+    p = exp(log lo + (log hi - log lo) * sigmoid(z)),
+
+so the optimiser (Adam on z) can never leave the bounds and steps are relative changes of
+p. Stability is a constraint: the loss is
+
+    log(peak) + weight * (max(0, radius - (1 - margin)) / margin)^2,
+
+with radius the Floquet radius of the discretised system (differentiable,
+:func:`wormjax.simulation.floquet_radius`). A point whose radius exceeds ``1 - margin`` is
+never reported as the optimum. The path (every iterate's parameters, loss, smooth peak and
+radius) is kept so that the result can be checked and plotted.
+
+Default bounds (``MATERIAL_BOUNDS``): tooth stiffnesses k_w and k_g between the cast-iron
+tooth (0.35e8 N/m, the softest material of the presets) and 1.5e8 N/m (a steel tooth, 1e8
+N/m in the presets, with a 50 % wider face). Any other stiffness: a factor 3 either side of
+its starting value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from wormjax import metrics as _metrics
+from wormjax import simulation as _simulation
+from wormjax.config import ConfigError
+
+DEFAULT_OBJECTIVE = "theta_gy"
+DEFAULT_PARAMETERS = ("k_w", "k_g")
+DEFAULT_MARGIN = 2e-4
+DEFAULT_PENALTY_WEIGHT = 10.0
+DEFAULT_LEARNING_RATE = 0.2
+DEFAULT_STEPS = 10
+DEFAULT_SHARPNESS = 100.0
+OTHER_FACTOR = 3.0
+MATERIAL_BOUNDS = {"k_w": (0.35e8, 1.5e8), "k_g": (0.35e8, 1.5e8)}
+
+
+def default_bounds(params, names) -> dict:
+    """Bounds (SI) of each tuned parameter: ``MATERIAL_BOUNDS`` or a factor 3 about its value."""
+    out = {}
+    for name in names:
+        if name in MATERIAL_BOUNDS:
+            out[name] = MATERIAL_BOUNDS[name]
+        else:
+            v = float(getattr(params, name))
+            out[name] = (v / OTHER_FACTOR, v * OTHER_FACTOR)
+    return out
+
+
+def check_bounds(params, bounds: dict) -> None:
+    """Raise :class:`ConfigError` unless 0 < low < start < high for every tuned parameter."""
+    for name, (lo, hi) in bounds.items():
+        start = float(getattr(params, name))
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+            raise ConfigError(f"config error: [tune.bounds] {name} = [{lo!r}, {hi!r}]: must be 0 < low < high",
+                              key=f"tune.bounds.{name}")
+        if not lo < start < hi:
+            raise ConfigError(f"config error: [tune.bounds] {name} = [{lo!r}, {hi!r}]: the starting value "
+                              f"{start!r} must lie strictly inside the bounds", key=f"tune.bounds.{name}")
+
+
+def to_unbounded(value, lo, hi):
+    u = (jnp.log(value) - jnp.log(lo)) / (jnp.log(hi) - jnp.log(lo))
+    return jnp.log(u) - jnp.log1p(-u)
+
+
+def to_bounded(z, lo, hi):
+    return jnp.exp(jnp.log(lo) + (jnp.log(hi) - jnp.log(lo)) * jax.nn.sigmoid(z))
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneResult:
+    """path: one dict per iterate (``loss``, ``peak`` (smooth), ``floquet_radius``, ``feasible``
+    and each parameter in SI); best: the feasible iterate of lowest loss (the start if none
+    is better); params: the parameter set at ``best``."""
+
+    parameters: tuple
+    objective: str
+    bounds: dict
+    path: list
+    best: dict
+    params: object
+    settings: dict
+
+    def to_dict(self) -> dict:
+        return dict(parameters=list(self.parameters), objective=self.objective,
+                    bounds={k: list(v) for k, v in self.bounds.items()}, path=self.path, best=self.best,
+                    start=self.path[0], settings=self.settings)
+
+
+def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJECTIVE, bounds=None,
+         steps: int = DEFAULT_STEPS, learning_rate: float = DEFAULT_LEARNING_RATE, t_end: float = 2.0,
+         dt: float = _simulation.DEFAULT_DT, settle_time: float = 0.5, formulation: str = "consistent",
+         margin: float | None = None, penalty_weight: float = DEFAULT_PENALTY_WEIGHT,
+         sharpness: float = DEFAULT_SHARPNESS, progress=None) -> TuneResult:
+    """Minimise the smooth peak of ``objective`` over ``parameters`` within ``bounds``.
+
+    progress: callable(iteration, steps, record) after each evaluation.
+
+    Example:
+        >>> import wormjax
+        >>> from wormjax.tune import tune
+        >>> r = tune(wormjax.paper_preset(), ["k_g"], steps=1, t_end=0.02, dt=2e-5, settle_time=0.005)
+        >>> len(r.path)
+        2
+    """
+    parameters = tuple(parameters)
+    margin = DEFAULT_MARGIN if margin is None else float(margin)
+    if not 0.0 < margin < 1.0:
+        raise ConfigError(f"config error: --margin = {margin!r}: must be in (0, 1)", key="margin")
+    bounds = dict(default_bounds(params, parameters), **(bounds or {}))
+    bounds = {k: tuple(map(float, bounds[k])) for k in parameters}
+    check_bounds(params, bounds)
+    lo = jnp.array([bounds[k][0] for k in parameters])
+    hi = jnp.array([bounds[k][1] for k in parameters])
+    r_max = 1.0 - margin
+
+    def unpack(z):
+        values = to_bounded(z, lo, hi)
+        return params.replace(**{k: values[i] for i, k in enumerate(parameters)}), values
+
+    def loss_fn(z):
+        p, _ = unpack(z)
+        peak = _metrics.peak_amplitude(p, objective, t_end=t_end, dt=dt, settle_time=settle_time,
+                                       formulation=formulation, smooth="lse", sharpness=sharpness)
+        radius = _simulation.floquet_radius(p, dt, formulation=formulation)
+        excess = jax.nn.relu(radius - r_max) / margin
+        return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)
+
+    value_and_grad = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))
+    z = to_unbounded(jnp.array([float(getattr(params, k)) for k in parameters]), lo, hi)
+    optimiser = optax.adam(learning_rate)
+    state = optimiser.init(z)
+    path = []
+    for i in range(steps + 1):
+        (loss, (peak, radius)), grad = value_and_grad(z)
+        _, values = unpack(z)
+        record = dict(loss=float(loss), peak=float(peak), floquet_radius=float(radius),
+                      feasible=bool(float(radius) <= r_max),
+                      **{k: float(values[j]) for j, k in enumerate(parameters)})
+        path.append(record)
+        if progress is not None:
+            progress(i, steps, record)
+        if i == steps or not np.all(np.isfinite(np.asarray(grad))):
+            break
+        updates, state = optimiser.update(grad, state, z)
+        z = optax.apply_updates(z, updates)
+    feasible = [r for r in path if r["feasible"] and math.isfinite(r["loss"])]
+    best = min(feasible, key=lambda r: r["loss"]) if feasible else path[0]
+    best_params = params.replace(**{k: best[k] for k in parameters})
+    settings = dict(steps=steps, learning_rate=learning_rate, t_end=t_end, dt=dt, settle_time=settle_time,
+                    formulation=formulation, margin=margin, penalty_weight=penalty_weight, sharpness=sharpness,
+                    reparametrisation="p = exp(log lo + (log hi - log lo) sigmoid(z)), Adam on z")
+    return TuneResult(parameters=parameters, objective=objective, bounds=bounds, path=path, best=best,
+                      params=best_params, settings=settings)

@@ -589,6 +589,12 @@ def main(argv=None) -> int:
     except (ConfigError, ResultsFolderError, UsageError) as err:
         print(f"wormjax {args.command}: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except Exception as err:  # an interrupt raised inside a JAX callback arrives wrapped
+        if "KeyboardInterrupt" not in f"{type(err).__name__}: {err}":
+            raise
+        print(f"\nwormjax {args.command}: interrupted; files already written are complete, none is partial",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:
         print(f"\nwormjax {args.command}: interrupted; files already written are complete, none is partial",
               file=sys.stderr)

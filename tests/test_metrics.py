@@ -1,0 +1,116 @@
+"""Metrics: peak / RMS amplitude, smooth peak, dispatcher, and gradients vs finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wormjax
+from wormjax import metrics as M
+from wormjax import newmark
+
+# Short horizon at dt = 1e-5 (3000 steps): long enough for the vibration to build up.
+KW = dict(t_end=0.03, dt=1e-5, settle_time=0.005)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return wormjax.paper_preset()
+
+
+def test_peak_and_rms_match_simulate(paper):
+    r = wormjax.simulate(paper, history=False, floquet=False, **KW)
+    for dof in ("theta_gx", "y2", "F_n"):
+        assert float(M.peak_amplitude(paper, dof, **KW)) == pytest.approx(float(r.peak(dof)), rel=1e-13)
+    assert float(M.rms_amplitude(paper, "y2", **KW)) == pytest.approx(float(r.rms("y2")), rel=1e-13)
+    lo, hi = M.mesh_force_extremes(paper, **KW)
+    assert (float(lo), float(hi)) == pytest.approx(tuple(float(x) for x in r.extremes("F_n")), rel=1e-13)
+
+
+def test_smooth_peak_is_the_power_mean_and_tends_to_the_peak():
+    # A one-DOF oscillator with a history: the streaming power mean equals the direct formula.
+    sysm = wormjax.system.from_matrices(np.eye(1), 0.0 * np.eye(1), np.eye(1), np.zeros((1, 1)), np.zeros(1))
+    kw = dict(t_end=20.0, dt=1e-2, q0=np.ones(1), v0=np.zeros(1), chunk_steps=97)
+    y = np.asarray(newmark.integrate(sysm, save=newmark.Save(settle_time=1.0), **kw).q[:, 0])
+    y = y[int(np.ceil(1.0 / 1e-2 - 1e-9)):]
+    for p in (2.0, 50.0, 400.0):
+        out = newmark.integrate(sysm, save=newmark.Save(history=False, settle_time=1.0, power=p), **kw)
+        direct = np.mean(np.abs(y) ** p) ** (1.0 / p)
+        assert float(out.stats.smooth_peak[0]) == pytest.approx(direct, rel=1e-12)
+        assert float(out.stats.smooth_peak[0]) <= float(out.stats.peak[0]) * (1 + 1e-14)
+    assert float(out.stats.smooth_peak[0]) == pytest.approx(np.max(np.abs(y)), rel=0.01)
+    out2 = newmark.integrate(sysm, save=newmark.Save(history=False, settle_time=1.0, power=2.0), **kw)
+    assert float(out2.stats.smooth_peak[0]) == pytest.approx(float(out2.stats.rms[0]), rel=1e-12)
+
+
+def test_metric_dispatcher(paper):
+    names = ("peak:y2", "rms:y2", "smooth_peak:y2", "peak:F_n", "min_mesh_force", "efficiency",
+             "back_driving_efficiency", "floquet_radius")
+    vals = M.metrics(paper, names, **KW)
+    assert float(vals[0]) == float(M.peak_amplitude(paper, "y2", **KW))
+    assert float(vals[2]) == float(M.peak_amplitude(paper, "y2", smooth="lse", **KW))
+    assert float(vals[4]) == float(M.mesh_force_extremes(paper, **KW)[0])
+    assert float(vals[5]) == float(wormjax.efficiency(paper))
+    assert float(vals[7]) == pytest.approx(float(wormjax.floquet_radius(paper, KW["dt"])), rel=1e-12)
+    for bad in ("peak:nope", "bogus", "rms"):
+        with pytest.raises(ValueError):
+            M.parse(bad)
+    with pytest.raises(ValueError, match="smooth"):
+        M.peak_amplitude(paper, "y2", smooth="softmax", **KW)
+    with pytest.raises(KeyError):
+        M.peak_amplitude(paper, "nope", **KW)
+
+
+def _fd(f, p, name, rel_step):
+    x = float(getattr(p, name))
+    h = rel_step * abs(x)
+    return (f(p.replace(**{name: x + h})) - f(p.replace(**{name: x - h}))) / (2 * h)
+
+
+POINTS = [dict(), dict(mu=0.08, k_g=0.3e8), dict(k_w=0.8e8, mu=0.03)]
+
+
+@pytest.mark.parametrize("change", POINTS)
+def test_smooth_peak_gradient_matches_finite_differences(paper, change):
+    p = paper.replace(**change)
+
+    def f(q):
+        return M.peak_amplitude(q, "y2", smooth="lse", sharpness=50.0, **KW)
+
+    value, g = jax.jit(jax.value_and_grad(f))(p)
+    fj = jax.jit(f)
+    assert float(value) == pytest.approx(float(fj(p)), rel=1e-13)
+    for name in ("mu", "k_w", "k_g"):
+        fd = float(_fd(fj, p, name, 1e-4))
+        assert float(getattr(g, name)) == pytest.approx(fd, rel=1e-5), name
+
+
+@pytest.mark.parametrize("change", POINTS[:2])
+def test_exact_peak_gradient_matches_finite_differences(paper, change):
+    # y2 has a sharp, isolated peak (no near-tie of samples), so max is smooth nearby.
+    p = paper.replace(**change)
+
+    def f(q):
+        return M.peak_amplitude(q, "y2", **KW)
+
+    g = jax.jit(jax.grad(f))(p)
+    fj = jax.jit(f)
+    for name in ("mu", "k_w", "k_g", "I_gx"):
+        fd = float(_fd(fj, p, name, 1e-4))
+        assert float(getattr(g, name)) == pytest.approx(fd, rel=1e-3), name
+
+
+def test_efficiency_and_floquet_gradients(paper):
+    g = jax.grad(lambda q: wormjax.efficiency(q))(paper)
+    fd = _fd(lambda q: float(wormjax.efficiency(q)), paper, "mu", 1e-5)
+    assert float(g.mu) == pytest.approx(fd, rel=1e-6)
+
+    def rho(q):
+        return M.metric(q, "floquet_radius", dt=1e-5, steps_per_period=None)
+
+    g = jax.grad(rho)(paper)
+    # The radius carries ~1e-12 of eigenvalue round-off: a larger FD step.
+    for name in ("k_g", "rayleigh_beta", "mu"):
+        fd = _fd(lambda q: float(rho(q)), paper, name, 1e-3)
+        assert float(getattr(g, name)) == pytest.approx(fd, rel=1e-3), name
+    assert all(np.isfinite(np.asarray(x)) for x in jax.tree_util.tree_leaves(g))

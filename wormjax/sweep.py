@@ -1,0 +1,323 @@
+"""Parameter sweeps: many drive runs at once, vmapped over a batch and sharded over devices.
+
+:func:`sweep` evaluates metrics (names of :func:`wormjax.metrics.parse`) at every point of a
+grid (outer product, first name varying slowest) or a zip of value lists. Any scalar leaf
+of :class:`wormjax.Params` can be swept; every point is validated with ``Params.replace``
+before anything is computed. Points are run in batches of ``batch_size`` with ``jax.vmap``;
+with ``shard=True`` each batch is padded to a multiple of ``len(jax.devices())`` and its
+batch axis placed over the devices with a ``NamedSharding``, so XLA runs the points of each
+device on that device. :func:`sweep_gradients` does the same for ``jax.value_and_grad``
+of one metric.
+
+Example:
+    >>> import wormjax
+    >>> from wormjax.sweep import sweep
+    >>> r = sweep(wormjax.paper_preset(), {"mu": [0.03, 0.06]}, metrics=("efficiency",))
+    >>> r.metrics["efficiency"].shape
+    (2,)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wormjax import metrics as _metrics
+from wormjax import output as _output
+from wormjax import params as _params
+from wormjax import simulation as _simulation
+
+MODES = ("grid", "zip")
+DEFAULT_METRICS = ("efficiency", "floquet_radius")
+DEFAULT_BATCH_SIZE = 64
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """A labelled sweep.
+
+    names: swept Params fields; points: (P, len(names)) values (SI) of every point;
+    metrics: name -> (P,) array; mode: "grid" or "zip"; shape: the grid shape (one axis per
+    name) in grid mode, (P,) in zip mode; gradients: metric -> {field: (P,)} where computed;
+    settings: the run settings (t_end, dt, ...).
+    """
+
+    names: tuple
+    points: np.ndarray
+    metrics: dict
+    mode: str = "grid"
+    shape: tuple = ()
+    gradients: dict = dataclasses.field(default_factory=dict)
+    settings: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def size(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def header(self) -> list[str]:
+        cols = list(self.names) + list(self.metrics)
+        for m, grads in self.gradients.items():
+            cols += [f"d({m})/d({f})" for f in grads]
+        return cols
+
+    def to_rows(self) -> list[list[float]]:
+        """One row per point: swept values, metrics, then gradients (the order of ``header``)."""
+        cols = [self.points[:, i] for i in range(len(self.names))]
+        cols += [np.asarray(v) for v in self.metrics.values()]
+        for grads in self.gradients.values():
+            cols += [np.asarray(g) for g in grads.values()]
+        return [[float(c[i]) for c in cols] for i in range(self.size)]
+
+    def as_grid(self, metric: str) -> np.ndarray:
+        """A metric reshaped to the grid (axis i is ``names[i]``); zip mode gives (P,)."""
+        if metric not in self.metrics:
+            raise KeyError(f"no metric {metric!r}; swept metrics: {list(self.metrics)}")
+        return np.asarray(self.metrics[metric]).reshape(self.shape)
+
+    def axis(self, name: str) -> np.ndarray:
+        """The distinct values of one swept name along its grid axis (grid mode)."""
+        i = self.names.index(name)
+        if self.mode != "grid":
+            return self.points[:, i]
+        step = math.prod(self.shape[i + 1:])
+        return self.points[::step, i][: self.shape[i]]
+
+    def to_dict(self) -> dict:
+        return dict(
+            mode=self.mode, names=list(self.names), shape=list(self.shape),
+            points=self.points.tolist(),
+            metrics={k: np.asarray(v).tolist() for k, v in self.metrics.items()},
+            gradients={m: {f: np.asarray(g).tolist() for f, g in gs.items()} for m, gs in self.gradients.items()},
+            settings=dict(self.settings),
+        )
+
+    def save(self, folder) -> dict:
+        """Write ``sweep.csv``, ``sweep.npz`` and ``sweep.json`` into ``folder`` (atomic
+        writes); returns the paths by kind."""
+        folder = os.fspath(folder)
+        os.makedirs(folder, exist_ok=True)
+        paths = {k: os.path.join(folder, f"sweep.{k}") for k in ("csv", "npz", "json")}
+        _output.write_csv(paths["csv"], self.header, self.to_rows())
+        arrays = {"points": self.points}
+        arrays.update({f"metric:{k}": np.asarray(v) for k, v in self.metrics.items()})
+        for m, gs in self.gradients.items():
+            arrays.update({f"grad:{m}:{f}": np.asarray(g) for f, g in gs.items()})
+        _output.write_npz(paths["npz"], **arrays)
+        _output.write_json(paths["json"], self.to_dict())
+        return paths
+
+
+# ------------------------------------------------------------------------- validation
+
+
+def _as_values(name, values) -> list[float]:
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__len__"):
+        raise ValueError(f"sweep values of {name!r} must be a list of numbers, got {values!r}")
+    arr = np.asarray(values)
+    if arr.ndim != 1 or arr.size == 0:
+        raise ValueError(f"sweep values of {name!r} must be a non-empty 1-D list, got {values!r}")
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"sweep value {v!r} of {name!r} is not a real number")
+        out.append(float(v))
+    return out
+
+
+def points_of(values: dict, mode: str = "grid") -> tuple[tuple, np.ndarray, tuple]:
+    """(names, (P, n) points, shape) of a sweep specification; checks its form only."""
+    if mode not in MODES:
+        raise ValueError(f"sweep mode must be one of {MODES}, got {mode!r}")
+    if not isinstance(values, dict) or not values:
+        raise ValueError(f"sweep values must be a non-empty dict of field -> list, got {values!r}")
+    names = tuple(values)
+    for name in names:
+        if name not in _params.SCALAR_FIELDS:
+            hint = " (the fluctuation shape cannot be swept)" if name == "fluctuation" else ""
+            raise ValueError(f"cannot sweep {name!r}: not a scalar field of Params{hint}; "
+                             f"fields: {', '.join(_params.SCALAR_FIELDS)}")
+    columns = [_as_values(n, values[n]) for n in names]
+    if mode == "grid":
+        pts = np.array(list(itertools.product(*columns)), dtype=np.float64).reshape(-1, len(names))
+        shape = tuple(len(c) for c in columns)
+    else:
+        lengths = {n: len(c) for n, c in zip(names, columns)}
+        if len(set(lengths.values())) != 1:
+            raise ValueError(f"zip sweep needs lists of equal length, got "
+                             + ", ".join(f"{n}: {k}" for n, k in lengths.items()))
+        pts = np.array(list(zip(*columns)), dtype=np.float64).reshape(-1, len(names))
+        shape = (pts.shape[0],)
+    return names, pts, shape
+
+
+def validate_points(params, names, points) -> None:
+    """Params.replace at every point: raises ValueError naming the point, field and value."""
+    if not isinstance(params, _params.Params):
+        raise TypeError(f"expected wormjax.Params, got {type(params).__name__}")
+    for i, row in enumerate(points):
+        try:
+            params.replace(**dict(zip(names, (float(x) for x in row))))
+        except ValueError as err:
+            desc = ", ".join(f"{n}={x!r}" for n, x in zip(names, row.tolist()))
+            raise ValueError(f"sweep point {i} ({desc}): {err}") from None
+
+
+def _check_metrics(names, swept, metric_names) -> tuple:
+    if isinstance(metric_names, str):
+        metric_names = (metric_names,)
+    metric_names = tuple(metric_names)
+    if not metric_names:
+        raise ValueError("a sweep needs at least one metric")
+    for m in metric_names:
+        _metrics.parse(m)
+    if len(set(metric_names)) != len(metric_names):
+        raise ValueError(f"a metric is listed twice: {metric_names}")
+    return metric_names
+
+
+def _steps_per_period(params, names, metric_names, dt):
+    """Steps per mesh period for floquet_radius, from the concrete base params."""
+    if not any(_metrics.parse(m)[0] == "floquet_radius" for m in metric_names):
+        return None
+    affects = [n for n in names if n in ("worm_speed", "worm_starts")]
+    if affects:
+        raise ValueError(
+            f"floquet_radius cannot be swept over {affects[0]!r}: it sets the mesh period and so "
+            f"the number of steps per period (a static length); sweep it in separate calls")
+    from wormjax import model as _model
+    period = 1.0 / float(_model.mesh_frequency(params))
+    return max(1, int(round(period / dt)))
+
+
+# ------------------------------------------------------------------------- evaluation
+
+
+def batched_params(params, names, points):
+    """A Params pytree whose swept leaves are (B,) arrays and the others scalars (broadcast)."""
+    changes = {n: jnp.asarray(points[:, i], dtype=jnp.float64) for i, n in enumerate(names)}
+    return dataclasses.replace(params, **changes)
+
+
+def _in_axes(params, names):
+    return dataclasses.replace(
+        jax.tree_util.tree_map(lambda _: None, params),
+        **{n: 0 for n in names})
+
+
+def _pad(points, multiple):
+    b = points.shape[0]
+    extra = (-b) % multiple
+    if extra:
+        points = np.concatenate([points, np.repeat(points[-1:], extra, axis=0)])
+    return points, b
+
+
+def _place(tree, devices):
+    """Put the batch axis (axis 0) of every (B, ...) leaf over ``devices``."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
+
+
+def _batches(n_points, batch_size):
+    if batch_size is None:
+        batch_size = min(n_points, DEFAULT_BATCH_SIZE)
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+    return [(s, min(s + int(batch_size), n_points)) for s in range(0, n_points, int(batch_size))]
+
+
+def _evaluate(fn, params, names, points, *, batch_size, shard, progress):
+    """Run ``fn(params) -> pytree of scalars`` vmapped over points; numpy leaves (P,)."""
+    devices = jax.devices() if shard else jax.devices()[:1]
+    multiple = len(devices) if shard else 1
+    vfn = jax.jit(jax.vmap(fn, in_axes=(_in_axes(params, names),)))
+    outs = []
+    spans = _batches(points.shape[0], batch_size)
+    for i, (s, e) in enumerate(spans):
+        block, b = _pad(points[s:e], multiple)
+        changes = {n: jnp.asarray(block[:, j], dtype=jnp.float64) for j, n in enumerate(names)}
+        if shard and len(devices) > 1:
+            changes = _place(changes, devices)
+        batch = dataclasses.replace(params, **changes)
+        res = vfn(batch)
+        outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:b], res))
+        if progress is not None:
+            progress((i + 1) / len(spans), e, points.shape[0])
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def _settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps):
+    return dict(t_end=float(t_end), dt=float(dt), settle_time=float(settle_time),
+                formulation=formulation, sharpness=float(sharpness),
+                chunk_steps=None if chunk_steps is None else int(chunk_steps))
+
+
+def _prepare(params, values, mode, metric_names, dt):
+    names, points, shape = points_of(values, mode)
+    metric_names = _check_metrics(names, points, metric_names)
+    validate_points(params, names, points)
+    spp = _steps_per_period(params, names, metric_names, dt)
+    return names, points, shape, metric_names, spp
+
+
+def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
+          t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT, settle_time: float = 0.5,
+          formulation: str = "consistent", batch_size: int | None = None, shard: bool = True,
+          progress=None, sharpness: float = _metrics.DEFAULT_SHARPNESS,
+          chunk_steps: int | None = None) -> SweepResult:
+    """Evaluate ``metrics`` at every point of the sweep ``values`` (field -> list of SI values).
+
+    mode: "grid" (outer product, first field slowest) or "zip" (i-th of every list).
+    batch_size: points per vmapped call (default min(P, 64)); shard: spread each batch over
+    ``jax.devices()``. progress: callable(fraction, points_done, total) after each batch.
+    t_end, dt, settle_time, formulation, sharpness, chunk_steps: as in
+    :func:`wormjax.metrics.metric`. Raises ValueError before computing for an unknown
+    field, a bad value at any point, unequal zip lists, or an unknown metric.
+    """
+    names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, dt)
+    kw = dict(t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
+              sharpness=sharpness, chunk_steps=chunk_steps, steps_per_period=spp)
+
+    def fn(p):
+        return _metrics.metrics(p, metric_names, **kw)
+
+    out = _evaluate(fn, params, names, points, batch_size=batch_size, shard=shard, progress=progress)
+    return SweepResult(names=names, points=points, metrics=dict(zip(metric_names, out)), mode=mode,
+                       shape=shape, settings=_settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps))
+
+
+def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"), *,
+                    mode: str = "grid", t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
+                    settle_time: float = 0.5, formulation: str = "consistent",
+                    batch_size: int | None = None, shard: bool = True, progress=None,
+                    sharpness: float = _metrics.DEFAULT_SHARPNESS,
+                    chunk_steps: int | None = None) -> SweepResult:
+    """``jax.value_and_grad`` of one metric at every sweep point, vmapped (and sharded).
+
+    wrt: Params fields whose gradients are kept (``result.gradients[metric][field]``, (P,)).
+    """
+    names, points, shape, (metric,), spp = _prepare(params, values, mode, (metric,), dt)
+    wrt = (wrt,) if isinstance(wrt, str) else tuple(wrt)
+    for f in wrt:
+        if f not in _params.SCALAR_FIELDS:
+            raise ValueError(f"wrt: {f!r} is not a scalar field of Params")
+    kw = dict(t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
+              sharpness=sharpness, chunk_steps=chunk_steps, steps_per_period=spp)
+
+    def fn(p):
+        v, g = jax.value_and_grad(lambda q: _metrics.metric(q, metric, **kw))(p)
+        return v, {f: getattr(g, f) for f in wrt}
+
+    value, grads = _evaluate(fn, params, names, points, batch_size=batch_size, shard=shard,
+                             progress=progress)
+    return SweepResult(names=names, points=points, metrics={metric: value}, mode=mode, shape=shape,
+                       gradients={metric: {f: grads[f] for f in wrt}},
+                       settings=_settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps))

@@ -1,6 +1,7 @@
 """Tests of wormjax.newmark: closed forms, convergence order, an independent ODE solver,
 energy, the dense-solve reference, gradients, vmap, memory, errors and warnings."""
 
+import dataclasses
 import pathlib
 import sys
 import warnings
@@ -111,12 +112,14 @@ def test_forced_damped_sdof_steady_state():
 
 
 def test_second_order_convergence_14_dof():
-    sysm = random_system(f=fluctuation.Smoothed(1.6, 0.1), mesh_frequency=3.0)
+    sysm = random_system(mesh_frequency=3.0)   # Harmonic f: smooth
     v0 = np.random.default_rng(3).standard_normal(14) * 0.05
     kw = dict(t_end=1.0, v0=v0, save=Save(history=False))
-    reference = integrate(sysm, dt=1e-3 / 64, **kw).final.q
-    dts = np.array([4e-3, 2e-3, 1e-3, 5e-4])
-    errors = np.array([np.linalg.norm(integrate(sysm, dt=d, **kw).final.q - reference) for d in dts])
+    dts = np.array([4e-3, 2e-3, 1e-3, 5e-4, 2.5e-4])
+    finals = [integrate(sysm, dt=d, **kw).final.q for d in dts]
+    # Differences of successive halvings: e(dt) - e(dt/2) = (3/4) C dt^2 for a second-order scheme.
+    errors = np.array([np.linalg.norm(a - b) for a, b in zip(finals[:-1], finals[1:])])
+    dts = dts[:-1]
     slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
     ratios = errors[:-1] / errors[1:]
     assert 1.9 < slope < 2.1, (slope, errors)
@@ -233,13 +236,13 @@ def test_static_equilibrium_rigid_mode_and_conservation():
     l = np.array([a2, a1, a1])
     F_bad = np.array([1.0, 0.0, 1.0])
     F = np.array([a1, 0.0, -a2])   # l . F = 0
-    bad = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F_bad, fluctuation.Smoothed(1.5, 0.05))
+    shape = fluctuation.Harmonic(1.5, jnp.array([0.2]), jnp.array([0.1]))
+    bad = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F_bad, shape)
     with pytest.raises(ValueError, match="not balanced"):
         newmark.static_equilibrium(bad)
     with pytest.raises(ValueError, match="not balanced"):
         integrate(bad, t_end=0.01, dt=1e-4)
-    sysm = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F, fluctuation.Smoothed(1.5, 0.05),
-                                        mesh_frequency=50.0)
+    sysm = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F, shape, mesh_frequency=50.0)
     assert sysm.rigid_pivot is not None
     qs = np.asarray(newmark.static_equilibrium(sysm, 1.7))
     K = Kc + 1.7 * np.outer(u, w)
@@ -260,24 +263,16 @@ def test_static_equilibrium_rigid_mode_and_conservation():
 # ----------------------------------------------------------------------------- gradients, vmap
 
 
-def _small_system(params):
-    """4-DOF system as a function of a dict of parameters (for finite differences)."""
-    rng = np.random.default_rng(11)
-    n = 4
-    base = random_system(n=n, seed=11, f=fluctuation.Smoothed(1.6, 0.1), mesh_frequency=4.0)
-    M = base.M.at[0, 0].add(params["m0"])
-    Kc = base.Kc.at[1, 2].add(params["k12"]).at[2, 1].add(params["k12"])
-    u = base.kt_force.at[0].add(params["u0"])
-    w = base.kt_deflection.at[1].add(params["w1"])
-    shape = fluctuation.Smoothed(params["eps"], params["width"])
-    del rng
-    return dataclasses_replace(base, M=M, Kc=Kc, kt_force=u, kt_deflection=w, fluctuation=shape)
-
-
-def dataclasses_replace(obj, **kw):
-    import dataclasses
-
-    return dataclasses.replace(obj, **kw)
+def _small_system(params, base):
+    """A 4-DOF system perturbed by a dict of parameters (for finite differences)."""
+    return dataclasses.replace(
+        base,
+        M=base.M.at[0, 0].add(params["m0"]),
+        Kc=base.Kc.at[1, 2].add(params["k12"]).at[2, 1].add(params["k12"]),
+        kt_force=base.kt_force.at[0].add(params["u0"]),
+        kt_deflection=base.kt_deflection.at[1].add(params["w1"]),
+        fluctuation=fluctuation.Smoothed(params["eps"], params["width"]),
+    )
 
 
 def test_gradient_of_reductions_matches_finite_differences():
@@ -285,17 +280,20 @@ def test_gradient_of_reductions_matches_finite_differences():
               dict(m0=0.0, k12=0.0, u0=0.0, w1=0.0, eps=1.6, width=0.1).items()}
     obs = observables(["Fn"], 500.0 * np.ones((1, 4)) / 2.0, scaled=True)
 
+    base = random_system(n=4, seed=11, f=fluctuation.Smoothed(1.6, 0.1), mesh_frequency=4.0)
+
     def loss(p):
-        s = _small_system(p)
+        s = _small_system(p, base)
         out = integrate(s, t_end=0.6, dt=2e-3, v0=jnp.ones(4) * 0.1, chunk_steps=37,
                         save=Save(history=False, observables=obs, settle_time=0.1))
         return out.stats.rms[-1] + 3.0 * out.stats.peak[1]
 
-    grad = jax.grad(loss)(params)
+    grad = jax.jit(jax.grad(loss))(params)
+    value = jax.jit(loss)
     for key, size in dict(m0=1e-4, k12=1e-2, u0=1e-3, w1=1e-6, eps=1e-6, width=1e-6).items():
         hi = dict(params, **{key: params[key] + size})
         lo = dict(params, **{key: params[key] - size})
-        fd = (loss(hi) - loss(lo)) / (2.0 * size)
+        fd = (value(hi) - value(lo)) / (2.0 * size)
         assert float(grad[key]) == pytest.approx(float(fd), rel=2e-5, abs=1e-9), key
         assert abs(float(fd)) > 1e-8, key   # the check is not trivially zero
 
@@ -313,7 +311,7 @@ def test_vmap_over_systems_equals_loop():
 
     batched = jax.vmap(run)(_stack(systems))
     for i, s in enumerate(systems):
-        single = run(s)
+        single = jax.jit(run)(s)
         for b, x in zip(batched, single):
             np.testing.assert_allclose(b[i], x, rtol=1e-12, atol=1e-15)
 
@@ -348,7 +346,7 @@ def _temp_bytes(fn, *args):
 
 
 def test_two_million_steps_need_memory_only_for_what_is_kept():
-    sysm = random_system(n=14)
+    sysm = random_system(n=14, f=fluctuation.Rectangular(1.6))
     save = Save(history=False, observables=observables(["d"], np.asarray(sysm.kt_deflection)))
 
     def peak(s):
@@ -358,7 +356,17 @@ def test_two_million_steps_need_memory_only_for_what_is_kept():
     one_float_per_step = 2_000_000 * 8
     # Forward: one chunk of displacements (sqrt(2e6) ~ 1415 steps), far below one float per step.
     assert _temp_bytes(peak, sysm) < 4 * 1415 * state_bytes < one_float_per_step / 10
-    # Reverse mode: about n_chunks + chunk_steps states.
+
+
+@pytest.mark.slow
+def test_reverse_mode_over_two_million_steps_needs_about_n_chunks_plus_chunk_states():
+    sysm = random_system(n=14, f=fluctuation.Rectangular(1.6))
+    save = Save(history=False, observables=observables(["d"], np.asarray(sysm.kt_deflection)))
+
+    def peak(s):
+        return integrate(s, t_end=2.0, dt=1e-6, save=save).stats.peak[-1]
+
+    state_bytes = 14 * 2 * 8
     assert _temp_bytes(jax.grad(peak), sysm) < 20 * 2 * 1415 * state_bytes
 
 
@@ -371,13 +379,23 @@ def test_progress_reports_between_chunks_and_costs_nothing_when_off():
     assert [c[1] for c in calls] == [300, 600, 900, 1000]
     assert calls[-1] == (1.0, 1000, 1000)
 
-    def lowered(progress):
-        fn = lambda q0: integrate(sysm, t_end=1.0, dt=1e-3, q0=q0, v0=jnp.zeros(1),  # noqa: E731
-                                  progress=progress, save=Save(history=False)).stats.peak
-        return jax.jit(fn).lower(jnp.ones(1)).as_text()
+    # Without a progress function no callback is staged into the computation at all.
+    staged = []
+    real = jax.debug.callback
 
-    assert "callback" in lowered(lambda *a: None)
-    assert "callback" not in lowered(None)
+    def spy(*args, **kwargs):
+        staged.append(args)
+        return real(*args, **kwargs)
+
+    try:
+        jax.debug.callback = spy
+        integrate(sysm, t_end=0.777, dt=1e-3, q0=np.ones(1), v0=np.zeros(1), chunk_steps=100)
+        assert staged == []
+        integrate(sysm, t_end=0.777, dt=1e-3, q0=np.ones(1), v0=np.zeros(1), chunk_steps=100,
+                  progress=lambda *a: None)
+        assert len(staged) == 2   # full chunks and the remainder
+    finally:
+        jax.debug.callback = real
 
 
 # ----------------------------------------------------------------------------- checks
@@ -423,6 +441,7 @@ def test_bad_inputs_raise_clear_errors(kwargs, match):
         integrate(sysm, **args)
 
 
+@pytest.mark.slow
 def test_paper_preset_runs_and_stays_finite():
     a = wormjax.assemble(wormjax.paper_preset())
     out = integrate(a.system, t_end=0.04, dt=1e-5, save=Save(history=False))

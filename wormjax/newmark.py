@@ -534,7 +534,8 @@ class _Plan:
     accelerations: bool
     has_load: bool
     unroll: int
-    progress: Callable | None
+    progress: bool
+    fit_chunk: bool = False   # the chunk length may move to divide a segment exactly
     power: float | None = None
 
 
@@ -649,6 +650,7 @@ def integrate(
     load: optional :class:`Load`, a time-dependent load added to system.F.
     progress: optional ``callable(fraction_done, steps_done, total_steps)`` called
         between chunks (host callback; nothing is added to the computation when None).
+        Reported for calls outside jit/vmap/grad; ignored inside them.
     chunk_steps: steps per checkpointed chunk (default ~sqrt(n_steps)); memory of reverse
         mode is about ``n_steps / chunk_steps + chunk_steps`` states.
     unroll: unrolling of the inner step loop (a speed knob; results are identical).
@@ -718,6 +720,8 @@ def integrate(
             raise ValueError(f"chunk_steps must be an integer >= 1, got {chunk_steps!r}")
         chunk = int(chunk_steps)
     chunk = min(chunk, n_steps)
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress must be callable(fraction, steps_done, total_steps), got {progress!r}")
     if not isinstance(unroll, (int, np.integer)) or unroll < 1:
         raise ValueError(f"unroll must be an integer >= 1, got {unroll!r}")
     power = None if save.power is None else _check_number("save.power", save.power)
@@ -734,14 +738,28 @@ def integrate(
         for message in check_time_step(system, dt):
             warnings.warn(message, stacklevel=2)
 
+    # Under jit/vmap/grad the run happens later, when no progress function is current.
+    tracing = isinstance(jnp.asarray(0.0) * 1.0, jax.core.Tracer) or _is_traced(system, q0, v0)
     plan = _Plan(
         dt=dt, gamma=gamma, beta=beta, n_steps=n_steps, chunk=chunk, dofs=dofs, history=history,
         every=every, k_first=k_first, k_last=k_last, k_settle=_step_index(settle, dt, "ceil"),
         velocities=bool(save.velocities), accelerations=bool(save.accelerations),
-        has_load=load is not None, unroll=int(unroll), progress=progress, power=power,
+        has_load=load is not None, unroll=int(unroll), progress=progress is not None and not tracing, power=power,
+        fit_chunk=chunk_steps is None,
     )
     ops = _operators_jit(system, dt, gamma, beta, None if load is None else load.direction)
-    out = _run(system, ops, q0, v0, save.observables, load, plan)
+    if not plan.progress:
+        out = _run(system, ops, q0, v0, save.observables, load, plan)
+    else:
+        # The compiled callback calls whatever sink is current, so a new progress
+        # function does not cost a new compilation.
+        _progress_sink.append(progress)
+        try:
+            out = _run(system, ops, q0, v0, save.observables, load, plan)
+            jax.block_until_ready(out)
+            jax.effects_barrier()
+        finally:
+            _progress_sink.pop()
     if not _is_traced(out.first_nonfinite):
         bad = int(out.first_nonfinite)
         if bad >= 0:
@@ -751,11 +769,28 @@ def integrate(
     return out
 
 
+def _segment_chunk(length: int, target: int, unit: int, fit: bool) -> int:
+    """Chunk length for a segment: a multiple of ``unit`` near ``target``; with ``fit``, one
+    that divides the segment if there is one within a factor 2 (no remainder chunk to
+    compile separately)."""
+    base = max(1, round(target / unit))
+    if fit and length % unit == 0:
+        units = length // unit
+        for m in sorted(range(max(1, base // 2), 2 * base + 1), key=lambda m: abs(m - base)):
+            if units % m == 0:
+                return m * unit
+    return base * unit
+
+
+_progress_sink: list = []   # progress callables of the runs in flight (innermost last)
+
+
 def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
     dt, n_steps = plan.dt, plan.n_steps
     n = q0.shape[0]
     w = system.kt_deflection
-    dofs = jnp.asarray(plan.dofs, dtype=jnp.int32)
+    # All DOFs kept: plain slicing, no gather.
+    dofs = slice(None) if plan.dofs == tuple(range(n)) else np.asarray(plan.dofs)
     n_ch = len(plan.dofs) + (0 if obs is None else obs.size)
     scaled = None if obs is None else jnp.asarray(obs.scaled, dtype=bool)
     keep_full = plan.history and plan.accelerations   # a needs all of q and v
@@ -845,14 +880,13 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
 
     def report(done):
         d = int(done)
-        plan.progress(d / n_steps, d, n_steps)
+        if _progress_sink:
+            _progress_sink[-1](d / n_steps, d, n_steps)
 
     def segment(carry, k0: int, k1: int, keep: bool):
         """Steps k0 -> k1; with keep, records the samples at k0 + every, ..., k1."""
         length = k1 - k0
-        c = plan.chunk
-        if keep:
-            c = max(1, round(c / plan.every)) * plan.every
+        c = _segment_chunk(length, plan.chunk, plan.every if keep else 1, plan.fit_chunk)
         n_full, rest = divmod(length, c)
         records = []
         if n_full:
@@ -860,7 +894,7 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
 
             def outer(carry, start):
                 carry, rec = body(carry, start)
-                if plan.progress is not None:
+                if plan.progress:
                     jax.debug.callback(report, start + c, ordered=True)
                 return carry, rec
 
@@ -870,13 +904,17 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
                 records.append(jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), rec))
         if rest:
             carry, rec = make_chunk(rest, keep)(carry, jnp.asarray(k0 + n_full * c))
-            if plan.progress is not None:
+            if plan.progress:
                 jax.debug.callback(report, jnp.asarray(k1), ordered=True)
             if keep:
                 records.append(rec)
         return carry, records
 
-    f0, g0 = f_at(jnp.zeros(1)), g_at(jnp.zeros(1))
+    # f and g at t = 0, at the first kept sample and at the end, in one evaluation (each
+    # evaluation of the shape is compiled code of its own).
+    special = jnp.asarray([0, plan.k_first, n_steps])
+    f_special, g_special = f_at(special), g_at(special)
+    f0 = f_special[:1]
     z = jnp.concatenate([q0, v0])
     empty = jnp.zeros(n_ch)
     red = (empty, empty - jnp.inf, empty + jnp.inf, empty, empty)
@@ -890,8 +928,7 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
     if plan.history:
         carry, _ = segment(carry, 0, plan.k_first, False)
         zk = carry[0]
-        kf = jnp.full(1, plan.k_first)
-        records.append(sample(zk[None, :n], zk[None, n:], f_at(kf), g_at(kf)))
+        records.append(sample(zk[None, :n], zk[None, n:], f_special[1:2], g_special[1:2]))
         carry, recs = segment(carry, plan.k_first, plan.k_last, True)
         records += recs
         carry, _ = segment(carry, plan.k_last, n_steps, False)
@@ -911,9 +948,8 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
     obs_names = () if obs is None else obs.names
     stats = Stats(peak=peak, max=hi, min=lo, rms=jnp.sqrt(sq / count), mean=total / count,
                   names=kept_names + obs_names, smooth_peak=smooth)
-    kN = jnp.full(1, n_steps)
     q_end, v_end = z[:n], z[n:]
-    a_end = _acceleration(ops, q_end[None], v_end[None], f_at(kN), g_at(kN), w)[0]
+    a_end = _acceleration(ops, q_end[None], v_end[None], f_special[2:], g_special[2:], w)[0]
     hist = {}
     t = None
     if plan.history:

@@ -13,6 +13,7 @@ _jax.config.update("jax_enable_x64", True)
 from wormjax import fluctuation, mesh, system  # noqa: E402
 from wormjax.geometry import check as check_geometry  # noqa: E402
 from wormjax.mesh import DOF_NAMES  # noqa: E402
+from wormjax.metrics import peak_amplitude  # noqa: E402
 from wormjax.modal import modes  # noqa: E402
 from wormjax.model import (  # noqa: E402
     Assembly,
@@ -31,5 +32,5 @@ from wormjax.simulation import DriveResponse, floquet_radius, simulate  # noqa: 
 __all__ = [
     "Assembly", "DOF_NAMES", "DriveResponse", "floquet_radius", "simulate", "Params", "assemble", "back_driving_efficiency", "check_geometry",
     "consistent_preset", "efficiency", "fluctuation", "load_report", "mesh", "mesh_fluctuation", "modes",
-    "paper_preset", "preset", "self_locking_friction", "static_equilibrium", "system",
+    "paper_preset", "peak_amplitude", "preset", "self_locking_friction", "static_equilibrium", "system",
 ]

@@ -77,7 +77,7 @@ def run_stats(params, *, t_end=2.0, dt=_simulation.DEFAULT_DT, settle_time=0.5,
     assembly = _model.assemble(params, formulation)
     static = _model.static_equilibrium(assembly)
     save = _newmark.Save(
-        dofs=(), observables=_simulation.drive_observables(params, assembly, static),
+        dofs=(0,), observables=_simulation.drive_observables(params, assembly, static),
         history=False, settle_time=settle_time, power=power,
     )
     out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,

@@ -344,50 +344,20 @@ def cmd_modes(args) -> int:
 # --- sweep --------------------------------------------------------------------------------
 
 
-def point_metrics(params, metrics, cfg):
-    """Values of the sweep metrics at one parameter set (one simulation if any needs one)."""
-    from wormjax import config as _config, model, simulation
-
-    sim = cfg.simulation
-    out = {}
-    needs_run = any(_config.parse_metric(m)[1] is not None for m in metrics)
-    response = None
-    if needs_run:
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            response = simulation.simulate(params, t_end=sim.t_end, dt=sim.dt, formulation=cfg.formulation,
-                                           settle_time=sim.settle_time, history=False, gamma=sim.gamma,
-                                           beta=sim.beta)
-    for name in metrics:
-        kind, dof = _config.parse_metric(name)
-        if kind == "peak":
-            out[name] = float(response.peak(dof))
-        elif kind == "rms":
-            out[name] = float(response.rms(dof))
-        elif kind == "efficiency":
-            out[name] = float(model.efficiency(params, cfg.formulation))
-        elif kind == "back_driving_efficiency":
-            out[name] = float(model.back_driving_efficiency(params, cfg.formulation))
-        elif kind == "floquet_radius":
-            out[name] = (response.floquet.radius if response is not None and response.floquet is not None
-                         else float(simulation.floquet_radius(params, sim.dt, formulation=cfg.formulation)))
-    return out
-
-
 def run_sweep(cfg, *, progress=None):
-    """Rows (dicts of the swept values and metric values) of a configuration's [sweep]."""
+    """Rows (dicts of the swept values and metric values) of a configuration's [sweep],
+    vmapped in batches by :func:`wormjax.sweep.sweep`; every row carries its Floquet radius."""
+    from wormjax import sweep as _sweep
+
     metrics = list(cfg.sweep.metrics)
     if "floquet_radius" not in metrics:
         metrics.append("floquet_radius")
-    points = cfg.sweep.points()
-    rows = []
-    for i, point in enumerate(points):
-        params = cfg.params.replace(**point)
-        rows.append({**point, **point_metrics(params, metrics, cfg)})
-        if progress is not None:
-            progress((i + 1) / len(points), i + 1, len(points))
+    sim = cfg.simulation
+    result = _sweep.sweep(cfg.params, {name: list(values) for name, values in cfg.sweep.values},
+                          mode=cfg.sweep.mode, metrics=tuple(metrics), t_end=sim.t_end, dt=sim.dt,
+                          settle_time=sim.settle_time, formulation=cfg.formulation, progress=progress)
+    header = result.header
+    rows = [dict(zip(header, row)) for row in result.to_rows()]
     return rows, metrics
 
 

@@ -20,6 +20,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 import os
@@ -205,12 +206,6 @@ def batched_params(params, names, points):
     return dataclasses.replace(params, **changes)
 
 
-def _in_axes(params, names):
-    return dataclasses.replace(
-        jax.tree_util.tree_map(lambda _: None, params),
-        **{n: 0 for n in names})
-
-
 def _pad(points, multiple):
     b = points.shape[0]
     extra = (-b) % multiple
@@ -234,11 +229,33 @@ def _batches(n_points, batch_size):
     return [(s, min(s + int(batch_size), n_points)) for s in range(0, n_points, int(batch_size))]
 
 
-def _evaluate(fn, params, names, points, *, batch_size, shard, progress):
-    """Run ``fn(params) -> pytree of scalars`` vmapped over points; numpy leaves (P,)."""
+@functools.lru_cache(maxsize=64)
+def _compiled(kind, metric_names, kw_items, wrt):
+    """The jitted, vmapped function of a sweep; cached so that repeated sweeps with the same
+    settings compile once (jit also caches per input structure, e.g. the swept names)."""
+    kw = dict(kw_items)
+    if kind == "metrics":
+        def fn(p):
+            return _metrics.metrics(p, metric_names, **kw)
+    else:
+        (metric,) = metric_names
+
+        def fn(p):
+            v, g = jax.value_and_grad(lambda q: _metrics.metric(q, metric, **kw))(p)
+            return v, tuple(getattr(g, f) for f in wrt)
+
+    @functools.partial(jax.jit, static_argnames=("names",))
+    def run(batch, names):
+        in_axes = dataclasses.replace(jax.tree_util.tree_map(lambda _: None, batch), **{n: 0 for n in names})
+        return jax.vmap(fn, in_axes=(in_axes,))(batch)
+
+    return run
+
+
+def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
+    """Run the cached vmapped function over points; numpy leaves (P,)."""
     devices = jax.devices() if shard else jax.devices()[:1]
     multiple = len(devices) if shard else 1
-    vfn = jax.jit(jax.vmap(fn, in_axes=(_in_axes(params, names),)))
     outs = []
     spans = _batches(points.shape[0], batch_size)
     for i, (s, e) in enumerate(spans):
@@ -247,7 +264,7 @@ def _evaluate(fn, params, names, points, *, batch_size, shard, progress):
         if shard and len(devices) > 1:
             changes = _place(changes, devices)
         batch = dataclasses.replace(params, **changes)
-        res = vfn(batch)
+        res = vfn(batch, names=names)
         outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:b], res))
         if progress is not None:
             progress((i + 1) / len(spans), e, points.shape[0])
@@ -258,6 +275,13 @@ def _settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps):
     return dict(t_end=float(t_end), dt=float(dt), settle_time=float(settle_time),
                 formulation=formulation, sharpness=float(sharpness),
                 chunk_steps=None if chunk_steps is None else int(chunk_steps))
+
+
+def _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp):
+    return (("t_end", float(t_end)), ("dt", float(dt)), ("settle_time", float(settle_time)),
+            ("formulation", str(formulation)), ("sharpness", float(sharpness)),
+            ("chunk_steps", None if chunk_steps is None else int(chunk_steps)),
+            ("steps_per_period", spp))
 
 
 def _prepare(params, values, mode, metric_names, dt):
@@ -283,13 +307,9 @@ def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
     field, a bad value at any point, unequal zip lists, or an unknown metric.
     """
     names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, dt)
-    kw = dict(t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
-              sharpness=sharpness, chunk_steps=chunk_steps, steps_per_period=spp)
-
-    def fn(p):
-        return _metrics.metrics(p, metric_names, **kw)
-
-    out = _evaluate(fn, params, names, points, batch_size=batch_size, shard=shard, progress=progress)
+    kw = _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
+    vfn = _compiled("metrics", metric_names, kw, ())
+    out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress)
     return SweepResult(names=names, points=points, metrics=dict(zip(metric_names, out)), mode=mode,
                        shape=shape, settings=_settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps))
 
@@ -309,15 +329,10 @@ def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"),
     for f in wrt:
         if f not in _params.SCALAR_FIELDS:
             raise ValueError(f"wrt: {f!r} is not a scalar field of Params")
-    kw = dict(t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
-              sharpness=sharpness, chunk_steps=chunk_steps, steps_per_period=spp)
-
-    def fn(p):
-        v, g = jax.value_and_grad(lambda q: _metrics.metric(q, metric, **kw))(p)
-        return v, {f: getattr(g, f) for f in wrt}
-
-    value, grads = _evaluate(fn, params, names, points, batch_size=batch_size, shard=shard,
+    kw = _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
+    vfn = _compiled("grad", (metric,), kw, wrt)
+    value, grads = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard,
                              progress=progress)
     return SweepResult(names=names, points=points, metrics={metric: value}, mode=mode, shape=shape,
-                       gradients={metric: {f: grads[f] for f in wrt}},
+                       gradients={metric: dict(zip(wrt, grads))},
                        settings=_settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps))

@@ -169,7 +169,7 @@ def main(argv=None) -> int:
     curves["Floquet radius"] = {w: [row["radius"] for row in sweep[w]] for w in WHEELS}
     fig = plots.sweep_curves(s["mus"], curves, xlabel="friction coefficient mu",
                              stability={w: [row["radius"] for row in sweep[w]] for w in WHEELS},
-                             title="Figs 8-9: rotation amplitudes against friction", logy=False)
+                             title="Figs 8-9: rotation amplitudes against friction", logy=True)
     folder.write_figure("fig8_9_friction.png", fig)
     plots.close(fig)
     dev = {w: deviation([row["theta_gx"] for row in sweep[w]]) for w in WHEELS}

@@ -284,7 +284,7 @@ def test_gradient_of_reductions_matches_finite_differences():
 
     def loss(p):
         s = _small_system(p, base)
-        out = integrate(s, t_end=0.6, dt=2e-3, v0=jnp.ones(4) * 0.1, chunk_steps=37,
+        out = integrate(s, t_end=0.6, dt=2e-3, v0=jnp.ones(4) * 0.1, chunk_steps=60,
                         save=Save(history=False, observables=obs, settle_time=0.1))
         return out.stats.rms[-1] + 3.0 * out.stats.peak[1]
 
@@ -303,7 +303,9 @@ def _stack(systems):
 
 
 def test_vmap_over_systems_equals_loop():
-    systems = [random_system(n=5, seed=s, f=fluctuation.Smoothed(1.3 + 0.2 * s, 0.05)) for s in range(3)]
+    systems = [random_system(n=5, seed=s, f=fluctuation.Harmonic(1.3 + 0.2 * s, jnp.array([0.2 + 0.1 * s]),
+                                                                 jnp.array([0.1])))
+               for s in range(3)]
 
     def run(s):
         out = integrate(s, t_end=0.3, dt=1e-3, save=Save(every=10, dofs=(0, 2)), chunk_steps=40)

@@ -244,7 +244,10 @@ class Stats:
     def of(self, name: str) -> dict:
         """The reductions of one channel as a dict."""
         i = _index_of(self.names, name, "channel")
-        return {k: getattr(self, k)[..., i] for k in ("peak", "max", "min", "rms", "mean")}
+        out = {k: getattr(self, k)[..., i] for k in ("peak", "max", "min", "rms", "mean")}
+        if self.smooth_peak is not None:
+            out["smooth_peak"] = self.smooth_peak[..., i]
+        return out
 
 
 _register(Stats, ["peak", "max", "min", "rms", "mean", "smooth_peak"])
@@ -436,21 +439,28 @@ def static_equilibrium(system, f_level=None, *, balance_rtol: float = 1e-8):
     return _static_solution(system, level, system.F, balance_rtol)
 
 
-def _static_solution(system, level, F, balance_rtol=1e-8):
+@jax.jit
+def _static_parts(system, level, F):
+    """Static solution and the balance l . F, |l| |F| (zeros without a rigid-body mode)."""
     K = system.Kc + level * jnp.outer(system.kt_force, system.kt_deflection)
     if system.rigid_pivot is None:
-        return jnp.linalg.solve(K, F)
+        return jnp.linalg.solve(K, F), jnp.zeros(()), jnp.zeros(())
     left = _system.null_vector(K.T, system.rigid_pivot)
-    if not _is_traced(left, F):
-        imbalance = abs(float(left @ F))
-        scale = float(jnp.linalg.norm(left) * jnp.linalg.norm(F))
+    q = _system.balanced_static_solution(K, F, system.M, system.rigid_pivot)
+    return q, left @ F, jnp.linalg.norm(left) * jnp.linalg.norm(F)
+
+
+def _static_solution(system, level, F, balance_rtol=1e-8):
+    q, imbalance, scale = _static_parts(system, level, F)
+    if system.rigid_pivot is not None and not _is_traced(imbalance):
+        imbalance, scale = abs(float(imbalance)), float(scale)
         if imbalance > balance_rtol * scale:
             raise ValueError(
                 f"the load F is not balanced: the system has a rigid-body mode and "
                 f"|l . F| = {imbalance:.3e} > {balance_rtol:g} |l| |F| = {balance_rtol * scale:.3e} "
                 f"(l the left null vector of Kc + f Kt); a static solution exists only for l . F = 0"
             )
-    return _system.balanced_static_solution(K, F, system.M, system.rigid_pivot)
+    return q
 
 
 # ----------------------------------------------------------------------------- time step check
@@ -744,8 +754,8 @@ def integrate(
         dt=dt, gamma=gamma, beta=beta, n_steps=n_steps, chunk=chunk, dofs=dofs, history=history,
         every=every, k_first=k_first, k_last=k_last, k_settle=_step_index(settle, dt, "ceil"),
         velocities=bool(save.velocities), accelerations=bool(save.accelerations),
-        has_load=load is not None, unroll=int(unroll), progress=progress is not None and not tracing, power=power,
-        fit_chunk=chunk_steps is None,
+        has_load=load is not None, unroll=int(unroll), power=power,
+        progress=progress is not None and not tracing, fit_chunk=chunk_steps is None,
     )
     ops = _operators_jit(system, dt, gamma, beta, None if load is None else load.direction)
     if not plan.progress:

@@ -73,7 +73,11 @@ def main(argv=None) -> int:
              f"t_end = {s['t_end']} s, dt = {s['dt']} s, settle_time = {s['settle_time']} s, paper preset "
              f"(bronze, mu = {float(base.mu)}), Floquet radius {radius:.6g}. Reverse-mode gradient "
              f"{t_ad:.0f} s (with compilation); finite differences (central, relative step {FD_STEP:g}) {t_fd:.0f} s.",
-             ""]
+             "",
+             "The peaks are maxima over the sampled steps, so a finite difference of one carries a noise "
+             "floor (the step that attains the maximum can change between the two runs); where the finite "
+             "difference of a normalised sensitivity is below about 1e-2 the two columns are expected to "
+             "differ for that reason, not because of the gradient.", ""]
     for i, dof in enumerate(DOFS):
         order = np.argsort(-np.abs(ad_n[i]))
         lines += [f"## peak {dof} = {y0[i]:.5g}", "",

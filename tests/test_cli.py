@@ -202,3 +202,11 @@ def test_interrupted_write_leaves_no_partial_file(tmp_path, capsys, monkeypatch)
     assert names == ["config.toml", "summary.json"]  # written before the interrupted NPZ, complete
     json.loads((folder / "summary.json").read_text())
     tomllib.loads((folder / "config.toml").read_text())
+
+
+def test_core_modules_do_not_import_matplotlib():
+    code = ("import sys, wormjax, wormjax.sweep, wormjax.metrics, wormjax.tune, wormjax.config, wormjax.output; "
+            "print('matplotlib' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "False"

@@ -3,7 +3,7 @@
 1. A 64-point sweep (8 x 8 grid of mu and k_g, metric peak:theta_gx) with
    :func:`wormjax.sweep.sweep` against a batched numpy Newmark loop of the same work (the
    same steps of all 64 points at once, a dense ``np.linalg.solve`` per point per step, the
-   same 34 output channels and running peaks), side by side; parameter-steps per second and
+   same output channel and running peak), side by side; parameter-steps per second and
    their ratio (target >= 50x). wormjax's compile time is reported apart from its run time.
 2. Cost of ``jax.value_and_grad`` of :func:`wormjax.peak_amplitude` over its forward cost
    (target <= 4x), both compiled beforehand.
@@ -41,7 +41,8 @@ K_G = np.linspace(0.25e8, 0.45e8, 8)
 
 def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx"):
     """Peak |vib.<dof>| of every point (mu, k_g) by a numpy Newmark loop vectorised over
-    the batch: one batched dense solve of the (B, 14, 14) step matrices per step."""
+    the batch: one batched dense solve of the (B, 14, 14) step matrices per step.
+    Returns (peaks, n_steps, seconds of the time loop alone, without the set-up)."""
     mats, obs, fvals, systems = [], [], [], []
     n_steps = max(1, int(np.ceil(t_end / dt - 1e-9)))
     for mu, kg in points:
@@ -59,7 +60,10 @@ def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx
     ref = np.stack([o[1] for o in obs])
     scaled = obs[0][2]
     fv = np.stack(fvals)                        # (B, N + 1)
+    # the one output channel the metric needs, as wormjax.metrics computes
     channel = _simulation.channel_names().index(_simulation.VIBRATION_PREFIX + dof)
+    O, ref, scaled = O[:, channel:channel + 1], ref[:, channel:channel + 1], scaled[channel:channel + 1]
+    loop_start = time.perf_counter()
     gamma, beta = 0.5, 0.25
     a0, a1, a2 = 1.0 / (beta * dt**2), gamma / (beta * dt), 1.0 / (beta * dt)
     a3, a4, a5 = 1.0 / (2.0 * beta) - 1.0, gamma / beta - 1.0, dt * (gamma / (2.0 * beta) - 1.0)
@@ -88,7 +92,7 @@ def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx
         q, a = q_new, a_new
         if k >= settle:
             peak = np.maximum(peak, record(q, f))
-    return peak[:, channel], n_steps
+    return peak[:, 0], n_steps, time.perf_counter() - loop_start
 
 
 def _throughput(params, quick):
@@ -105,14 +109,14 @@ def _throughput(params, quick):
         runs.append(time.perf_counter() - t0)
     t_run = min(runs)
     t0 = time.perf_counter()
-    ref, n_steps = numpy_batched_sweep(params, first.points, t_end=t_end, dt=dt, settle_time=settle)
-    t_np = time.perf_counter() - t0
+    ref, n_steps, t_np = numpy_batched_sweep(params, first.points, t_end=t_end, dt=dt, settle_time=settle)
+    t_np_setup = time.perf_counter() - t0 - t_np
     work = first.size * n_steps
     agree = float(np.max(np.abs(ref - res.metrics["peak:theta_gx"]) / np.abs(ref)))
     return {
         "points": first.size, "steps": n_steps, "t_end": t_end, "dt": dt,
         "wormjax_compile_s": t_first - t_run, "wormjax_run_s": t_run,
-        "numpy_run_s": t_np,
+        "numpy_run_s": t_np, "numpy_setup_s": t_np_setup,
         "wormjax_param_steps_per_s": work / t_run, "numpy_param_steps_per_s": work / t_np,
         "ratio": t_np / t_run, "max_rel_difference": agree,
     }
@@ -188,7 +192,7 @@ def _table(res: dict) -> str:
         f"sweep: {th['points']} points x {th['steps']} steps (paper preset, mu x k_g, dt = {th['dt']:g} s)",
         f"  wormjax sweep      run {th['wormjax_run_s']:9.3f} s   compile {th['wormjax_compile_s']:7.2f} s   "
         f"{th['wormjax_param_steps_per_s']:12.4g} param-steps/s",
-        f"  numpy batched loop run {th['numpy_run_s']:9.3f} s   {'':17s}   "
+        f"  numpy batched loop run {th['numpy_run_s']:9.3f} s   set-up  {th['numpy_setup_s']:7.2f} s   "
         f"{th['numpy_param_steps_per_s']:12.4g} param-steps/s",
         f"  speed-up {th['ratio']:.1f}x (target >= 50x: {'met' if th['ratio'] >= 50 else 'not met'}); "
         f"max relative difference of the peaks {th['max_rel_difference']:.2g}",

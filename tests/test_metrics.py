@@ -47,9 +47,10 @@ def test_metric_dispatcher(paper):
     names = ("peak:y2", "rms:y2", "smooth_peak:y2", "peak:F_n", "min_mesh_force", "efficiency",
              "back_driving_efficiency", "floquet_radius")
     vals = M.metrics(paper, names, **KW)
-    assert float(vals[0]) == float(M.peak_amplitude(paper, "y2", **KW))
-    assert float(vals[2]) == float(M.peak_amplitude(paper, "y2", smooth="lse", **KW))
-    assert float(vals[4]) == float(M.mesh_force_extremes(paper, **KW)[0])
+    # one run reduces all the channels asked for; a single-channel run agrees to round-off
+    assert float(vals[0]) == pytest.approx(float(M.peak_amplitude(paper, "y2", **KW)), rel=1e-12)
+    assert float(vals[2]) == pytest.approx(float(M.peak_amplitude(paper, "y2", smooth="lse", **KW)), rel=1e-12)
+    assert float(vals[4]) == pytest.approx(float(M.mesh_force_extremes(paper, **KW)[0]), rel=1e-12)
     assert float(vals[5]) == float(wormjax.efficiency(paper))
     assert float(vals[7]) == pytest.approx(float(wormjax.floquet_radius(paper, KW["dt"])), rel=1e-12)
     for bad in ("peak:nope", "bogus", "rms"):
@@ -114,3 +115,14 @@ def test_efficiency_and_floquet_gradients(paper):
         fd = _fd(lambda q: float(rho(q)), paper, name, 1e-3)
         assert float(getattr(g, name)) == pytest.approx(fd, rel=1e-3), name
     assert all(np.isfinite(np.asarray(x)) for x in jax.tree_util.tree_leaves(g))
+
+
+def test_gradient_does_not_depend_on_the_checkpoint_chunk(paper):
+    def f(q, chunk):
+        return M.peak_amplitude(q, "y2", smooth="lse", chunk_steps=chunk, **KW)
+
+    v1, g1 = jax.value_and_grad(f)(paper, None)
+    v2, g2 = jax.value_and_grad(f)(paper, 64)
+    assert float(v1) == pytest.approx(float(v2), rel=1e-12)
+    for name in ("mu", "k_w", "k_g"):
+        assert float(getattr(g1, name)) == pytest.approx(float(getattr(g2, name)), rel=1e-10), name

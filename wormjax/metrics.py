@@ -70,15 +70,21 @@ def _check_smooth(smooth, sharpness):
 
 
 def run_stats(params, *, t_end=2.0, dt=_simulation.DEFAULT_DT, settle_time=0.5,
-              formulation="consistent", power=None, chunk_steps=None,
+              formulation="consistent", power=None, chunk_steps=None, channels=None,
               gamma=0.5, beta=0.25) -> _newmark.Stats:
-    """The running reductions (:class:`wormjax.newmark.Stats`) of every channel of a run from
-    rest in static equilibrium, without histories; ``power``: order of the smooth peak."""
+    """The running reductions (:class:`wormjax.newmark.Stats`) of the channels of a run from
+    rest in static equilibrium, without histories; ``power``: order of the smooth peak;
+    ``channels``: names to reduce (default every channel; fewer is cheaper per step)."""
     assembly = _model.assemble(params, formulation)
     static = _model.static_equilibrium(assembly)
+    obs = _simulation.drive_observables(params, assembly, static)
+    if channels is not None:
+        keys = tuple(dict.fromkeys(channel_key(c) for c in channels))
+        idx = [obs.names.index(k) for k in keys]
+        obs = _newmark.observables(keys, obs.matrix[jnp.asarray(idx)], obs.ref[jnp.asarray(idx)],
+                                   scaled=tuple(obs.scaled[i] for i in idx))
     save = _newmark.Save(
-        dofs=(0,), observables=_simulation.drive_observables(params, assembly, static),
-        history=False, settle_time=settle_time, power=power,
+        dofs=(0,), observables=obs, history=False, settle_time=settle_time, power=power,
     )
     out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,
                              save=save, chunk_steps=chunk_steps, check_dt=False)
@@ -110,7 +116,7 @@ def peak_amplitude(params, dof: str, *, t_end: float = 2.0, dt: float = _simulat
     channel_key(dof)
     power = _check_smooth(smooth, sharpness)
     stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
-                      power=power, chunk_steps=chunk_steps)
+                      power=power, chunk_steps=chunk_steps, channels=(dof,))
     return _stat(stats, dof, "peak" if power is None else "smooth_peak")
 
 
@@ -120,7 +126,7 @@ def rms_amplitude(params, dof: str, *, t_end: float = 2.0, dt: float = _simulati
     """RMS after ``settle_time`` of a DOF's vibration about equilibrium (or of a channel)."""
     channel_key(dof)
     stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
-                      chunk_steps=chunk_steps)
+                      chunk_steps=chunk_steps, channels=(dof,))
     return _stat(stats, dof, "rms")
 
 
@@ -130,7 +136,7 @@ def mesh_force_extremes(params, *, t_end: float = 2.0, dt: float = _simulation.D
     """(min, max) of the normal mesh load F_n (N) after ``settle_time``; min < 0 means the
     flanks would separate."""
     stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
-                      chunk_steps=chunk_steps)
+                      chunk_steps=chunk_steps, channels=("F_n",))
     return _stat(stats, "F_n", "min"), _stat(stats, "F_n", "max")
 
 
@@ -182,8 +188,11 @@ def metrics(params, names, *, t_end: float = 2.0, dt: float = _simulation.DEFAUL
     if any(k in METRIC_KINDS or k in EXTRA_METRICS for k, _ in parsed):
         smooth = any(k == "smooth_peak" for k, _ in parsed)
         power = _check_smooth("lse", sharpness) if smooth else None
+        needed = [ch if k in METRIC_KINDS else "F_n" for k, ch in parsed
+                  if k in METRIC_KINDS or k in EXTRA_METRICS]
         stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time,
-                          formulation=formulation, power=power, chunk_steps=chunk_steps)
+                          formulation=formulation, power=power, chunk_steps=chunk_steps,
+                          channels=needed)
     out = []
     for kind, ch in parsed:
         if kind in METRIC_KINDS:

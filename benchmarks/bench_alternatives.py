@@ -143,7 +143,7 @@ def _numba_loop():
         return _NUMBA["loop"]
     from numba import njit
 
-    @njit(cache=False)
+    @njit(cache=True)
     def loop(M, C, Kc, Kt, F, f_values, dt, gamma, beta, q0, v0, O, ref, scaled, settle):
         n = M.shape[0]
         a0, a1, a2 = 1.0 / (beta * dt**2), gamma / (beta * dt), 1.0 / (beta * dt)
@@ -363,7 +363,7 @@ def run(quick: bool = False, sizes: dict | None = None) -> dict:
     """All cases side by side; ``sizes`` overrides the horizons (used by the smoke test)."""
     s = dict(t_end=0.2 if quick else 2.0, numpy_steps=2_000 if quick else 10_000,
              numba_steps=20_000 if quick else 200_000, ross_steps=2_000 if quick else 10_000,
-             ivp_horizon=0.035 if quick else 0.045, ivp_limit=10.0 if quick else 60.0,
+             ivp_horizon=0.035 if quick else 0.045, ivp_limit=5.0 if quick else 40.0,
              repeats=2 if quick else 3)
     s.update(sizes or {})
     params, assembly = paper()
@@ -379,13 +379,14 @@ def run(quick: bool = False, sizes: dict | None = None) -> dict:
             out["numba"] = dict(skipped=f"numba not importable: {exc!r}")
         out["ross"] = case_ross(d, s["ross_steps"], repeats=2)
         ref = wormjax_peaks(params, s["ivp_horizon"])
-        for method in ("DOP853", "Radau"):
+        for method in (("DOP853",) if quick else ("DOP853", "Radau")):
             r = case_solve_ivp(d, s["ivp_horizon"], method=method, limit_s=s["ivp_limit"])
             if "peaks" in r:
                 r["max_rel_diff_vs_wormjax_newmark"] = relative_difference(r["peaks"], ref)
             out[f"solve_ivp_{method}"] = r
         rtol = out["solve_ivp_DOP853"].get("rtol", 1e-9)
-        r = case_diffrax(d, s["ivp_horizon"], rtol)
+        r = (dict(skipped="not run in --quick (time budget)") if quick
+             else case_diffrax(d, s["ivp_horizon"], rtol))
         if "peaks" in r:
             r["max_rel_diff_vs_wormjax_newmark"] = relative_difference(r["peaks"], ref)
         out["diffrax_Tsit5"] = r

@@ -46,14 +46,23 @@ _WRAPPER = (
 
 
 def child(mode: str, n_steps: int, repeats: int = 2) -> dict:
-    """One horizon point in this process: compile and run times."""
+    """One horizon point in this process: compile and run times. For "grad" the forward
+    run is also compiled and both are timed alternately (the gradient/forward ratio)."""
     params, _ = alt.paper()
     fn = alt.peak_function(params, n_steps * DEFAULT_DT)
-    if mode == "grad":
-        fn = jax.grad(fn)
     mu = jnp.asarray(params.mu)
-    _, compile_s, run_s, out = alt.compile_and_time(fn, mu, repeats=repeats)
-    return dict(mode=mode, n_steps=n_steps, compile_s=compile_s, run_s=run_s, value=float(out))
+    if mode != "grad":
+        _, compile_s, run_s, out = alt.compile_and_time(fn, mu, repeats=repeats)
+        return dict(mode=mode, n_steps=n_steps, compile_s=compile_s, run_s=run_s, value=float(out))
+    vg, compile_s, _, (value, grad) = alt.compile_and_time(jax.value_and_grad(fn), mu, repeats=1)
+    fwd, fwd_compile_s, _, _ = alt.compile_and_time(fn, mu, repeats=1)
+    best_f = best_g = math.inf
+    for _ in range(max(2, repeats)):   # alternate so both see the same machine load
+        best_g = min(best_g, alt.best_of(lambda: jax.block_until_ready(vg(mu)), 1)[0])
+        best_f = min(best_f, alt.best_of(lambda: jax.block_until_ready(fwd(mu)), 1)[0])
+    return dict(mode=mode, n_steps=n_steps, compile_s=compile_s, run_s=best_g, value=float(value),
+                grad=float(grad), forward_s=best_f, forward_compile_s=fwd_compile_s,
+                grad_over_forward=best_g / best_f)
 
 
 def horizon_point(mode: str, n_steps: int, repeats: int = 2, timeout: float = 300.0) -> dict:
@@ -75,8 +84,14 @@ def horizon_point(mode: str, n_steps: int, repeats: int = 2, timeout: float = 30
 
 def horizon(quick: bool, points=None) -> dict:
     if points is None:
-        points = [10_000, 100_000] if quick else [10_000, 100_000, 500_000, 1_000_000, 2_000_000]
-    rows = [horizon_point(mode, n) for mode in ("forward", "grad") for n in points]
+        points = [10_000] if quick else [10_000, 100_000, 500_000, 1_000_000, 2_000_000]
+    jobs = [("forward", n) for n in points] + [("grad", n) for n in (points[:1] if quick else points)]
+    if quick:   # two at a time: the quick suite has a minute
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(2) as pool:
+            rows = list(pool.map(lambda j: horizon_point(*j), jobs))
+    else:
+        rows = [horizon_point(*j) for j in jobs]
     fits = {}
     for mode in ("forward", "grad"):
         ok = [r for r in rows if r["mode"] == mode and "run_s" in r]
@@ -90,22 +105,45 @@ def horizon(quick: bool, points=None) -> dict:
     return dict(points=points, rows=rows, fits=fits)
 
 
-def sweep(quick: bool, batches=(1, 8, 64, 512), t_end=None, repeats=None) -> dict:
+def sweep_child(b: int, t_end: float, repeats: int) -> dict:
+    """One batch size in this process: jax.vmap over B values of mu."""
     params, _ = alt.paper()
-    t_end = (0.02 if quick else 0.1) if t_end is None else t_end
-    repeats = (2 if quick else 3) if repeats is None else repeats
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
     fn = jax.vmap(alt.peak_function(params, t_end))
+    mus = jnp.linspace(0.02, 0.08, b)
+    _, compile_s, run_s, _ = alt.compile_and_time(fn, mus, repeats=repeats)
+    return dict(B=b, compile_s=compile_s, run_s=run_s, n_steps=n_steps,
+                param_steps_per_s=b * n_steps / run_s)
+
+
+def sweep(quick: bool, batches=(1, 8, 64, 512), t_end=None, repeats=None, timeout=None) -> dict:
+    """Each B in a fresh process with a time limit (on this machine some batch sizes of the
+    vmapped run do not finish: they are reported as such rather than stalling the suite)."""
+    t_end = (0.01 if quick else 0.1) if t_end is None else t_end
+    repeats = (2 if quick else 3) if repeats is None else repeats
+    timeout = (25.0 if quick else 60.0) if timeout is None else timeout
+    n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
     rows = []
     for b in batches:
-        mus = jnp.linspace(0.02, 0.08, b)
-        _, compile_s, run_s, _ = alt.compile_and_time(fn, mus, repeats=repeats)
-        rows.append(dict(B=b, compile_s=compile_s, run_s=run_s, n_steps=n_steps,
-                         param_steps_per_s=b * n_steps / run_s))
-    base = rows[0]["param_steps_per_s"]
-    for r in rows:
-        r["speedup_vs_B1"] = r["param_steps_per_s"] / base
-        r["efficiency_vs_B1"] = r["speedup_vs_B1"] / r["B"]   # per-set rate vs B = 1
+        cmd = [sys.executable, str(pathlib.Path(__file__).resolve()), "--sweep-child", str(b),
+               repr(t_end), str(repeats)]
+        start = time.perf_counter()
+        try:
+            p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+            if p.returncode == 0:
+                rows.append(json.loads(p.stdout.strip().splitlines()[-1]))
+            else:
+                rows.append(dict(B=b, n_steps=n_steps, error=p.stderr[-400:]))
+        except subprocess.TimeoutExpired:
+            rows.append(dict(B=b, n_steps=n_steps,
+                             error=f"did not finish within {timeout:g} s (process incl. compile)"))
+        rows[-1]["process_wall_s"] = time.perf_counter() - start
+    ok = [r for r in rows if "param_steps_per_s" in r]
+    base = ok[0]["param_steps_per_s"] if ok and ok[0]["B"] == 1 else None
+    for r in ok:
+        if base:
+            r["speedup_vs_B1"] = r["param_steps_per_s"] / base
+            r["efficiency_vs_B1"] = r["speedup_vs_B1"] / r["B"]
     return dict(t_end=t_end, n_steps=n_steps, rows=rows)
 
 
@@ -163,25 +201,36 @@ def numpy_batched(n_batch=64, n_steps=1000, dt=DEFAULT_DT):
 
 
 def run(quick: bool = False, sizes: dict | None = None) -> dict:
-    s = dict(points=None, batches=(1, 8, 64, 512), sweep_t_end=None, grad_t_end=None,
+    s = dict(points=None, batches=(1, 64) if quick else (1, 8, 32, 64, 512), sweep_t_end=None,
              numpy_batch_steps=300 if quick else 1000)
     s.update(sizes or {})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         out = dict(horizon=horizon(quick, s["points"]))
         out["sweep"] = sweep(quick, s["batches"], s["sweep_t_end"])
-        out["gradient"] = gradient_cost(quick, s["grad_t_end"])
+        grads = [r for r in out["horizon"]["rows"] if r["mode"] == "grad" and "grad_over_forward" in r]
+        out["gradient"] = dict(rows=[dict(n_steps=r["n_steps"], ratio=r["grad_over_forward"],
+                                          forward_s=r["forward_s"], value_and_grad_s=r["run_s"])
+                                     for r in grads],
+                               ratio=grads[-1]["grad_over_forward"] if grads else None,
+                               n_steps=grads[-1]["n_steps"] if grads else None)
         if 64 in s["batches"]:
             nb = numpy_batched(64, s["numpy_batch_steps"])
             w64 = next(r for r in out["sweep"]["rows"] if r["B"] == 64)
-            nb["wormjax_param_steps_per_s"] = w64["param_steps_per_s"]
-            nb["ratio"] = w64["param_steps_per_s"] / nb["param_steps_per_s"]
+            nb["wormjax_param_steps_per_s"] = w64.get("param_steps_per_s")
+            nb["ratio"] = (None if "param_steps_per_s" not in w64
+                           else w64["param_steps_per_s"] / nb["param_steps_per_s"])
+            if "error" in w64:
+                nb["wormjax_error"] = w64["error"]
             out["sweep64_vs_numpy"] = nb
     return out
 
 
 if __name__ == "__main__":
-    if len(sys.argv) >= 4 and sys.argv[1] == "--child":
+    if len(sys.argv) >= 5 and sys.argv[1] == "--sweep-child":
+        warnings.simplefilter("ignore")
+        print(json.dumps(sweep_child(int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]))))
+    elif len(sys.argv) >= 4 and sys.argv[1] == "--child":
         warnings.simplefilter("ignore")
         print(json.dumps(child(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]) if len(sys.argv) > 4 else 2)))
     else:

@@ -1,0 +1,112 @@
+"""How close wormjax is to what this machine can do: floating-point work per Newmark step
+against the measured peak of a batched 14 x 14 matrix product.
+
+Work per step, counted from ``_run_impl`` in :mod:`wormjax.newmark` with the shapes of the
+paper preset (n = 14 DOFs, m = 30 observables, 44 channels):
+
+- the step itself (``step``): ``y = R @ z`` with R of shape (2n + 2, 2n) is
+  2 (2n + 2)(2n) flops; the update ``z' = y + b - (f p) s - (phi c) S`` is 5 (2n) flops
+  plus a few scalars;
+- per step, in the chunk: the channels ``q @ O.T - ref`` (2 m n + m, and m for the f
+  scaling), the five running reductions over the 44 channels (about 7 flops each), and
+  f and phi (a few flops).
+
+The peak is ``jnp.matmul`` of (B, 14, 14) by (B, 14, 14) float64 for a large B (best of k).
+One trajectory is a serial chain of small matrix-vector products, so it is bound by the
+latency of one step rather than by this throughput; the bench also times the bare chain
+``z = R @ z + b`` in a ``lax.scan`` (no channels), the floor for one trajectory written
+this way, and the batched sweep's flop rate against the peak.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+import wormjax  # noqa: F401,E402
+from benchmarks import bench_alternatives as alt  # noqa: E402
+from wormjax.simulation import DEFAULT_DT  # noqa: E402
+
+
+def flops_per_step(n: int = 14, m: int = 30, channels: int | None = None) -> dict:
+    channels = n + m if channels is None else channels
+    matvec = 2 * (2 * n + 2) * (2 * n)
+    update = 5 * (2 * n) + 6
+    obs = 2 * m * n + 2 * m
+    reductions = 7 * channels
+    scalars = 8
+    step = matvec + update
+    return dict(n=n, observables=m, channels=channels, step_matvec=matvec, step_update=update,
+                step=step, observables_flops=obs, reductions=reductions, scalars=scalars,
+                total=step + obs + reductions + scalars)
+
+
+def peak_matmul(batch: int = 20_000, n: int = 14, repeats: int = 5) -> dict:
+    key = jax.random.PRNGKey(0)
+    a = jax.random.normal(key, (batch, n, n), dtype=jnp.float64)
+    b = jax.random.normal(jax.random.PRNGKey(1), (batch, n, n), dtype=jnp.float64)
+    mm = jax.jit(jnp.matmul)
+    jax.block_until_ready(mm(a, b))
+    run_s, _ = alt.best_of(lambda: jax.block_until_ready(mm(a, b)), repeats)
+    flops = 2.0 * n**3 * batch
+    return dict(batch=batch, n=n, run_s=run_s, gflops=flops / run_s / 1e9)
+
+
+def bare_chain(n_steps: int = 200_000, n: int = 14, repeats: int = 3) -> dict:
+    """steps/s of ``z = R @ z + b`` (R (2n+2, 2n) like the step; no channels)."""
+    rng = np.random.default_rng(0)
+    R = jnp.asarray(rng.standard_normal((2 * n, 2 * n)) * (0.9 / (2 * n)))
+    b = jnp.asarray(rng.standard_normal(2 * n))
+
+    @jax.jit
+    def chain(z):
+        def body(z, _):
+            return R @ z + b, None
+        return jax.lax.scan(body, z, None, length=n_steps, unroll=2)[0]
+
+    z0 = jnp.zeros(2 * n)
+    start = time.perf_counter()
+    jax.block_until_ready(chain(z0))
+    first = time.perf_counter() - start
+    run_s, _ = alt.best_of(lambda: jax.block_until_ready(chain(z0)), repeats)
+    return dict(n_steps=n_steps, run_s=run_s, compile_s=first - run_s, steps_per_s=n_steps / run_s)
+
+
+def run(quick: bool = False, wormjax_steps_per_s: float | None = None,
+        sweep_param_steps_per_s: float | None = None, sizes: dict | None = None) -> dict:
+    s = dict(batch=5_000 if quick else 20_000, chain_steps=50_000 if quick else 400_000,
+             t_end=0.2 if quick else 2.0)
+    s.update(sizes or {})
+    w = flops_per_step()
+    peak = peak_matmul(s["batch"])
+    chain = bare_chain(s["chain_steps"])
+    if wormjax_steps_per_s is None:
+        params, _ = alt.paper()
+        wormjax_steps_per_s = alt.case_wormjax(params, s["t_end"], repeats=2)["steps_per_s"]
+    peak_rate = peak["gflops"] * 1e9
+    out = dict(work=w, peak_matmul=peak, bare_chain=chain,
+               limit_steps_per_s=peak_rate / w["total"],
+               limit_steps_per_s_step_only=peak_rate / w["step"],
+               wormjax_steps_per_s=wormjax_steps_per_s,
+               wormjax_gflops=wormjax_steps_per_s * w["total"] / 1e9,
+               fraction_of_peak=wormjax_steps_per_s * w["total"] / peak_rate,
+               fraction_of_bare_chain=wormjax_steps_per_s / chain["steps_per_s"])
+    if sweep_param_steps_per_s is not None:
+        out["sweep_param_steps_per_s"] = sweep_param_steps_per_s
+        out["sweep_fraction_of_peak"] = sweep_param_steps_per_s * w["total"] / peak_rate
+    return out
+
+
+if __name__ == "__main__":
+    import json
+    import wormjax.output
+    print(json.dumps(wormjax.output.to_jsonable(run(quick="--quick" in sys.argv)), indent=1))

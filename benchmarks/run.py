@@ -1,0 +1,250 @@
+"""The whole benchmark suite in one command.
+
+    python benchmarks/run.py            # full suite (under 10 minutes on 2 cores)
+    python benchmarks/run.py --quick    # smaller sizes (about a minute)
+
+Prints a table, writes every figure with the machine, CPU count, jax version and date to
+``benchmarks/results/latest.json`` (atomic write) and draws
+``benchmarks/results/latest.png``. Cases (paper preset): one trajectory against numpy,
+numba, ROSS, solve_ivp and diffrax (bench_alternatives); cost growth with the horizon,
+sweeps over B parameter sets, gradient cost and the 64-point sweep against batched numpy
+(bench_scaling, and bench_sweep where present); the estimate of the limit (bench_limit);
+the other engineers' bench_trajectory. Compile time is reported apart everywhere; every
+ratio is measured side by side in the same run (best of k).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import pathlib
+import platform
+import sys
+import time
+import traceback
+import warnings
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+
+import wormjax  # noqa: E402,F401
+import wormjax.output  # noqa: E402
+from benchmarks import bench_alternatives, bench_limit, bench_scaling  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+TARGETS = dict(trajectory_vs_numpy=50.0, sweep64_vs_numpy=50.0, gradient_over_forward=4.0,
+               grad_2M_peak_gb=2.0)
+
+
+def _optional(name, quick):
+    """run(quick) of another engineer's bench module, if it is there."""
+    try:
+        module = __import__(f"benchmarks.{name}", fromlist=["run"])
+    except ImportError as exc:
+        return dict(skipped=f"benchmarks/{name}.py not available: {exc}")
+    try:
+        return module.run(quick)
+    except Exception as exc:  # noqa: BLE001 - report, do not stop the suite
+        return dict(error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc()[-1500:])
+
+
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return dict(host=platform.node(), cpu=cpu, cpu_count=os.cpu_count(),
+                python=platform.python_version(), jax=jax.__version__,
+                jax_device=str(jax.devices()[0]), platform=platform.platform(),
+                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
+
+
+def targets(res: dict) -> list[dict]:
+    rows = []
+
+    def add(name, value, target, better, unit="x"):
+        if value is None:
+            rows.append(dict(target=name, value=None, goal=f"{better} {target:g}{unit}", met=None,
+                             note="not measured"))
+            return
+        met = value >= target if better == ">=" else value <= target
+        miss = "" if met else (f"missed by {target / value:.2f}x" if better == ">=" else
+                               f"missed by {value / target:.2f}x")
+        rows.append(dict(target=name, value=value, goal=f"{better} {target:g}{unit}", met=met, note=miss))
+
+    alt = res.get("alternatives", {})
+    add("one trajectory vs numpy loop", alt.get("numpy", {}).get("wormjax_ratio"), 50.0, ">=")
+    add("one trajectory vs numba loop", alt.get("numba", {}).get("wormjax_ratio"), 1.0, ">=")
+    sw = res.get("bench_sweep", {}) or {}
+    own = res.get("scaling", {}).get("sweep64_vs_numpy", {}) or {}
+    add("64-point sweep vs batched numpy (bench_sweep)", (sw.get("throughput") or {}).get("ratio"), 50.0, ">=")
+    add("64-point sweep vs batched numpy (vmap, own loop)", own.get("ratio"), 50.0, ">=")
+    add("gradient / forward (largest N)", res.get("scaling", {}).get("gradient", {}).get("ratio"), 4.0, "<=")
+    add("gradient / forward (bench_sweep)", (sw.get("gradient_cost") or {}).get("ratio"), 4.0, "<=")
+    rows_h = res.get("scaling", {}).get("horizon", {}).get("rows", [])
+    g2m = [r for r in rows_h if r.get("mode") == "grad" and r.get("n_steps") == 2_000_000 and "peak_rss_mb" in r]
+    add("peak memory of the 2M-step gradient", g2m[0]["peak_rss_mb"] / 1024 if g2m else None, 2.0, "<=", " GB")
+    mem = sw.get("gradient_memory") or {}
+    if "peak_rss_MB" in mem:
+        add(f"peak memory, {mem['steps']}-step gradient (bench_sweep)", mem["peak_rss_MB"] / 1024, 2.0, "<=", " GB")
+        if mem.get("earlier_children_rss_MB", 0) >= mem["peak_rss_MB"]:
+            rows[-1]["note"] += " (an upper bound: RUSAGE_CHILDREN includes earlier subprocesses)"
+    return rows
+
+
+def _fmt(x, spec=".3g"):
+    return "-" if x is None else format(x, spec)
+
+
+def table(res: dict) -> str:
+    lines = []
+    alt = res.get("alternatives", {})
+    lines.append("One trajectory, paper preset, dt = 5e-6 s (steps/s; slow cases on shorter horizons, normalised)")
+    lines.append(f"{'case':34s} {'steps/s':>11s} {'wormjax x':>10s} {'run s':>9s} {'compile s':>10s}  note")
+    for key, r in alt.items():
+        if not isinstance(r, dict) or key == "sizes":
+            continue
+        if "skipped" in r:
+            lines.append(f"{key:34s} {'skipped':>11s}  {r['skipped'][:90]}")
+            continue
+        note = ""
+        if "rtol" in r:
+            note = (f"rtol {r['rtol']:g} ({'peaks settled to 1e-6' if r.get('matched') else 'not settled'}), "
+                    f"{r['horizon_s']:g} s horizon, peaks vs wormjax {r.get('max_rel_diff_vs_wormjax_newmark', float('nan')):.2g}")
+        elif "steps" in r:
+            note = f"{r['steps']} steps"
+        lines.append(f"{key:34s} {_fmt(r.get('steps_per_s'), '11.3g')} {_fmt(r.get('wormjax_ratio'), '10.1f')} "
+                     f"{_fmt(r.get('run_s'), '9.3g')} {_fmt(r.get('compile_s'), '10.2f')}  {note}")
+    sc = res.get("scaling", {})
+    lines.append("")
+    lines.append("Horizon (fresh process per point; peak RSS includes imports and compilation)")
+    lines.append(f"{'mode':8s} {'N steps':>9s} {'run s':>9s} {'us/step':>8s} {'compile s':>10s} {'peak RSS MB':>12s} {'grad/fwd':>9s}")
+    for r in sc.get("horizon", {}).get("rows", []):
+        if "error" in r:
+            lines.append(f"{r['mode']:8s} {r['n_steps']:9d}  error: {r['error'][-80:]}")
+            continue
+        lines.append(f"{r['mode']:8s} {r['n_steps']:9d} {r['run_s']:9.3g} {r['us_per_step']:8.3f} "
+                     f"{r['compile_s']:10.2f} {r['peak_rss_mb']:12.0f} {_fmt(r.get('grad_over_forward'), '9.2f')}")
+    for mode, f in sc.get("horizon", {}).get("fits", {}).items():
+        lines.append(f"  {mode}: run time ~ N^{f['time_exponent']:.2f}; peak RSS {f['rss_mb_min']:.0f}..{f['rss_mb_max']:.0f} MB")
+    lines.append("")
+    sw = sc.get("sweep", {})
+    lines.append(f"Sweep over mu, jax.vmap, {sw.get('n_steps')} steps each")
+    lines.append(f"{'B':>5s} {'param-steps/s':>14s} {'x vs B=1':>9s} {'run s':>9s} {'compile s':>10s}")
+    for r in sw.get("rows", []):
+        if "param_steps_per_s" not in r:
+            lines.append(f"{r['B']:5d}  {r.get('error', '')[-100:]}")
+            continue
+        lines.append(f"{r['B']:5d} {r['param_steps_per_s']:14.3g} {r.get('speedup_vs_B1', float('nan')):9.2f} {r['run_s']:9.3g} {r['compile_s']:10.2f}")
+    nb = sc.get("sweep64_vs_numpy")
+    if nb:
+        lines.append(f"64-point batched numpy: {nb['param_steps_per_s']:.3g} param-steps/s ({nb['n_steps']} steps); "
+                     f"wormjax {_fmt(nb['wormjax_param_steps_per_s'])}: {_fmt(nb['ratio'], '.1f')}x")
+    lim = res.get("limit", {})
+    if lim:
+        w = lim["work"]
+        lines.append("")
+        lines.append(f"Limit: {w['total']} flops/step ({w['step']} in the step, {w['total'] - w['step']} channels and reductions); "
+                     f"peak batched 14x14 matmul {lim['peak_matmul']['gflops']:.2f} GFLOP/s -> "
+                     f"{lim['limit_steps_per_s']:.3g} steps/s")
+        lines.append(f"  wormjax {lim['wormjax_steps_per_s']:.3g} steps/s = {100 * lim['fraction_of_peak']:.1f} % of that peak; "
+                     f"bare serial chain z = R z + b: {lim['bare_chain']['steps_per_s']:.3g} steps/s "
+                     f"(wormjax at {100 * lim['fraction_of_bare_chain']:.0f} % of it)"
+                     + (f"; best sweep at {100 * lim['sweep_fraction_of_peak']:.1f} % of peak"
+                        if "sweep_fraction_of_peak" in lim else ""))
+    lines.append("")
+    lines.append("Targets")
+    for t in res.get("targets", []):
+        state = "not measured" if t["met"] is None else ("met" if t["met"] else "NOT met")
+        lines.append(f"  {t['target']:50s} {_fmt(t['value'], '.3g'):>8s}  goal {t['goal']:10s} {state} {t['note']}")
+    return "\n".join(lines)
+
+
+def figure(res: dict, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
+    alt = res.get("alternatives", {})
+    names = [k for k, r in alt.items() if isinstance(r, dict) and "steps_per_s" in r]
+    ax[0, 0].barh(names, [alt[k]["steps_per_s"] for k in names])
+    ax[0, 0].set_xscale("log")
+    ax[0, 0].set_xlabel("steps / s (one trajectory)")
+    rows = res.get("scaling", {}).get("horizon", {}).get("rows", [])
+    for mode, marker in (("forward", "o-"), ("grad", "s-")):
+        ok = [r for r in rows if r.get("mode") == mode and "run_s" in r]
+        if ok:
+            ax[0, 1].loglog([r["n_steps"] for r in ok], [r["run_s"] for r in ok], marker, label=mode)
+            ax[1, 0].semilogx([r["n_steps"] for r in ok], [r["peak_rss_mb"] for r in ok], marker, label=mode)
+    ax[0, 1].set_xlabel("N steps")
+    ax[0, 1].set_ylabel("run time (s)")
+    ax[0, 1].legend()
+    ax[1, 0].set_xlabel("N steps")
+    ax[1, 0].set_ylabel("peak RSS (MB)")
+    ax[1, 0].legend()
+    sw = res.get("scaling", {}).get("sweep", {}).get("rows", [])
+    if sw:
+        ax[1, 1].loglog([r["B"] for r in sw], [r["param_steps_per_s"] for r in sw], "o-")
+    ax[1, 1].set_xlabel("B parameter sets (vmap)")
+    ax[1, 1].set_ylabel("parameter-steps / s")
+    m = res.get("machine", {})
+    fig.suptitle(f"wormjax benchmarks{' (quick)' if res.get('quick') else ''}: {m.get('cpu', '')}, "
+                 f"{m.get('cpu_count')} CPUs, jax {m.get('jax')}, {m.get('date')}", fontsize=9)
+    fig.tight_layout()
+    wormjax.output.write_figure(path, fig)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description="wormjax benchmark suite")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
+    parser.add_argument("--out", default=str(RESULTS), help="results folder")
+    parser.add_argument("--from-json", help="redraw the table, targets and figure of a saved run")
+    args = parser.parse_args(argv)
+    warnings.simplefilter("ignore")
+    if args.from_json:
+        import json
+        res = json.loads(pathlib.Path(args.from_json).read_text())
+        res["targets"] = targets(res)
+        res["table"] = text = table(res)
+        out = pathlib.Path(args.out)
+        wormjax.output.write_json(out / "latest.json", res)
+        figure(res, out / "latest.png")
+        print(text)
+        return 0
+    start = time.perf_counter()
+    res = dict(quick=args.quick, command="python benchmarks/run.py" + (" --quick" if args.quick else ""),
+               machine=machine())
+    res["alternatives"] = bench_alternatives.run(args.quick)
+    res["scaling"] = bench_scaling.run(args.quick)
+    done = [r for r in res["scaling"]["sweep"]["rows"] if "param_steps_per_s" in r]
+    res["limit"] = bench_limit.run(args.quick, wormjax_steps_per_s=res["alternatives"]["wormjax"]["steps_per_s"],
+                                   sweep_param_steps_per_s=max(r["param_steps_per_s"] for r in done) if done else None)
+    if not args.quick:
+        res["bench_trajectory"] = _optional("bench_trajectory", args.quick)
+        res["bench_sweep"] = _optional("bench_sweep", args.quick)
+    else:
+        res["bench_trajectory"] = res["bench_sweep"] = dict(skipped="not run in --quick (time budget)")
+    res["targets"] = targets(res)
+    res["wall_s"] = time.perf_counter() - start
+    text = table(res)
+    res["table"] = text
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    wormjax.output.write_json(out / "latest.json", res)
+    figure(res, out / "latest.png")
+    print(text)
+    print(f"\n{res['command']}: {res['wall_s']:.0f} s; wrote {out / 'latest.json'} and {out / 'latest.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,86 @@
+"""Smoke test of the benchmark suite's code paths on tiny sizes (no timing assertions)."""
+
+import math
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks import bench_alternatives as alt  # noqa: E402
+from benchmarks import bench_limit, bench_scaling  # noqa: E402
+from benchmarks import run as suite  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def drive():
+    params, assembly = alt.paper()
+    return params, alt.drive_arrays(params, assembly)
+
+
+def _rate_ok(r):
+    assert r["steps_per_s"] > 0 and math.isfinite(r["steps_per_s"])
+    assert r["compile_s"] >= 0.0
+
+
+def test_trajectory_cases_run_on_tiny_sizes(drive):
+    params, d = drive
+    _rate_ok(alt.case_wormjax(params, 2e-4, repeats=1))
+    _rate_ok(alt.case_numpy(d, 10, repeats=1))
+
+
+def test_numba_and_ross_cases(drive):
+    _, d = drive
+    pytest.importorskip("numba")
+    _rate_ok(alt.case_numba(d, 10, repeats=1))
+    r = alt.case_ross(d, 10, repeats=1)
+    if "skipped" not in r:
+        _rate_ok(r)
+        # ROSS integrates the same equations: from the static state it stays near it.
+        assert np.allclose(r["q_final"], d["q0"], rtol=1e-6, atol=1e-12)
+
+
+def test_solve_ivp_case_tightens_the_tolerance(drive):
+    _, d = drive
+    r = alt.case_solve_ivp(d, 2e-4, method="DOP853", rtols=(1e-4, 1e-6), limit_s=30.0)
+    assert r["tries"] and "run_s" in r
+    assert alt.relative_difference(r["peaks"], r["peaks"]) == 0.0
+
+
+def test_limit_pieces():
+    w = bench_limit.flops_per_step()
+    assert w["step_matvec"] == 2 * 30 * 28 and w["total"] > w["step"]
+    assert bench_limit.peak_matmul(batch=64, repeats=1)["gflops"] > 0
+    assert bench_limit.bare_chain(n_steps=100, repeats=1)["steps_per_s"] > 0
+
+
+def test_scaling_pieces():
+    r = bench_scaling.child("forward", 100, repeats=1)
+    assert r["run_s"] > 0 and r["value"] > 0
+    nb = bench_scaling.numpy_batched(n_batch=2, n_steps=5)
+    assert nb["param_steps_per_s"] > 0
+
+
+def test_table_and_targets_from_a_result():
+    res = {
+        "alternatives": {"wormjax": dict(steps=10, compile_s=1.0, run_s=0.1, steps_per_s=100.0),
+                         "numpy": dict(steps=10, compile_s=0.0, run_s=1.0, steps_per_s=10.0, wormjax_ratio=10.0),
+                         "ross": dict(skipped="not installed")},
+        "scaling": {"horizon": {"rows": [dict(mode="grad", n_steps=2_000_000, run_s=1.0, us_per_step=0.5,
+                                              compile_s=1.0, peak_rss_mb=600.0, grad_over_forward=3.0)],
+                                "fits": {}},
+                    "sweep": {"n_steps": 10, "rows": [dict(B=1, param_steps_per_s=1.0, speedup_vs_B1=1.0,
+                                                           run_s=1.0, compile_s=1.0),
+                                                      dict(B=64, error="did not finish")]},
+                    "gradient": {"ratio": 3.0}},
+    }
+    res["targets"] = suite.targets(res)
+    by_name = {t["target"]: t for t in res["targets"]}
+    assert by_name["one trajectory vs numpy loop"]["met"] is False
+    assert by_name["gradient / forward (largest N)"]["met"] is True
+    assert by_name["peak memory of the 2M-step gradient"]["met"] is True
+    text = suite.table(res)
+    assert "Targets" in text and "did not finish" in text

@@ -190,7 +190,7 @@ def figure(res: dict, path):
     ax[1, 0].set_xlabel("N steps")
     ax[1, 0].set_ylabel("peak RSS (MB)")
     ax[1, 0].legend()
-    sw = res.get("scaling", {}).get("sweep", {}).get("rows", [])
+    sw = [r for r in res.get("scaling", {}).get("sweep", {}).get("rows", []) if "param_steps_per_s" in r]
     if sw:
         ax[1, 1].loglog([r["B"] for r in sw], [r["param_steps_per_s"] for r in sw], "o-")
     ax[1, 1].set_xlabel("B parameter sets (vmap)")

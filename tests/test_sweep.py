@@ -133,12 +133,18 @@ SHARDED = textwrap.dedent("""
         ulp = np.max(np.abs(x.view(np.int64) - y.view(np.int64)))
         print(m, "max ulp", ulp)
         assert ulp == 0, (m, x, y)
+    # more points than the CPU per-device cap: split into several sharded batches
+    many = {"mu": list(np.linspace(0.02, 0.07, 40))}
+    short = dict(t_end=0.002, dt=1e-5, settle_time=0.0, metrics=("peak:theta_gx",))
+    a = S.sweep(p, many, shard=True, **short).metrics["peak:theta_gx"]
+    b = S.sweep(p, many, shard=False, **short).metrics["peak:theta_gx"]
+    assert np.array_equal(a, b), (a, b)
     print("OK")
 """)
 
 
 def test_sharded_over_two_devices_equals_unsharded():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=600)
+    out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "OK" in out.stdout

@@ -33,6 +33,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 import warnings
@@ -875,7 +876,12 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
             f = f_at(ks)
             g = g_at(ks)
             xs = (f[:-1], _phi(f[1:], ops.sigma), g[:-1], g[1:])
-            z, Z = jax.lax.scan(step, z, xs, unroll=plan.unroll)
+            if plan.has_load:
+                z, Z = jax.lax.scan(step, z, xs, unroll=plan.unroll)
+            else:
+                z, Z = _rank_one_steps(plan.unroll, ops.R, ops.b, ops.s, ops.S, ops.c0, ops.kappa,
+                                       z, xs[0], xs[1])
+                Z = Z if (keep_full or keep_v) else Z[:, :n]
             q = Z[:, :n]
             red = reduce(red, channels(q, f[1:]), ks[1:] >= plan.k_settle)
             row_bad = ~jnp.all(jnp.isfinite(Z), axis=1)
@@ -973,3 +979,76 @@ def _run_impl(system, ops, q0, v0, obs, load, plan: _Plan) -> Response:
 
 
 _run = jax.jit(_run_impl, static_argnames=("plan",))
+
+
+# ----------------------------------------------------------------------------- steps and their VJP
+#
+# A chunk of steps without time-dependent load is its own differentiable primitive. Left
+# to autodiff, the transposed scan would add the 30 x 28 outer product ybar z^T into the
+# cotangent of R at every step, which costs several forward steps; here the backward pass
+# runs only R^T ybar per step, and the cotangents of the step operators are sums over the
+# chunk taken afterwards as matrix products.
+
+
+def _steps_forward(unroll, R, b, s, S, c0, kappa, z0, f_now, phi_next):
+    m = b.shape[0]
+
+    def step(z, x):
+        f, phi = x
+        y = R @ z
+        p = y[m + 1]
+        c = y[m] + c0 - f * kappa * p
+        z_next = y[:m] + b - (f * p) * s - (phi * c) * S
+        return z_next, z_next
+
+    return jax.lax.scan(step, z0, (f_now, phi_next), unroll=unroll)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _rank_one_steps(unroll, R, b, s, S, c0, kappa, z0, f_now, phi_next):
+    """States z_1..z_c of c steps from z0 (the final state and the stacked states)."""
+    return _steps_forward(unroll, R, b, s, S, c0, kappa, z0, f_now, phi_next)
+
+
+def _rank_one_steps_fwd(unroll, R, b, s, S, c0, kappa, z0, f_now, phi_next):
+    z_end, Z = _steps_forward(unroll, R, b, s, S, c0, kappa, z0, f_now, phi_next)
+    return (z_end, Z), (R, b, s, S, c0, kappa, z0, f_now, phi_next, Z)
+
+
+def _rank_one_steps_bwd(unroll, residuals, cotangents):
+    R, b, s, S, c0, kappa, z0, f, phi, Z = residuals
+    ct_end, ct_Z = cotangents
+    m = b.shape[0]
+    before = jnp.concatenate([z0[None], Z[:-1]])           # state entering each step
+    y = before @ R.T
+    p = y[:, m + 1]
+    c = y[:, m] + c0 - f * kappa * p
+
+    # One matrix-vector product per step: [S; s; R^T] applied to g gives S.g, s.g and R_top^T g.
+    R_top_t, r_c, r_p = R[:m].T, R[m], R[m + 1]
+    probe = jnp.concatenate([S[None], s[None], R_top_t])
+
+    def back(z_bar, x):
+        ct_out, f_n, phi_n = x
+        g = z_bar + ct_out                                   # cotangent of the step's result
+        w = probe @ g
+        c_bar = -phi_n * w[0]
+        p_bar = -f_n * (w[1] + kappa * c_bar)
+        return w[2:] + c_bar * r_c + p_bar * r_p, (g, c_bar, p_bar)
+
+    z0_bar, (G, c_bar, p_bar) = jax.lax.scan(back, ct_end, (ct_Z, f, phi), reverse=True, unroll=unroll)
+    Y_bar = jnp.concatenate([G, c_bar[:, None], p_bar[:, None]], axis=1)
+    return (
+        Y_bar.T @ before,                                    # R
+        jnp.sum(G, axis=0),                                  # b
+        -(f * p) @ G,                                        # s
+        -(phi * c) @ G,                                      # S
+        jnp.sum(c_bar),                                      # c0
+        -jnp.sum(f * p * c_bar),                             # kappa
+        z0_bar,
+        -p * (G @ s) - kappa * p * c_bar,                    # f_now
+        -c * (G @ S),                                        # phi_next
+    )
+
+
+_rank_one_steps.defvjp(_rank_one_steps_fwd, _rank_one_steps_bwd)

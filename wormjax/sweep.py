@@ -4,9 +4,11 @@
 grid (outer product, first name varying slowest) or a zip of value lists. Any scalar leaf
 of :class:`wormjax.Params` can be swept; every point is validated with ``Params.replace``
 before anything is computed. Points are run in batches of ``batch_size`` with ``jax.vmap``;
-with ``shard=True`` each batch is padded to a multiple of ``len(jax.devices())`` and its
-batch axis placed over the devices with a ``NamedSharding``, so XLA runs the points of each
-device on that device. :func:`sweep_gradients` does the same for ``jax.value_and_grad``
+with ``shard=True`` each batch is padded to a multiple of ``len(jax.devices())`` and split
+over a device ``Mesh`` with ``jax.shard_map``: every device runs the vmapped program on its
+own slice, with no communication inside the time loop. Several CPU devices (e.g.
+``XLA_FLAGS=--xla_force_host_platform_device_count=2``) take at most
+:data:`CPU_POINTS_PER_DEVICE` points each per batch. :func:`sweep_gradients` does the same for ``jax.value_and_grad``
 of one metric.
 
 Example:
@@ -37,6 +39,7 @@ from wormjax import simulation as _simulation
 MODES = ("grid", "zip")
 DEFAULT_METRICS = ("efficiency", "floquet_radius")
 DEFAULT_BATCH_SIZE = 64
+CPU_POINTS_PER_DEVICE = 16
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,13 +217,6 @@ def _pad(points, multiple):
     return points, b
 
 
-def _place(tree, devices):
-    """Put the batch axis (axis 0) of every (B, ...) leaf over ``devices``."""
-    mesh = jax.sharding.Mesh(np.array(devices), ("batch",))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    return jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
-
-
 def _batches(n_points, batch_size):
     if batch_size is None:
         batch_size = min(n_points, DEFAULT_BATCH_SIZE)
@@ -244,27 +240,47 @@ def _compiled(kind, metric_names, kw_items, wrt):
             v, g = jax.value_and_grad(lambda q: _metrics.metric(q, metric, **kw))(p)
             return v, tuple(getattr(g, f) for f in wrt)
 
-    @functools.partial(jax.jit, static_argnames=("names",))
-    def run(batch, names):
+    def vmapped(batch, names):
         in_axes = dataclasses.replace(jax.tree_util.tree_map(lambda _: None, batch), **{n: 0 for n in names})
         return jax.vmap(fn, in_axes=(in_axes,))(batch)
 
+    @functools.partial(jax.jit, static_argnames=("names", "mesh"))
+    def run(batch, names, mesh=None):
+        if mesh is None:
+            return vmapped(batch, names)
+        # Each device runs the vmapped program on its own slice of the batch: no
+        # communication inside the time loop (a partitioned loop would synchronise the
+        # devices at every step).
+        specs = dataclasses.replace(jax.tree_util.tree_map(lambda _: _REPLICATED, batch),
+                                    **{n: _BATCH for n in names})
+        local = functools.partial(vmapped, names=names)
+        return jax.shard_map(local, mesh=mesh, in_specs=(specs,), out_specs=_BATCH, check_vma=False)(batch)
+
     return run
+
+
+_BATCH = jax.sharding.PartitionSpec("batch")
+_REPLICATED = jax.sharding.PartitionSpec()
 
 
 def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
     """Run the cached vmapped function over points; numpy leaves (P,)."""
     devices = jax.devices() if shard else jax.devices()[:1]
     multiple = len(devices) if shard else 1
-    outs = []
+    mesh = jax.sharding.Mesh(np.array(devices), ("batch",)) if multiple > 1 else None
     spans = _batches(points.shape[0], batch_size)
+    if mesh is not None and devices[0].platform == "cpu":
+        # jaxlib's batched LAPACK kernels (the per-point set-up solves) deadlock when
+        # several CPU devices run batches above ~16 points each at once (seen with
+        # jax 0.10.2 and --xla_force_host_platform_device_count=2).
+        cap = CPU_POINTS_PER_DEVICE * multiple
+        spans = [(a, min(a + cap, e)) for s, e in spans for a in range(s, e, cap)]
+    outs = []
     for i, (s, e) in enumerate(spans):
         block, b = _pad(points[s:e], multiple)
         changes = {n: jnp.asarray(block[:, j], dtype=jnp.float64) for j, n in enumerate(names)}
-        if shard and len(devices) > 1:
-            changes = _place(changes, devices)
         batch = dataclasses.replace(params, **changes)
-        res = vfn(batch, names=names)
+        res = vfn(batch, names=names, mesh=mesh)
         outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:b], res))
         if progress is not None:
             progress((i + 1) / len(spans), e, points.shape[0])

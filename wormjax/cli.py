@@ -23,7 +23,6 @@ import argparse
 import math
 import sys
 import time
-import tomllib
 import warnings
 
 import numpy as np
@@ -71,22 +70,6 @@ class UsageError(Exception):
 # --- configuration ------------------------------------------------------------------------
 
 
-def _read_toml(path: str) -> dict:
-    from wormjax.config import ConfigError
-
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except OSError as err:
-        raise ConfigError(f"config error in {path}: cannot read the file: {err.strerror or err}",
-                          source=path) from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"config error in {path}: TOML syntax error: {err}", source=path) from None
-    except UnicodeDecodeError as err:
-        raise ConfigError(f"config error in {path}: the file is not UTF-8 text ({err.reason})",
-                          source=path) from None
-
-
 def _parse_number(text: str, what: str) -> float:
     try:
         return float(text)
@@ -125,7 +108,7 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, t
     data: dict = {}
     if getattr(args, "config", None):
         source = args.config
-        data = _read_toml(args.config)
+        data = _config.read_toml(args.config)
     if not isinstance(data, dict):
         data = {"": data}
     for key in ("preset", "wheel", "formulation"):

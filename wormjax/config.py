@@ -445,7 +445,8 @@ def _param_hint(key: str) -> str | None:
     return None
 
 
-def _check_param(reader, section, key, raw, base: Params, field: str, x: float, scale) -> None:
+def _check_param(reader, section, key, raw, base: Params, field: str, x: float, scale, *,
+                 prefix: str = "") -> None:
     """Run params.validate on ``base`` with ``field = x`` and re-raise with the key path."""
     try:
         _params.validate(dataclasses.replace(base, **{field: x}))
@@ -453,7 +454,7 @@ def _check_param(reader, section, key, raw, base: Params, field: str, x: float, 
         problem = _reword(str(err), field)
         if scale is not None:
             problem += f" (that is {field} = {x!r} {_FIELD_INFO[field]['unit']})"
-        reader.fail(section, key, raw, problem)
+        reader.fail(section, key, raw, prefix + problem)
 
 
 def _read_param_values(reader, section: str, table: Mapping, base: Params, *, arrays: bool,
@@ -626,13 +627,8 @@ def _read_sweep(reader: _Reader, table, base: Params) -> SweepConfig:
     entries = _read_param_values(reader, "sweep.values", values_table, base, arrays=True, allow_power=False)
     for field, (key, raw, converted, scale) in entries.items():
         for i, x in enumerate(converted):
-            try:
-                _params.validate(dataclasses.replace(base, **{field: x}))
-            except ValueError as err:
-                problem = _reword(str(err), field)
-                if scale is not None:
-                    problem += f" (that is {field} = {x!r} {_FIELD_INFO[field]['unit']})"
-                reader.fail("sweep.values", key, raw, f"item {i} = {_show(raw[i])}: {problem}")
+            _check_param(reader, "sweep.values", key, raw, base, field, x, scale,
+                         prefix=f"item {i} = {_show(raw[i])}: ")
     if mode == "zip":
         lengths = {entries[f][0]: len(entries[f][2]) for f in entries}
         if len(set(lengths.values())) > 1:
@@ -731,12 +727,12 @@ def from_dict(data: Mapping, source: str = "<dict>") -> Config:
                   simulation=simulation, sweep=sweep, tune=tune, source=source)
 
 
-def load(path) -> Config:
-    """Read and check a TOML configuration file; every problem is a :class:`ConfigError`."""
+def read_toml(path) -> dict:
+    """The raw table of a TOML file; an unreadable file or bad syntax is a :class:`ConfigError`."""
     source = os.fspath(path)
     try:
         with open(path, "rb") as f:
-            data = tomllib.load(f)
+            return tomllib.load(f)
     except OSError as err:
         raise ConfigError(f"config error in {source}: cannot read the file: {err.strerror or err}",
                           source=source) from None
@@ -745,7 +741,11 @@ def load(path) -> Config:
     except UnicodeDecodeError as err:
         raise ConfigError(f"config error in {source}: the file is not UTF-8 text ({err.reason} at byte "
                           f"{err.start})", source=source) from None
-    return from_dict(data, source=source)
+
+
+def load(path) -> Config:
+    """Read and check a TOML configuration file; every problem is a :class:`ConfigError`."""
+    return from_dict(read_toml(path), source=os.fspath(path))
 
 
 def resolve(config: Config) -> dict:

@@ -1034,9 +1034,13 @@ def _rank_one_steps_bwd(unroll, residuals, cotangents):
         w = probe @ g
         c_bar = -phi_n * w[0]
         p_bar = -f_n * (w[1] + kappa * c_bar)
-        return w[2:] + c_bar * r_c + p_bar * r_p, (g, c_bar, p_bar)
+        return w[2:] + c_bar * r_c + p_bar * r_p, g
 
-    z0_bar, (G, c_bar, p_bar) = jax.lax.scan(back, ct_end, (ct_Z, f, phi), reverse=True, unroll=unroll)
+    # The loop emits g alone (fewer writes per step); c_bar and p_bar follow from it.
+    z0_bar, G = jax.lax.scan(back, ct_end, (ct_Z, f, phi), reverse=True, unroll=unroll)
+    G_s, G_S = G @ s, G @ S
+    c_bar = -phi * G_S
+    p_bar = -f * (G_s + kappa * c_bar)
     Y_bar = jnp.concatenate([G, c_bar[:, None], p_bar[:, None]], axis=1)
     return (
         Y_bar.T @ before,                                    # R
@@ -1046,8 +1050,8 @@ def _rank_one_steps_bwd(unroll, residuals, cotangents):
         jnp.sum(c_bar),                                      # c0
         -jnp.sum(f * p * c_bar),                             # kappa
         z0_bar,
-        -p * (G @ s) - kappa * p * c_bar,                    # f_now
-        -c * (G @ S),                                        # phi_next
+        -p * G_s - kappa * p * c_bar,                        # f_now
+        -c * G_S,                                            # phi_next
     )
 
 

@@ -59,7 +59,7 @@ def test_run_starts_at_rest_in_static_equilibrium(paper):
     r = wormjax.simulate(p, t_end=0.02, dt=1e-5, settle_time=0.0, floquet=False)
     scale = np.abs(np.asarray(r.static)).max()
     assert np.abs(np.asarray(r.q) - np.asarray(r.static)).max() < 1e-9 * scale  # round-off over 2000 steps
-    assert float(r.extremes("F_n")[0]) == pytest.approx(float(r.extremes("F_n")[1]), rel=1e-10)
+    assert float(r.extremes("F_n")[0]) == pytest.approx(float(r.extremes("F_n")[1]), rel=1e-8)
     assert float(r.extremes("F_n")[0]) > 0
 
 

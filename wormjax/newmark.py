@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wormjax import system as _system
+from wormjax import linalg as _linalg
 
 __all__ = [
     "Cosine",
@@ -368,7 +369,7 @@ def _operators(system, dt, gamma, beta, load_direction=None) -> _Operators:
     )
     Fd = jnp.zeros(n) if load_direction is None else load_direction
     # One factorisation of A for all right-hand sides.
-    sol = jnp.linalg.solve(A, jnp.concatenate([B, jnp.stack([F, u, Fd], axis=1)], axis=1))
+    sol = _linalg.solve(A, jnp.concatenate([B, jnp.stack([F, u, Fd], axis=1)], axis=1))
     P, p0, s_A, pd = sol[:, : 3 * n], sol[:, 3 * n], sol[:, 3 * n + 1], sol[:, 3 * n + 2]
     sigma = w @ s_A
     h = w @ P
@@ -383,7 +384,7 @@ def _operators(system, dt, gamma, beta, load_direction=None) -> _Operators:
     Lf = G @ P + D
     bf, Sf = G @ p0, G @ s_A
     # a_n from the equation of motion: z_full = E z + e0 + g e_g - f (w.q) e_u.
-    Minv_rhs = jnp.linalg.solve(M, jnp.concatenate([C, Kc, jnp.stack([F, u, Fd], axis=1)], axis=1))
+    Minv_rhs = _linalg.solve(M, jnp.concatenate([C, Kc, jnp.stack([F, u, Fd], axis=1)], axis=1))
     MiC, MiK = Minv_rhs[:, :n], Minv_rhs[:, n: 2 * n]
     aF, Miu, aG = Minv_rhs[:, 2 * n], Minv_rhs[:, 2 * n + 1], Minv_rhs[:, 2 * n + 2]
     E = jnp.block([[eye, zero], [zero, eye], [-MiK, -MiC]])
@@ -445,7 +446,7 @@ def _static_parts(system, level, F):
     """Static solution and the balance l . F, |l| |F| (zeros without a rigid-body mode)."""
     K = system.Kc + level * jnp.outer(system.kt_force, system.kt_deflection)
     if system.rigid_pivot is None:
-        return jnp.linalg.solve(K, F), jnp.zeros(()), jnp.zeros(())
+        return _linalg.solve(K, F), jnp.zeros(()), jnp.zeros(())
     left = _system.null_vector(K.T, system.rigid_pivot)
     q = _system.balanced_static_solution(K, F, system.M, system.rigid_pivot)
     return q, left @ F, jnp.linalg.norm(left) * jnp.linalg.norm(F)

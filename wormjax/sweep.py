@@ -6,9 +6,10 @@ of :class:`wormjax.Params` can be swept; every point is validated with ``Params.
 before anything is computed. Points are run in batches of ``batch_size`` with ``jax.vmap``;
 with ``shard=True`` each batch is padded to a multiple of ``len(jax.devices())`` and split
 over a device ``Mesh`` with ``jax.shard_map``: every device runs the vmapped program on its
-own slice, with no communication inside the time loop. Several CPU devices (e.g.
-``XLA_FLAGS=--xla_force_host_platform_device_count=2``) take at most
-:data:`CPU_POINTS_PER_DEVICE` points each per batch. :func:`sweep_gradients` does the same for ``jax.value_and_grad``
+own slice, with no communication inside the time loop. On several CPU devices (e.g.
+``XLA_FLAGS=--xla_force_host_platform_device_count=2``, which puts both cores of a
+workstation to work) a sweep with the Floquet radius takes at most
+:data:`CPU_POINTS_PER_DEVICE` points per device per batch. :func:`sweep_gradients` does the same for ``jax.value_and_grad``
 of one metric.
 
 Example:
@@ -263,16 +264,17 @@ _BATCH = jax.sharding.PartitionSpec("batch")
 _REPLICATED = jax.sharding.PartitionSpec()
 
 
-def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
+def _evaluate(vfn, params, names, points, *, batch_size, shard, progress, metric_names=()):
     """Run the cached vmapped function over points; numpy leaves (P,)."""
     devices = jax.devices() if shard else jax.devices()[:1]
     multiple = len(devices) if shard else 1
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",)) if multiple > 1 else None
     spans = _batches(points.shape[0], batch_size)
-    if mesh is not None and devices[0].platform == "cpu":
-        # jaxlib's batched LAPACK kernels (the per-point set-up solves) deadlock when
-        # several CPU devices run batches above ~16 points each at once (seen with
-        # jax 0.10.2 and --xla_force_host_platform_device_count=2).
+    if mesh is not None and devices[0].platform == "cpu" and any(
+            _metrics.parse(m)[0] == "floquet_radius" for m in metric_names):
+        # The Floquet radius needs a LAPACK eigenvalue kernel; jaxlib spreads a large batch
+        # of it over the thread pool that also runs the devices, and two devices doing so
+        # at once can wait on each other for ever (seen with jax 0.10.2 on 2 cores).
         cap = CPU_POINTS_PER_DEVICE * multiple
         spans = [(a, min(a + cap, e)) for s, e in spans for a in range(s, e, cap)]
     outs = []
@@ -325,7 +327,8 @@ def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
     names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, dt)
     kw = _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
     vfn = _compiled("metrics", metric_names, kw, ())
-    out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress)
+    out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress,
+                    metric_names=metric_names)
     return SweepResult(names=names, points=points, metrics=dict(zip(metric_names, out)), mode=mode,
                        shape=shape, settings=_settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps))
 
@@ -348,6 +351,7 @@ def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"),
     kw = _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
     vfn = _compiled("grad", (metric,), kw, wrt)
     value, grads = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard,
+                             metric_names=(metric,),
                              progress=progress)
     return SweepResult(names=names, points=points, metrics={metric: value}, mode=mode, shape=shape,
                        gradients={metric: dict(zip(wrt, grads))},

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wormjax import fluctuation as _fluctuation
+from wormjax import linalg as _linalg
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,7 +174,7 @@ def null_vector(K, pivot: int):
     scale = jnp.max(jnp.abs(K))
     bordered = jnp.block([[K, scale * e[:, None]], [e[None, :], jnp.zeros((1, 1), dtype=K.dtype)]])
     rhs = jnp.zeros(n + 1, dtype=K.dtype).at[n].set(1.0)
-    return jnp.linalg.solve(bordered, rhs)[:n]
+    return _linalg.solve(bordered, rhs)[:n]
 
 
 def balanced_static_solution(K, F, M, pivot: int):
@@ -189,4 +190,4 @@ def balanced_static_solution(K, F, M, pivot: int):
     border_row = M.T @ left
     border_row = border_row / jnp.linalg.norm(border_row)
     bordered = jnp.block([[K, border_col[:, None]], [border_row[None, :], jnp.zeros((1, 1), dtype=K.dtype)]])
-    return jnp.linalg.solve(bordered, jnp.concatenate([F, jnp.zeros(1, dtype=K.dtype)]))[:n]
+    return _linalg.solve(bordered, jnp.concatenate([F, jnp.zeros(1, dtype=K.dtype)]))[:n]

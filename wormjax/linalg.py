@@ -1,0 +1,47 @@
+"""Small dense solves written in JAX itself.
+
+The drive's matrices are 14 x 14 (15 x 15 bordered). ``jnp.linalg.solve`` sends them to
+LAPACK on the CPU, and jaxlib's batched LU kernel spreads a large batch over the same
+thread pool that runs independent operations concurrently: two such calls at once can
+wait on each other for ever (seen with jax 0.10.2 on 2 cores when a vmapped sweep of 64
+parameter sets assembles its operators). Gauss-Jordan elimination with partial pivoting
+as a ``fori_loop`` needs no custom call, vmaps and differentiates like any JAX code, and
+costs nothing next to a time integration.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+@jax.jit
+def solve(A, B):
+    """Solve A X = B for square A (n, n) and B (n,) or (n, k), by Gauss-Jordan elimination
+    with partial pivoting.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from wormjax.linalg import solve
+        >>> solve(jnp.array([[0.0, 2.0], [4.0, 0.0]]), jnp.array([2.0, 8.0])).tolist()
+        [2.0, 1.0]
+    """
+    A = jnp.asarray(A)
+    B = jnp.asarray(B)
+    vector = B.ndim == 1  # shapes are static under jit
+    if vector:
+        B = B[:, None]
+    n = A.shape[0]
+    rows = jnp.arange(n)
+
+    def eliminate(j, T):
+        # the largest remaining entry of column j becomes the pivot
+        p = jnp.argmax(jnp.where(rows >= j, jnp.abs(T[:, j]), -1.0))
+        T = T.at[jnp.stack([j, p])].set(T[jnp.stack([p, j])])
+        pivot_row = T[j] / T[j, j]
+        factors = T[:, j].at[j].set(0.0)
+        return (T - factors[:, None] * pivot_row[None, :]).at[j].set(pivot_row)
+
+    T = jax.lax.fori_loop(0, n, eliminate, jnp.concatenate([A, B], axis=1))
+    X = T[:, n:]
+    return X[:, 0] if vector else X

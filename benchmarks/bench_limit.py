@@ -20,7 +20,6 @@ this way, and the batched sweep's flop rate against the peak.
 
 from __future__ import annotations
 
-import math
 import pathlib
 import sys
 import time
@@ -34,7 +33,6 @@ import jax.numpy as jnp  # noqa: E402
 
 import wormjax  # noqa: F401,E402
 from benchmarks import bench_alternatives as alt  # noqa: E402
-from wormjax.simulation import DEFAULT_DT  # noqa: E402
 
 
 def flops_per_step(n: int = 14, m: int = 30, channels: int | None = None) -> dict:

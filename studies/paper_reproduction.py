@@ -193,7 +193,7 @@ def main(argv=None) -> int:
         "only the size an exponential growth reached within the horizon. Damping 'default' is the preset's "
         "(Rayleigh beta 1e-6 s, mesh damping ratio 0.05); 'off' sets rayleigh_beta = mesh_damping_ratio = 0.", "",
         "## Figures", "",
-        f"- `fig5_6_worm.png`: worm displacements x1, y1, z1 and rotation theta_wy (bronze, mu = 0.05); "
+        "- `fig5_6_worm.png`: worm displacements x1, y1, z1 and rotation theta_wy (bronze, mu = 0.05); "
         + ", ".join(f"peak {d} = {v:.4g}" for d, v in worm_peaks.items()) + f"; r = {r.floquet.radius:.6g}.",
         f"- `fig7_bearing_theta_gy.png`: theta_gy, bronze peak {peaks7['bronze']:.4g} rad (r = {radii7['bronze']:.6g}), "
         f"cast iron {peaks7['cast_iron']:.4g} rad (r = {radii7['cast_iron']:.6g}).",

@@ -6,7 +6,7 @@ import pytest
 
 import wormjax
 from wormjax import geometry
-from wormjax.params import ARCMINUTE, DEGREE
+from wormjax.params import DEGREE
 
 
 def test_consistent_preset_satisfies_every_relation():

@@ -1,7 +1,6 @@
 """Metrics: peak / RMS amplitude, smooth peak, dispatcher, and gradients vs finite differences."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

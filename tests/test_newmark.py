@@ -347,13 +347,19 @@ def _temp_bytes(fn, *args):
     return stats.temp_size_in_bytes + stats.output_size_in_bytes
 
 
-def test_two_million_steps_need_memory_only_for_what_is_kept():
+def _two_million_step_peak():
+    """A 14-DOF system and the peak of its mesh deflection over 2 s at dt = 1e-6 (2e6 steps)."""
     sysm = random_system(n=14, f=fluctuation.Rectangular(1.6))
     save = Save(history=False, observables=observables(["d"], np.asarray(sysm.kt_deflection)))
 
     def peak(s):
         return integrate(s, t_end=2.0, dt=1e-6, save=save).stats.peak[-1]
 
+    return sysm, peak
+
+
+def test_two_million_steps_need_memory_only_for_what_is_kept():
+    sysm, peak = _two_million_step_peak()
     state_bytes = 14 * 2 * 8
     one_float_per_step = 2_000_000 * 8
     # Forward: one chunk of displacements (sqrt(2e6) ~ 1415 steps), far below one float per step.
@@ -362,12 +368,7 @@ def test_two_million_steps_need_memory_only_for_what_is_kept():
 
 @pytest.mark.slow
 def test_reverse_mode_over_two_million_steps_needs_about_n_chunks_plus_chunk_states():
-    sysm = random_system(n=14, f=fluctuation.Rectangular(1.6))
-    save = Save(history=False, observables=observables(["d"], np.asarray(sysm.kt_deflection)))
-
-    def peak(s):
-        return integrate(s, t_end=2.0, dt=1e-6, save=save).stats.peak[-1]
-
+    sysm, peak = _two_million_step_peak()
     state_bytes = 14 * 2 * 8
     assert _temp_bytes(jax.grad(peak), sysm) < 20 * 2 * 1415 * state_bytes
 

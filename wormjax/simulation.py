@@ -26,7 +26,6 @@ import warnings
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from wormjax import mesh as _mesh
 from wormjax import model as _model

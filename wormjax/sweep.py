@@ -155,7 +155,7 @@ def points_of(values: dict, mode: str = "grid") -> tuple[tuple, np.ndarray, tupl
     else:
         lengths = {n: len(c) for n, c in zip(names, columns)}
         if len(set(lengths.values())) != 1:
-            raise ValueError(f"zip sweep needs lists of equal length, got "
+            raise ValueError("zip sweep needs lists of equal length, got "
                              + ", ".join(f"{n}: {k}" for n, k in lengths.items()))
         pts = np.array(list(zip(*columns)), dtype=np.float64).reshape(-1, len(names))
         shape = (pts.shape[0],)

@@ -40,7 +40,7 @@ import jax.numpy as jnp  # noqa: E402
 import wormjax  # noqa: E402
 from benchmarks import baselines  # noqa: E402
 from wormjax import newmark  # noqa: E402
-from wormjax.simulation import DEFAULT_DT  # noqa: E402
+from wormjax.defaults import DT as DEFAULT_DT  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- shared helpers
@@ -90,7 +90,7 @@ def drive_arrays(params, assembly):
     system = assembly.system
     arrays = baselines.system_arrays(system)
     f0 = float(system.fluctuation(jnp.asarray(0.0)))
-    q0 = np.asarray(newmark.static_equilibrium(system, f0))
+    q0 = np.asarray(wormjax.statics.static_solution(system, f0))
     static = np.asarray(wormjax.static_equilibrium(assembly))
     obs = wormjax.simulation.drive_observables(params, assembly, static)
     return dict(arrays=arrays, q0=q0, static=static,

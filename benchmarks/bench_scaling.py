@@ -35,7 +35,7 @@ import jax.numpy as jnp  # noqa: E402
 
 import wormjax  # noqa: E402
 from benchmarks import bench_alternatives as alt  # noqa: E402
-from wormjax.simulation import DEFAULT_DT  # noqa: E402
+from wormjax.defaults import DT as DEFAULT_DT  # noqa: E402
 
 _WRAPPER = (
     "import json, resource, subprocess, sys\n"
@@ -177,7 +177,7 @@ def numpy_batched(n_batch=64, n_steps=1000, dt=DEFAULT_DT):
     Kt = np.stack([np.outer(np.asarray(s.kt_force), np.asarray(s.kt_deflection)) for s in systems])
     F = np.stack([np.asarray(s.F) for s in systems])
     f = alt.numpy_fluctuation(systems[0])(np.arange(n_steps + 1) * dt)
-    q = np.stack([np.asarray(wormjax.newmark.static_equilibrium(s, float(f[0]))) for s in systems])
+    q = np.stack([np.asarray(wormjax.statics.static_solution(s, float(f[0]))) for s in systems])
     gamma, beta = 0.5, 0.25
     a0, a1, a2 = 1 / (beta * dt**2), gamma / (beta * dt), 1 / (beta * dt)
     a3, a4, a5 = 1 / (2 * beta) - 1, gamma / beta - 1, dt * (gamma / (2 * beta) - 1)

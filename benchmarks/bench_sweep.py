@@ -70,7 +70,7 @@ def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx
     A = a0 * M + a1 * C + Kc
     Kt = u[:, :, None] * w[:, None, :]
     # start: static equilibrium at f(0), at rest (as wormjax.newmark.integrate)
-    q = np.stack([np.asarray(_newmark._static_solution(s, f[0], s.F)) for s, f in zip(systems, fvals)])
+    q = np.stack([np.asarray(wormjax.statics.static_solution(s, f[0])) for s, f in zip(systems, fvals)])
     v = np.zeros_like(q)
     a = np.linalg.solve(M, (F - np.einsum("bij,bj->bi", Kc + fv[:, 0, None, None] * Kt, q))[..., None])[..., 0]
     settle = int(np.ceil(settle_time / dt - 1e-9))

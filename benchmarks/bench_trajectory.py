@@ -83,7 +83,7 @@ def _time_wormjax(system, *, t_end, dt, save, repeats):
 def _time_numpy(system, *, n_steps, dt, every, settle_step, history, observables):
     arrays = baselines.system_arrays(system)
     f_values = baselines.fluctuation_values(system, n_steps, dt)
-    q0 = np.asarray(newmark.static_equilibrium(system, float(f_values[0])))
+    q0 = np.asarray(wormjax.statics.static_solution(system, float(f_values[0])))
     obs = (np.asarray(observables.matrix), np.asarray(observables.ref), np.array(observables.scaled))
     start = time.perf_counter()
     out = baselines.newmark_dense(**arrays, f_values=f_values, dt=dt, q0=q0, v0=np.zeros(len(q0)),

@@ -96,7 +96,8 @@ def test_empty_config_is_the_default_preset_and_defaults():
     assert c.params == wormjax.paper_preset()
     assert c.formulation == C.DEFAULT_FORMULATION and c.preset == "paper" and c.wheel == "bronze"
     s = c.simulation
-    assert (s.t_end, s.dt, s.settle_time, s.every, s.gamma, s.beta) == (2.0, wormjax.simulation.DEFAULT_DT, 0.5, 1, 0.5, 0.25)
+    assert (s.t_end, s.dt, s.settle_time, s.every, s.gamma, s.beta) == (2.0, 5e-6, None, 1, 0.5, 0.25)
+    assert s.settle == 0.5
     assert s.dofs == wormjax.DOF_NAMES
     assert c.sweep is None and c.tune is None
 
@@ -128,9 +129,11 @@ OVERRIDES = [
 def test_round_trip_through_resolve_and_toml(preset, data):
     c = C.from_dict({"preset": preset, **data})
     resolved = C.resolve(c)
-    # resolve is complete: every parameter in SI, the shape, the defaults
+    # resolve is complete: every parameter in SI, the shape, the defaults (a settling time
+    # left out follows the rule of t_end, so it stays out)
     assert set(resolved["params"]) == set(SCALAR_FIELDS)
-    assert set(resolved["simulation"]) == set(C.SIMULATION_KEYS)
+    given = data.get("simulation", {})
+    assert set(resolved["simulation"]) == set(C.SIMULATION_KEYS) - ({"settle_time"} - set(given))
     assert resolved["fluctuation"]["kind"] == data["fluctuation"]["kind"]
     assert C.from_dict(resolved) == c
     text = C.dumps_toml(resolved, header="resolved configuration")
@@ -390,8 +393,10 @@ def test_angle_out_of_range_in_degrees():
     ({"settle_time": -0.1}, "[simulation] settle_time = -0.1: must be >= 0"),
     ({"t_end": 0}, "[simulation] t_end = 0: must be > 0"),
     ({"every": 0}, "[simulation] every = 0: must be >= 1"),
-    ({"gamma": 0.4}, "[simulation] gamma = 0.4: must be in"),
-    ({"beta": 0.6}, "[simulation] beta = 0.6: must be in"),
+    ({"gamma": 0.4}, "[simulation] gamma = 0.4: must be >= 1/2"),
+    ({"gamma": 1.5}, "[simulation] gamma = 1.5: must be in [0.5, 1.0]"),
+    ({"beta": 0.6}, "[simulation] beta = 0.6: must be <= 1/2"),
+    ({"beta": 0.0}, "[simulation] beta = 0.0: must be > 0"),
 ])
 def test_simulation_ranges(section, text):
     assert text in _error({"simulation": section})
@@ -436,8 +441,16 @@ def test_error_carries_the_key_path():
     assert info.value.key == "simulation.dt" and info.value.source == "x.toml"
 
 
-def test_parse_metric():
-    assert C.parse_metric("peak:theta_gx") == ("peak", "theta_gx")
-    assert C.parse_metric("floquet_radius") == ("floquet_radius", None)
-    with pytest.raises(ValueError):
-        C.parse_metric("peak:nope")
+def test_metric_names_are_checked_by_the_metrics_grammar():
+    assert "unknown DOF or channel 'nope'" in _error({"sweep": {"metrics": ["peak:nope"], "values": {"mu": [0.05]}}})
+    assert "did you mean 'efficiency'" in _error({"sweep": {"metrics": ["eficiency"], "values": {"mu": [0.05]}}})
+
+
+def test_settle_time_left_out_follows_t_end_and_stays_out_of_the_file():
+    short = C.from_dict({"simulation": {"t_end": 0.2}}).simulation
+    assert short.settle_time is None and short.settle == pytest.approx(0.05)
+    written = tomllib.loads(C.dumps_toml(C.resolve(C.from_dict({}))))
+    assert "settle_time" not in written["simulation"]
+    # a file written without it then accepts a shorter run
+    written["simulation"]["t_end"] = 0.2
+    assert C.from_dict(written).simulation.settle == pytest.approx(0.05)

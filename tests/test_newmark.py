@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation, newmark
+from wormjax import fluctuation, newmark, statics
 from wormjax.newmark import Cosine, Load, NonFiniteError, Save, integrate, observables
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
@@ -133,7 +133,7 @@ def test_14_dof_matches_dop853():
     sysm = random_system(f=fluctuation.Harmonic(1.5, jnp.asarray(cos), jnp.asarray(sin)), mesh_frequency=5.0)
     a = baselines.system_arrays(sysm)
     rng = np.random.default_rng(7)
-    q0 = np.asarray(newmark.static_equilibrium(sysm, 1.5 + cos.sum()))
+    q0 = np.asarray(statics.static_solution(sysm, 1.5 + cos.sum()))
     v0 = rng.standard_normal(14) * 0.2
     t_end, dt, every = 0.5, 2.5e-6, 2000
     out = integrate(sysm, t_end=t_end, dt=dt, q0=q0, v0=v0, save=Save(every=every))
@@ -181,7 +181,7 @@ def test_energy_conserved_by_average_acceleration():
 def test_rank_one_solve_matches_dense_solve(gamma, beta):
     sysm = random_system(f=fluctuation.Rectangular(1.6), mesh_scale=3.0, seed=2)
     rng = np.random.default_rng(5)
-    q0, v0 = np.asarray(newmark.static_equilibrium(sysm, 2.0)), rng.standard_normal(14)
+    q0, v0 = np.asarray(statics.static_solution(sysm, 2.0)), rng.standard_normal(14)
     obs = observables(["Fn", "defl"], np.stack([500.0 * np.asarray(sysm.kt_deflection),
                                                  np.asarray(sysm.kt_deflection)]),
                       ref=np.array([0.1, -0.2]), scaled=[True, False])
@@ -239,12 +239,12 @@ def test_static_equilibrium_rigid_mode_and_conservation():
     shape = fluctuation.Harmonic(1.5, jnp.array([0.2]), jnp.array([0.1]))
     bad = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F_bad, shape)
     with pytest.raises(ValueError, match="not balanced"):
-        newmark.static_equilibrium(bad)
+        statics.static_solution(bad)
     with pytest.raises(ValueError, match="not balanced"):
         integrate(bad, t_end=0.01, dt=1e-4)
     sysm = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F, shape, mesh_frequency=50.0)
     assert sysm.rigid_pivot is not None
-    qs = np.asarray(newmark.static_equilibrium(sysm, 1.7))
+    qs = np.asarray(statics.static_solution(sysm, 1.7))
     K = Kc + 1.7 * np.outer(u, w)
     np.testing.assert_allclose(K @ qs, F, atol=1e-12 * np.abs(K).max() * np.abs(qs).max())
     assert abs(l @ M @ qs) < 1e-13 * np.linalg.norm(l) * np.linalg.norm(M @ qs)

@@ -10,7 +10,7 @@ import pytest
 import wormjax
 from wormjax import fluctuation as fl
 from wormjax import mesh
-from wormjax.simulation import DEFAULT_DT
+from wormjax.defaults import DT as DEFAULT_DT
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation, stability
+from wormjax import fluctuation, stability, statics
 from wormjax.newmark import Save, integrate
 
 
@@ -37,10 +37,10 @@ def test_undamped_constant_stiffness_has_unit_radius():
     sysm = wormjax.system.from_matrices(np.diag(rng.uniform(0.5, 2, n)), np.zeros((n, n)), K,
                                         np.outer(w, w), np.zeros(n), fluctuation.Constant(1.3),
                                         mesh_frequency=2.0)
-    lam = np.asarray(stability.floquet_multipliers(sysm, 1e-3))
+    lam = np.asarray(stability.multipliers(sysm, 1e-3))
     assert lam.shape == (2 * n,)
     np.testing.assert_allclose(np.abs(lam), 1.0, atol=1e-10)
-    assert float(stability.floquet_radius(sysm, 1e-3)) == pytest.approx(1.0, abs=1e-10)
+    assert float(stability.radius(sysm, 1e-3)) == pytest.approx(1.0, abs=1e-10)
 
 
 @pytest.mark.parametrize("gamma,beta", [(0.5, 0.25), (0.6, 0.3025), (0.5, 1.0 / 6.0)])
@@ -51,12 +51,14 @@ def test_damped_sdof_radius_is_newmark_amplification_spectral_radius(gamma, beta
     steps = 50
     dt = 1.0 / freq / steps
     rho = np.max(np.abs(np.linalg.eigvals(amplification_matrix(m, c, k, dt, gamma, beta))))
-    radius = float(stability.floquet_radius(sysm, dt, gamma=gamma, beta=beta))
+    radius = float(stability.radius(sysm, dt, gamma=gamma, beta=beta))
     assert radius == pytest.approx(rho**steps, rel=1e-11)
-    # and the (q, v, a) monodromy is the same matrix power
+    # and the (q, v) monodromy is the textbook (q, v, a) matrix power entered with the
+    # acceleration of the equation of motion, read on (q, v)
     Phi = np.asarray(stability.monodromy(sysm, dt, gamma=gamma, beta=beta).matrix)
-    np.testing.assert_allclose(Phi, np.linalg.matrix_power(amplification_matrix(m, c, k, dt, gamma, beta), steps),
-                               rtol=1e-9, atol=1e-9 * np.abs(Phi).max())
+    enter = np.array([[1.0, 0.0], [0.0, 1.0], [-k / m, -c / m]])
+    power = np.linalg.matrix_power(amplification_matrix(m, c, k, dt, gamma, beta), steps)
+    np.testing.assert_allclose(Phi, power[:2] @ enter, rtol=1e-9, atol=1e-9 * np.abs(Phi).max())
 
 
 def test_monodromy_adjusts_dt_and_warns():
@@ -80,7 +82,7 @@ def test_parametric_instability_grows_at_the_predicted_rate():
     sysm = mathieu(0.3, 0.01, 2.0)   # principal tongue: f_mesh = 2 f0
     steps = 400
     T = 0.5
-    radius = float(stability.floquet_radius(sysm, T / steps))
+    radius = float(stability.radius(sysm, T / steps))
     assert radius > 1.05
     periods = 60
     out = integrate(sysm, t_end=periods * T, dt=T / steps, q0=np.ones(1), v0=np.zeros(1),
@@ -92,7 +94,7 @@ def test_parametric_instability_grows_at_the_predicted_rate():
     assert slope == pytest.approx(np.log(radius), rel=1e-4)
     # Outside the tongue the same oscillator is stable, and decays.
     calm = mathieu(0.3, 0.01, 3.3)
-    assert float(stability.floquet_radius(calm, 1.0 / 3.3 / 400)) < 1.0
+    assert float(stability.radius(calm, 1.0 / 3.3 / 400)) < 1.0
 
 
 def rigid_chain(*, alpha=0.0, beta_r=2e-5, level=1.5):
@@ -110,35 +112,32 @@ def rigid_chain(*, alpha=0.0, beta_r=2e-5, level=1.5):
 
 def test_rigid_mode_vectors():
     sysm = rigid_chain()
-    r, l = stability.rigid_mode(sysm)
+    r, l = statics.rigid_mode(sysm)
     K = np.asarray(sysm.Kc + 1.5 * sysm.Kt)
     np.testing.assert_allclose(K @ np.asarray(r), 0.0, atol=1e-9)
     np.testing.assert_allclose(np.asarray(l) @ K, 0.0, atol=1e-9)
     np.testing.assert_allclose(np.asarray(r) / r[0], [1.0, 0.25, 0.25], rtol=1e-12)
     np.testing.assert_allclose(np.asarray(l) / l[0], [1.0, 0.3, 0.3], rtol=1e-12)
-    assert stability.rigid_mode(one_dof(1.0, 0.0, 1.0)) is None
+    assert statics.rigid_mode(one_dof(1.0, 0.0, 1.0)) is None
 
 
 def test_rigid_mode_is_deflated_not_counted():
     sysm = rigid_chain(alpha=0.0)   # alpha = 0: a Jordan block at 1 that round-off splits
     dt = 1.0 / 40.0 / 500
-    lam = np.asarray(stability.floquet_multipliers(sysm, dt))
+    lam = np.asarray(stability.multipliers(sysm, dt))
     assert lam.shape == (4,)
-    radius = float(stability.floquet_radius(sysm, dt))
+    radius = float(stability.radius(sysm, dt))
     assert radius < 0.999
-    # The full (q, v, a) monodromy has the same elastic multipliers, the rigid pair at 1
-    # and n zeros from the acceleration being a function of (q, v).
+    # The undeflated (q, v) monodromy has the same elastic multipliers and the rigid pair at 1.
     full = np.linalg.eigvals(np.asarray(stability.monodromy(sysm, dt).matrix))
-    full = full[np.argsort(-np.abs(full))]
     near_one = np.abs(full - 1.0) < 1e-5
     assert np.sum(near_one) == 2
-    others = full[~near_one]
-    assert others.shape == (7,) and np.max(np.abs(others[4:])) < 1e-8
-    rest = others[:4]
+    rest = full[~near_one]
+    assert rest.shape == (4,)
     np.testing.assert_allclose(np.sort_complex(rest), np.sort_complex(lam), rtol=1e-7)
     # Rayleigh alpha > 0 moves the second rigid multiplier to exp(-alpha T): still deflated.
     damped = rigid_chain(alpha=2.0)
-    assert len(stability.floquet_multipliers(damped, dt)) == 4
+    assert len(stability.multipliers(damped, dt)) == 4
 
 
 def test_gradient_of_radius_matches_finite_differences():
@@ -149,7 +148,7 @@ def test_gradient_of_radius_matches_finite_differences():
                                          np.full((1, 1), 1.0), np.zeros(1), f, mesh_frequency=2.0)
         s = dataclasses.replace(s, Kc=s.Kc * k, C=s.C * c, kt_force=s.kt_force * w0**2,
                                 fluctuation=fluctuation.Harmonic(0.0, jnp.stack([eps]), jnp.zeros(1)))
-        return stability.floquet_radius(s, 1e-3)
+        return stability.radius(s, 1e-3)
 
     args = (1.0, 0.3, 1.0)
     grads = jax.grad(radius, argnums=(0, 1, 2))(*args)
@@ -169,7 +168,7 @@ def test_gradient_with_rigid_mode_is_finite_and_matches():
 
     def radius(scale):
         s = dataclasses.replace(base, kt_force=base.kt_force * scale)
-        return stability.floquet_radius(s, dt)
+        return stability.radius(s, dt)
 
     g = float(jax.grad(radius)(1.0))
     fd = (float(radius(1.0 + 1e-6)) - float(radius(1.0 - 1e-6))) / 2e-6
@@ -179,26 +178,26 @@ def test_gradient_with_rigid_mode_is_finite_and_matches():
 def test_vmap_over_systems_equals_loop():
     systems = [mathieu(eps, 0.01, 2.0) for eps in (0.1, 0.2, 0.3)]
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *systems)
-    batched = jax.vmap(lambda s: stability.floquet_radius(s, 1e-3, steps_per_period=500))(stacked)
-    single = [float(stability.floquet_radius(s, 1e-3)) for s in systems]
+    batched = jax.vmap(lambda s: stability.radius(s, 1e-3, steps_per_period=500))(stacked)
+    single = [float(stability.radius(s, 1e-3)) for s in systems]
     np.testing.assert_allclose(batched, single, rtol=1e-12)
     assert single[0] < single[1] < single[2]
 
 
 def test_report_states_growth_over_the_run():
-    rep = stability.floquet_report(mathieu(0.3, 0.01, 2.0), 1e-3, t_end=5.0)
+    rep = stability.report(mathieu(0.3, 0.01, 2.0), 1e-3, t_end=5.0)
     assert not rep.stable and rep.steps == 500
     assert rep.growth == pytest.approx(rep.radius ** 10, rel=1e-12)
     assert "unstable" in rep.message and f"{rep.growth:.3g}" in rep.message
-    calm = stability.floquet_report(one_dof(1.0, 0.5, 40.0, mesh_frequency=2.0), 1e-3, t_end=5.0)
+    calm = stability.report(one_dof(1.0, 0.5, 40.0, mesh_frequency=2.0), 1e-3, t_end=5.0)
     assert calm.stable and calm.growth < 1.0 and calm.message.startswith("stable")
-    marginal = stability.floquet_report(one_dof(1.0, 0.0, 40.0, mesh_frequency=2.0), 1e-3)
+    marginal = stability.report(one_dof(1.0, 0.0, 40.0, mesh_frequency=2.0), 1e-3)
     assert marginal.stable and marginal.message.startswith("marginally stable")
 
 
 def test_traced_mesh_frequency_needs_steps_per_period():
     sysm = mathieu(0.3, 0.01, 2.0)
     with pytest.raises(TypeError, match="steps_per_period"):
-        jax.jit(lambda s: stability.floquet_radius(s, 1e-3))(sysm)
+        jax.jit(lambda s: stability.radius(s, 1e-3))(sysm)
     with pytest.raises(ValueError, match="gamma must be >= 1/2"):
-        stability.floquet_radius(sysm, 1e-3, gamma=0.3)
+        stability.radius(sysm, 1e-3, gamma=0.3)

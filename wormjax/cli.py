@@ -35,7 +35,6 @@ HISTORY_NPZ = "history.npz"
 TABLE_TXT = "table.txt"
 CONFIG_TOML = "config.toml"
 HISTORY_SAMPLE = 1e-4  # s between kept samples of the saved histories (unless [simulation] every > 1)
-SHORT_SETTLE_FRACTION = 0.25  # settle_time = this * t_end where --t-end is below the default settle time
 
 
 class TextProgress:
@@ -129,10 +128,6 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, t
         table = data.setdefault("simulation", {})
         if isinstance(table, dict):
             table.update(simulation)
-            t_end = table.get("t_end", _config.DEFAULT_T_END)
-            if ("settle_time" not in table and isinstance(t_end, (int, float))
-                    and t_end <= _config.DEFAULT_SETTLE_TIME):
-                table["settle_time"] = SHORT_SETTLE_FRACTION * t_end
     if sweep:
         table = data.setdefault("sweep", {})
         if isinstance(table, dict):
@@ -187,7 +182,7 @@ def run_simulation(cfg, *, progress=None):
 
     sim = cfg.simulation
     response = simulation.simulate(
-        cfg.params, t_end=sim.t_end, dt=sim.dt, formulation=cfg.formulation, settle_time=sim.settle_time,
+        cfg.params, t_end=sim.t_end, dt=sim.dt, formulation=cfg.formulation, settle_time=sim.settle,
         dofs=sim.dofs, every=_every(sim), gamma=sim.gamma, beta=sim.beta, progress=progress)
     summary = response.summary()
     summary["load"] = model.load_report(cfg.params, cfg.formulation)
@@ -247,12 +242,12 @@ def cmd_simulate(args) -> int:
     folder.write_text(TABLE_TXT, text + "\n")
     shown = [d for d in ("theta_wy", "theta_gx", "theta_gy", "y1") if d in names] or names[:4]
     series = {d: vib[:, names.index(d)] for d in shown}
-    fig = plots.time_histories(t, series, settle_time=cfg.simulation.settle_time,
+    fig = plots.time_histories(t, series, settle_time=cfg.simulation.settle,
                                title=f"{cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh: "
                                      "vibration about equilibrium")
     folder.write_figure("time_histories.png", fig)
     plots.close(fig)
-    keep = t >= cfg.simulation.settle_time
+    keep = t >= cfg.simulation.settle
     if keep.sum() > 8:
         fig = plots.spectra(t[keep], {d: s[keep] for d, s in series.items()}, summary["mesh_frequency"],
                             natural=summary["natural_frequencies_mean_f"], title="amplitude spectra after settling")
@@ -338,7 +333,7 @@ def run_sweep(cfg, *, progress=None):
     sim = cfg.simulation
     result = _sweep.sweep(cfg.params, {name: list(values) for name, values in cfg.sweep.values},
                           mode=cfg.sweep.mode, metrics=tuple(metrics), t_end=sim.t_end, dt=sim.dt,
-                          settle_time=sim.settle_time, formulation=cfg.formulation, progress=progress)
+                          settle_time=sim.settle, formulation=cfg.formulation, progress=progress)
     header = result.header
     rows = [dict(zip(header, row)) for row in result.to_rows()]
     return rows, metrics
@@ -412,12 +407,16 @@ def cmd_tune(args) -> int:
     tc = cfg.tune
     bounds = tune.default_bounds(cfg.params, tc.parameters)
     bounds.update(tc.bounds_dict())
-    tune.check_bounds(cfg.params, bounds)
+    try:
+        tune.check_bounds(cfg.params, bounds)
+        tune.check_margin(args.margin)
+    except ValueError as err:
+        raise _config.ConfigError(f"config error: {err}") from None
     folder = _folder(args, "results/tune")
     sim = cfg.simulation
     progress = _progress(args, f"tune ({tc.steps} steps)")
     result = tune.tune(cfg.params, tc.parameters, objective=tc.objective, bounds=bounds, steps=tc.steps,
-                       learning_rate=tc.learning_rate, t_end=sim.t_end, dt=sim.dt, settle_time=sim.settle_time,
+                       learning_rate=tc.learning_rate, t_end=sim.t_end, dt=sim.dt, settle_time=sim.settle,
                        formulation=cfg.formulation, margin=args.margin,
                        progress=None if progress is None else (lambda i, n, rec: progress(i / n, i, n)))
     header = ["iteration", "loss", "peak", "floquet_radius", *tc.parameters]

@@ -21,7 +21,8 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
     [simulation]
     t_end = 2.0                 # s, > 0
     dt = 5e-6                   # s, > 0 and <= t_end
-    settle_time = 0.5           # s, >= 0 and < t_end; reductions (peaks, RMS) after it
+    settle_time = 0.5           # s, >= 0 and < t_end; reductions (peaks, RMS) after it;
+                                # left out: min(0.5 s, t_end / 4) (wormjax.defaults)
     dofs = ["theta_gx", "x1"]   # histories kept, names of DOF_NAMES; default all 14
     every = 1                   # keep every k-th step, integer >= 1
     gamma = 0.5                 # Newmark gamma, 0.5 <= gamma <= 1
@@ -36,8 +37,8 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
     [tune]
     objective = "theta_gy"      # required: DOF whose (smooth) peak is minimised
     parameters = ["k_w", "k_g"] # required: Params scalar fields, in SI
-    steps = 50                  # integer >= 1
-    learning_rate = 0.05        # > 0
+    steps = 10                  # integer >= 1
+    learning_rate = 0.2         # > 0
     [tune.bounds]               # optional, [low, high] per tuned parameter (or _deg/_rpm)
     k_w = [5e7, 2e8]
 
@@ -52,9 +53,11 @@ Rules beyond the types:
   preset's contact ratio; ``width`` to the shape's default; of ``cos`` and ``sin`` one
   may be left out (zeros of the other's length); ``values`` of a table is required.
   f(t) must not go below 0 (it counts pairs in contact).
-- ``[sweep]``: ``metrics`` are names of :data:`SCALAR_METRICS` or ``"<m>:<dof>"`` with
-  ``m`` in :data:`DOF_METRICS` (see :func:`parse_metric`); default
-  :data:`DEFAULT_SWEEP_METRICS`.
+- ``[simulation]``: the values the integrator accepts and no others (its own checks,
+  :mod:`wormjax.checks`): gamma >= 1/2, 0 < beta <= 1/2.
+- ``[sweep]``: ``metrics`` are names of :data:`wormjax.metrics.SCALAR_METRICS` or
+  ``"<m>:<dof>"`` with ``m`` in :data:`wormjax.metrics.DOF_METRICS` (see
+  :func:`wormjax.metrics.parse`); default :data:`DEFAULT_SWEEP_METRICS`.
 - ``[tune.bounds]`` keys must be tuned parameters, and the starting value (the resolved
   parameter) must lie within its bounds.
 
@@ -92,7 +95,9 @@ import numpy as np
 from wormjax import fluctuation as _fluctuation
 from wormjax import params as _params
 from wormjax import presets as _presets
-from wormjax import simulation as _simulation
+from wormjax import checks as _checks
+from wormjax import defaults as _defaults
+from wormjax import metrics as _metrics
 from wormjax.mesh import DOF_NAMES, FORMULATIONS
 from wormjax.params import DEGREE, RPM, SCALAR_FIELDS, Params
 
@@ -101,28 +106,24 @@ DEFAULT_PRESET = "paper"
 DEFAULT_WHEEL = "bronze"
 DEFAULT_FORMULATION = "consistent"
 
-DEFAULT_T_END = _simulation.DEFAULT_T_END  # s
-DEFAULT_DT = _simulation.DEFAULT_DT  # s
-DEFAULT_SETTLE_TIME = _simulation.DEFAULT_SETTLE_TIME  # s
+DEFAULT_T_END = _defaults.T_END  # s
+DEFAULT_DT = _defaults.DT  # s
 DEFAULT_EVERY = 1
 DEFAULT_DOFS = DOF_NAMES
-DEFAULT_GAMMA = 0.5
-DEFAULT_BETA = 0.25
+DEFAULT_GAMMA = _defaults.GAMMA
+DEFAULT_BETA = _defaults.BETA
 
 DEFAULT_SWEEP_MODE = "grid"
 DEFAULT_SWEEP_METRICS = ("efficiency", "floquet_radius")
 
-DEFAULT_TUNE_STEPS = 50
-DEFAULT_LEARNING_RATE = 0.05
+DEFAULT_TUNE_STEPS = _defaults.TUNE_STEPS
+DEFAULT_LEARNING_RATE = _defaults.TUNE_LEARNING_RATE
 
 # --- vocabularies -----------------------------------------------------------------------
 PRESETS = tuple(sorted(_presets.PRESETS))
 WHEELS = ("bronze", "cast_iron")
 SWEEP_MODES = ("grid", "zip")
-DOF_METRICS = ("peak", "rms")  # used as "<metric>:<dof>"
-SCALAR_METRICS = ("efficiency", "back_driving_efficiency", "floquet_radius")
-GAMMA_RANGE = (0.5, 1.0)
-BETA_RANGE = (0.0, 0.5)
+GAMMA_MAX = 1.0  # above it the scheme's numerical damping swamps the drive's
 
 DEG_SUFFIX = "_deg"
 RPM_SUFFIX = "_rpm"
@@ -161,12 +162,13 @@ class SimulationConfig:
     """[simulation]: time span, step, reductions window, kept histories, Newmark constants.
 
     Build it through :func:`from_dict` to have it checked; the defaults are the module's
-    ``DEFAULT_*`` constants at the time of construction.
+    ``DEFAULT_*`` constants at the time of construction. ``settle_time`` None (left out)
+    is :func:`wormjax.defaults.settle_time` of t_end (read it as :attr:`settle`).
     """
 
     t_end: float = dataclasses.field(default_factory=lambda: DEFAULT_T_END)
     dt: float = dataclasses.field(default_factory=lambda: DEFAULT_DT)
-    settle_time: float = dataclasses.field(default_factory=lambda: DEFAULT_SETTLE_TIME)
+    settle_time: float | None = None
     dofs: tuple[str, ...] = dataclasses.field(default_factory=lambda: tuple(DEFAULT_DOFS))
     every: int = dataclasses.field(default_factory=lambda: DEFAULT_EVERY)
     gamma: float = dataclasses.field(default_factory=lambda: DEFAULT_GAMMA)
@@ -177,9 +179,19 @@ class SimulationConfig:
         """Number of time steps to reach ``t_end`` (rounded to the nearest integer)."""
         return int(round(self.t_end / self.dt))
 
+    @property
+    def settle(self) -> float:
+        """The settling time in force (s): the one given, else the rule of t_end."""
+        return _defaults.settle_time(self.t_end, self.settle_time)
+
     def to_dict(self) -> dict:
-        return dict(t_end=self.t_end, dt=self.dt, settle_time=self.settle_time, dofs=list(self.dofs),
-                    every=self.every, gamma=self.gamma, beta=self.beta)
+        """The table as written back to TOML; a settling time left out stays out, so the
+        file follows a later t_end."""
+        out = dict(t_end=self.t_end, dt=self.dt, settle_time=self.settle_time, dofs=list(self.dofs),
+                   every=self.every, gamma=self.gamma, beta=self.beta)
+        if self.settle_time is None:
+            del out["settle_time"]
+        return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -560,6 +572,13 @@ def _read_simulation(reader: _Reader, table) -> SimulationConfig:
     def get(key, read):
         return read(s, key, table[key]) if key in table else getattr(defaults, key)
 
+    def check(key, value, fn):
+        # the integrator's own check, so that what passes here runs
+        try:
+            return fn()
+        except (TypeError, ValueError) as err:
+            reader.fail(s, key, table.get(key, value), _reword(str(err), key))
+
     t_end = get("t_end", lambda *a: reader.finite(*a, "s"))
     if not t_end > 0.0:
         reader.fail(s, "t_end", table["t_end"], "must be > 0 (s)")
@@ -568,40 +587,28 @@ def _read_simulation(reader: _Reader, table) -> SimulationConfig:
         reader.fail(s, "dt", table["dt"], "must be > 0 (s)")
     if not dt <= t_end:
         reader.fail(s, "dt", table.get("dt", dt), f"must be <= t_end = {t_end!r} (s)")
-    settle = get("settle_time", lambda *a: reader.finite(*a, "s"))
-    if not settle >= 0.0:
-        reader.fail(s, "settle_time", table["settle_time"], "must be >= 0 (s)")
-    if not settle < t_end:
-        reader.fail(s, "settle_time", table.get("settle_time", settle),
-                    f"must be < t_end = {t_end!r} (s) so that something is left to reduce")
+    settle = None
+    if "settle_time" in table:
+        settle = reader.finite(s, "settle_time", table["settle_time"])
+        if not settle >= 0.0:
+            reader.fail(s, "settle_time", table["settle_time"], "must be >= 0 (s)")
+        if not settle < t_end:
+            reader.fail(s, "settle_time", table["settle_time"],
+                        f"must be < t_end = {t_end!r} (s) so that something is left to reduce "
+                        f"(leave it out for min({_defaults.SETTLE_TIME:g} s, t_end / "
+                        f"{1 / _defaults.SETTLE_FRACTION:g}))")
     dofs = get("dofs", lambda sec, key, v: reader.strings(sec, key, v, DOF_NAMES, what="DOF"))
     every = get("every", reader.integer)
     if not every >= 1:
         reader.fail(s, "every", table["every"], "must be >= 1")
     gamma = get("gamma", reader.finite)
-    if not GAMMA_RANGE[0] <= gamma <= GAMMA_RANGE[1]:
-        reader.fail(s, "gamma", table.get("gamma", gamma), f"must be in [{GAMMA_RANGE[0]}, {GAMMA_RANGE[1]}]")
     beta = get("beta", reader.finite)
-    if not BETA_RANGE[0] <= beta <= BETA_RANGE[1]:
-        reader.fail(s, "beta", table.get("beta", beta), f"must be in [{BETA_RANGE[0]}, {BETA_RANGE[1]}]")
+    check("gamma", gamma, lambda: _checks.scheme(gamma, _defaults.BETA))
+    check("beta", beta, lambda: _checks.scheme(_defaults.GAMMA, beta))
+    if not gamma <= GAMMA_MAX:
+        reader.fail(s, "gamma", table.get("gamma", gamma), f"must be in [0.5, {GAMMA_MAX}]")
     return SimulationConfig(t_end=t_end, dt=dt, settle_time=settle, dofs=tuple(dofs), every=every,
                             gamma=gamma, beta=beta)
-
-
-def parse_metric(name: str) -> tuple[str, str | None]:
-    """``"peak:theta_gx"`` -> ``("peak", "theta_gx")``; ``"efficiency"`` -> ``("efficiency", None)``.
-
-    Raises ValueError for a name that is not a metric.
-    """
-    if name in SCALAR_METRICS:
-        return name, None
-    kind, sep, dof = name.partition(":")
-    if sep and kind in DOF_METRICS and dof in DOF_NAMES:
-        return kind, dof
-    if sep and kind in DOF_METRICS:
-        raise ValueError(f"unknown DOF {dof!r} in metric {name!r}{_suggest(dof, DOF_NAMES)}")
-    known = list(SCALAR_METRICS) + [f"{m}:<dof>" for m in DOF_METRICS]
-    raise ValueError(f"unknown metric {name!r}{_suggest(name, known)} (known: {', '.join(known)})")
 
 
 def _read_sweep(reader: _Reader, table, base: Params) -> SweepConfig:
@@ -615,8 +622,8 @@ def _read_sweep(reader: _Reader, table, base: Params) -> SweepConfig:
         metrics = reader.strings(s, "metrics", table["metrics"])
         for name in metrics:
             try:
-                parse_metric(name)
-            except ValueError as err:
+                _metrics.parse(name)
+            except (TypeError, ValueError) as err:
                 reader.fail(s, "metrics", table["metrics"], str(err))
     if "values" not in table:
         reader.fail(s, "values", _MISSING, "missing (required): give [sweep.values] with at least one "

@@ -37,7 +37,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from wormjax import config as _config
+import difflib
+
+from wormjax import defaults as _defaults
 from wormjax import mesh as _mesh
 from wormjax import model as _model
 from wormjax import newmark as _newmark
@@ -45,8 +47,10 @@ from wormjax import simulation as _simulation
 
 DEFAULT_SHARPNESS = 100.0
 SMOOTH_KINDS = (None, "lse", "pnorm")
+DOF_METRICS = ("peak", "rms")  # used as "<metric>:<dof>"
+SCALAR_METRICS = ("efficiency", "back_driving_efficiency", "floquet_radius")
 EXTRA_METRICS = ("min_mesh_force", "max_mesh_force")
-METRIC_KINDS = _config.DOF_METRICS + ("smooth_peak",)
+METRIC_KINDS = DOF_METRICS + ("smooth_peak",)
 
 
 def channel_key(name: str) -> str:
@@ -69,9 +73,9 @@ def _check_smooth(smooth, sharpness):
     return None
 
 
-def run_stats(params, *, t_end=2.0, dt=_simulation.DEFAULT_DT, settle_time=0.5,
+def run_stats(params, *, t_end=_defaults.T_END, dt=_defaults.DT, settle_time=None,
               formulation="consistent", power=None, chunk_steps=None, channels=None,
-              gamma=0.5, beta=0.25) -> _newmark.Stats:
+              gamma=_defaults.GAMMA, beta=_defaults.BETA) -> _newmark.Stats:
     """The running reductions (:class:`wormjax.newmark.Stats`) of the channels of a run from
     rest in static equilibrium, without histories; ``power``: order of the smooth peak;
     ``channels``: names to reduce (default every channel; fewer is cheaper per step)."""
@@ -84,7 +88,8 @@ def run_stats(params, *, t_end=2.0, dt=_simulation.DEFAULT_DT, settle_time=0.5,
         obs = _newmark.observables(keys, obs.matrix[jnp.asarray(idx)], obs.ref[jnp.asarray(idx)],
                                    scaled=tuple(obs.scaled[i] for i in idx))
     save = _newmark.Save(
-        dofs=(0,), observables=obs, history=False, settle_time=settle_time, power=power,
+        dofs=(0,), observables=obs, history=False, power=power,
+        settle_time=_defaults.settle_time(t_end, settle_time),
     )
     out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,
                              save=save, chunk_steps=chunk_steps, check_dt=False)
@@ -95,8 +100,8 @@ def _stat(stats, name, kind):
     return getattr(stats, kind)[..., stats.names.index(channel_key(name))]
 
 
-def peak_amplitude(params, dof: str, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
-                   settle_time: float = 0.5, formulation: str = "consistent", smooth=None,
+def peak_amplitude(params, dof: str, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
+                   settle_time: float | None = None, formulation: str = "consistent", smooth=None,
                    sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None):
     """Peak |vibration| of ``dof`` about the static equilibrium after ``settle_time``
     (or of a channel such as ``"F_n"``), a scalar differentiable in every leaf of params.
@@ -120,8 +125,8 @@ def peak_amplitude(params, dof: str, *, t_end: float = 2.0, dt: float = _simulat
     return _stat(stats, dof, "peak" if power is None else "smooth_peak")
 
 
-def rms_amplitude(params, dof: str, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
-                  settle_time: float = 0.5, formulation: str = "consistent",
+def rms_amplitude(params, dof: str, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
+                  settle_time: float | None = None, formulation: str = "consistent",
                   chunk_steps: int | None = None):
     """RMS after ``settle_time`` of a DOF's vibration about equilibrium (or of a channel)."""
     channel_key(dof)
@@ -130,8 +135,8 @@ def rms_amplitude(params, dof: str, *, t_end: float = 2.0, dt: float = _simulati
     return _stat(stats, dof, "rms")
 
 
-def mesh_force_extremes(params, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
-                        settle_time: float = 0.5, formulation: str = "consistent",
+def mesh_force_extremes(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
+                        settle_time: float | None = None, formulation: str = "consistent",
                         chunk_steps: int | None = None):
     """(min, max) of the normal mesh load F_n (N) after ``settle_time``; min < 0 means the
     flanks would separate."""
@@ -155,7 +160,12 @@ def parse(name: str) -> tuple[str, str | None]:
         except KeyError as err:
             raise ValueError(f"unknown DOF or channel {ch!r} in metric {name!r}") from err
         return kind, ch
-    return _config.parse_metric(name)
+    if name in SCALAR_METRICS:
+        return name, None
+    known = list(SCALAR_METRICS + EXTRA_METRICS) + [f"{m}:<dof or channel>" for m in METRIC_KINDS]
+    match = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    hint = f"; did you mean {match[0]!r}?" if match else ""
+    raise ValueError(f"unknown metric {name!r}{hint} (known: {', '.join(known)})")
 
 
 def needs_run(name: str) -> bool:
@@ -164,8 +174,8 @@ def needs_run(name: str) -> bool:
     return kind in METRIC_KINDS or kind in EXTRA_METRICS
 
 
-def metric(params, name: str, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
-           settle_time: float = 0.5, formulation: str = "consistent",
+def metric(params, name: str, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
+           settle_time: float | None = None, formulation: str = "consistent",
            sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None,
            steps_per_period: int | None = None):
     """One metric by name (see :func:`parse`), a differentiable scalar.
@@ -178,8 +188,8 @@ def metric(params, name: str, *, t_end: float = 2.0, dt: float = _simulation.DEF
                    steps_per_period=steps_per_period)[0]
 
 
-def metrics(params, names, *, t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
-            settle_time: float = 0.5, formulation: str = "consistent",
+def metrics(params, names, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
+            settle_time: float | None = None, formulation: str = "consistent",
             sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None,
             steps_per_period: int | None = None) -> tuple:
     """Several metrics from at most one time integration (shared by every run metric)."""

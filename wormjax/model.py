@@ -33,9 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from wormjax import mesh as _mesh
-from wormjax import newmark as _newmark
 from wormjax import params as _params
-from wormjax.system import LinearSystem, null_vector
+from wormjax import statics as _statics
+from wormjax.statics import null_vector
+from wormjax.system import LinearSystem
 
 # theta_M always turns in the rigid rotation: it pins the bordered null-vector solves.
 RIGID_PIVOT = _mesh.DOF_INDEX["theta_M"]
@@ -184,7 +185,7 @@ def mesh_fluctuation(params, t):
 def static_equilibrium(assembly: Assembly, level=None):
     """Quasi-static deflection q with (Kc + level Kt) q = F and l^T M q = 0 (no rigid-body
     component); ``level`` defaults to the mean of f."""
-    return _newmark.static_equilibrium(assembly.system, assembly.mean_fluctuation if level is None else level)
+    return _statics.static_solution(assembly.system, assembly.mean_fluctuation if level is None else level)
 
 
 def _ratio_at(params, mu, formulation):

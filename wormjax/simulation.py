@@ -27,16 +27,13 @@ import warnings
 import jax
 import jax.numpy as jnp
 
+from wormjax import checks as _checks
+from wormjax import defaults as _defaults
 from wormjax import mesh as _mesh
 from wormjax import model as _model
 from wormjax import newmark as _newmark
 from wormjax import stability as _stability
 
-# Default step for the paper preset: halving it changes every peak amplitude by less than
-# 1 % (tests/test_simulate.py::test_default_time_step_is_converged, docs/model.md).
-DEFAULT_DT = 5e-6
-DEFAULT_T_END = 2.0
-DEFAULT_SETTLE_TIME = 0.5
 
 VIBRATION_PREFIX = "vib."
 BEARING_CHANNELS = (
@@ -166,19 +163,16 @@ jax.tree_util.register_dataclass(
 )
 
 
-def _traced(tree) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
-
-
-def simulate(params, *, t_end: float = DEFAULT_T_END, dt: float = DEFAULT_DT,
-             formulation: str = "consistent", settle_time: float = DEFAULT_SETTLE_TIME,
+def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
+             formulation: str = "consistent", settle_time: float | None = None,
              dofs=None, every: int = 1, t_start: float = 0.0, t_stop: float | None = None,
              history: bool = True, velocities: bool = False, accelerations: bool = False,
-             gamma: float = 0.5, beta: float = 0.25, q0=None, v0=None,
+             gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA, q0=None, v0=None,
              floquet: bool = True, progress=None, chunk_steps: int | None = None) -> DriveResponse:
     """Simulate the drive from rest in static equilibrium (or from q0, v0).
 
-    t_end, dt: horizon and step (s). settle_time: peaks and RMS use t >= settle_time (s).
+    t_end, dt: horizon and step (s). settle_time: peaks and RMS use t >= settle_time (s);
+    None: ``min(0.5 s, t_end / 4)`` (:func:`wormjax.defaults.settle_time`).
     dofs: DOF names whose histories are kept (default all); every: keep every k-th step;
     t_start, t_stop: history window (s); history=False keeps only the reductions (memory
     independent of the number of steps). gamma, beta: Newmark parameters.
@@ -192,6 +186,7 @@ def simulate(params, *, t_end: float = DEFAULT_T_END, dt: float = DEFAULT_DT,
         >>> r.q.shape, bool(r.peak("theta_gx") > 0)
         ((5001, 14), True)
     """
+    settle_time = _defaults.settle_time(t_end, settle_time)
     assembly = _model.assemble(params, formulation)
     static = _model.static_equilibrium(assembly)
     save = _newmark.Save(
@@ -199,7 +194,7 @@ def simulate(params, *, t_end: float = DEFAULT_T_END, dt: float = DEFAULT_DT,
         every=every, t_start=t_start, t_stop=t_stop, velocities=velocities,
         accelerations=accelerations, settle_time=settle_time,
     )
-    concrete = not _traced((params, q0, v0))
+    concrete = not _checks.is_traced(params, q0, v0)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,
@@ -209,7 +204,7 @@ def simulate(params, *, t_end: float = DEFAULT_T_END, dt: float = DEFAULT_DT,
     if floquet and concrete:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            report = _stability.floquet_report(assembly.system, dt, t_end=t_end, gamma=gamma, beta=beta)
+            report = _stability.report(assembly.system, dt, t_end=t_end, gamma=gamma, beta=beta)
         found += [str(w.message) for w in caught]
         if not report.stable:
             found.append(f"Floquet: {report.message}; peak amplitudes of this run are not meaningful")
@@ -230,8 +225,9 @@ def simulate(params, *, t_end: float = DEFAULT_T_END, dt: float = DEFAULT_DT,
     return response
 
 
-def floquet_radius(params, dt: float = DEFAULT_DT, *, formulation: str = "consistent",
-                   gamma: float = 0.5, beta: float = 0.25, steps_per_period: int | None = None):
+def floquet_radius(params, dt: float = _defaults.DT, *, formulation: str = "consistent",
+                   gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
+                   steps_per_period: int | None = None):
     """Floquet radius of the discretised drive over one mesh period (differentiable,
     vmappable); > 1 means a free vibration grows by that factor every period.
 
@@ -244,5 +240,5 @@ def floquet_radius(params, dt: float = DEFAULT_DT, *, formulation: str = "consis
         True
     """
     assembly = _model.assemble(params, formulation)
-    return _stability.floquet_radius(assembly.system, dt, gamma=gamma, beta=beta,
+    return _stability.radius(assembly.system, dt, gamma=gamma, beta=beta,
                                      steps_per_period=steps_per_period)

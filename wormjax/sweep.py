@@ -32,10 +32,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wormjax import defaults as _defaults
 from wormjax import metrics as _metrics
 from wormjax import output as _output
 from wormjax import params as _params
-from wormjax import simulation as _simulation
 
 MODES = ("grid", "zip")
 DEFAULT_METRICS = ("efficiency", "floquet_radius")
@@ -290,13 +290,13 @@ def _evaluate(vfn, params, names, points, *, batch_size, shard, progress, metric
 
 
 def _settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps):
-    return dict(t_end=float(t_end), dt=float(dt), settle_time=float(settle_time),
+    return dict(t_end=float(t_end), dt=float(dt), settle_time=_defaults.settle_time(t_end, settle_time),
                 formulation=formulation, sharpness=float(sharpness),
                 chunk_steps=None if chunk_steps is None else int(chunk_steps))
 
 
 def _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp):
-    return (("t_end", float(t_end)), ("dt", float(dt)), ("settle_time", float(settle_time)),
+    return (("t_end", float(t_end)), ("dt", float(dt)), ("settle_time", _defaults.settle_time(t_end, settle_time)),
             ("formulation", str(formulation)), ("sharpness", float(sharpness)),
             ("chunk_steps", None if chunk_steps is None else int(chunk_steps)),
             ("steps_per_period", spp))
@@ -311,7 +311,7 @@ def _prepare(params, values, mode, metric_names, dt):
 
 
 def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
-          t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT, settle_time: float = 0.5,
+          t_end: float = _defaults.T_END, dt: float = _defaults.DT, settle_time: float | None = None,
           formulation: str = "consistent", batch_size: int | None = None, shard: bool = True,
           progress=None, sharpness: float = _metrics.DEFAULT_SHARPNESS,
           chunk_steps: int | None = None) -> SweepResult:
@@ -334,8 +334,8 @@ def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
 
 
 def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"), *,
-                    mode: str = "grid", t_end: float = 2.0, dt: float = _simulation.DEFAULT_DT,
-                    settle_time: float = 0.5, formulation: str = "consistent",
+                    mode: str = "grid", t_end: float = _defaults.T_END, dt: float = _defaults.DT,
+                    settle_time: float | None = None, formulation: str = "consistent",
                     batch_size: int | None = None, shard: bool = True, progress=None,
                     sharpness: float = _metrics.DEFAULT_SHARPNESS,
                     chunk_steps: int | None = None) -> SweepResult:

@@ -18,7 +18,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from wormjax import fluctuation as _fluctuation
-from wormjax import linalg as _linalg
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,31 +162,3 @@ def _find_rigid_pivot(Kc, w) -> int | None:
             f"at most one is supported"
         )
     return int(np.argmax(np.abs(null[0])))
-
-
-def null_vector(K, pivot: int):
-    """The vector x with K x = 0 and x[pivot] = 1, by the bordered solve
-    [[K, s e_p], [e_p^T, 0]] [x; y] = [0; 1] (differentiable; s only balances the scales).
-    Pass K.T for the left null vector."""
-    n = K.shape[0]
-    e = jnp.zeros(n, dtype=K.dtype).at[pivot].set(1.0)
-    scale = jnp.max(jnp.abs(K))
-    bordered = jnp.block([[K, scale * e[:, None]], [e[None, :], jnp.zeros((1, 1), dtype=K.dtype)]])
-    rhs = jnp.zeros(n + 1, dtype=K.dtype).at[n].set(1.0)
-    return _linalg.solve(bordered, rhs)[:n]
-
-
-def balanced_static_solution(K, F, M, pivot: int):
-    """Solve K q = F for a singular K with a one-dimensional null space (rigid-body mode).
-
-    Requires l . F = 0 for the left null vector l (a balanced load). Of the line of
-    solutions it returns the one with l^T M q = 0: the dynamics conserve l^T M q when the
-    damping satisfies l^T C = alpha l^T M, so this state carries no rigid-body motion.
-    """
-    n = K.shape[0]
-    left = null_vector(K.T, pivot)
-    border_col = left / jnp.linalg.norm(left) * jnp.max(jnp.abs(K))
-    border_row = M.T @ left
-    border_row = border_row / jnp.linalg.norm(border_row)
-    bordered = jnp.block([[K, border_col[:, None]], [border_row[None, :], jnp.zeros((1, 1), dtype=K.dtype)]])
-    return _linalg.solve(bordered, jnp.concatenate([F, jnp.zeros(1, dtype=K.dtype)]))[:n]

@@ -33,15 +33,15 @@ import numpy as np
 import optax
 
 from wormjax import metrics as _metrics
+from wormjax import defaults as _defaults
 from wormjax import simulation as _simulation
-from wormjax.config import ConfigError
 
 DEFAULT_OBJECTIVE = "theta_gy"
 DEFAULT_PARAMETERS = ("k_w", "k_g")
 DEFAULT_MARGIN = 2e-4
 DEFAULT_PENALTY_WEIGHT = 10.0
-DEFAULT_LEARNING_RATE = 0.2
-DEFAULT_STEPS = 10
+DEFAULT_LEARNING_RATE = _defaults.TUNE_LEARNING_RATE
+DEFAULT_STEPS = _defaults.TUNE_STEPS
 DEFAULT_SHARPNESS = 100.0
 OTHER_FACTOR = 3.0
 MATERIAL_BOUNDS = {"k_w": (0.35e8, 1.5e8), "k_g": (0.35e8, 1.5e8)}
@@ -60,15 +60,23 @@ def default_bounds(params, names) -> dict:
 
 
 def check_bounds(params, bounds: dict) -> None:
-    """Raise :class:`ConfigError` unless 0 < low < start < high for every tuned parameter."""
+    """Raise ValueError unless 0 < low < start < high for every tuned parameter."""
     for name, (lo, hi) in bounds.items():
         start = float(getattr(params, name))
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
-            raise ConfigError(f"config error: [tune.bounds] {name} = [{lo!r}, {hi!r}]: must be 0 < low < high",
-                              key=f"tune.bounds.{name}")
+            raise ValueError(f"[tune.bounds] {name} = [{lo!r}, {hi!r}]: must be 0 < low < high")
         if not lo < start < hi:
-            raise ConfigError(f"config error: [tune.bounds] {name} = [{lo!r}, {hi!r}]: the starting value "
-                              f"{start!r} must lie strictly inside the bounds", key=f"tune.bounds.{name}")
+            raise ValueError(f"[tune.bounds] {name} = [{lo!r}, {hi!r}]: the starting value "
+                             f"{start!r} must lie strictly inside the bounds")
+
+
+def check_margin(margin) -> float:
+    """The Floquet margin (radius <= 1 - margin) as a float; raises ValueError outside (0, 1).
+    None gives :data:`DEFAULT_MARGIN`."""
+    value = DEFAULT_MARGIN if margin is None else float(margin)
+    if not 0.0 < value < 1.0:
+        raise ValueError(f"margin must be in (0, 1), got margin = {margin!r}")
+    return value
 
 
 def to_unbounded(value, lo, hi):
@@ -101,8 +109,9 @@ class TuneResult:
 
 
 def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJECTIVE, bounds=None,
-         steps: int = DEFAULT_STEPS, learning_rate: float = DEFAULT_LEARNING_RATE, t_end: float = 2.0,
-         dt: float = _simulation.DEFAULT_DT, settle_time: float = 0.5, formulation: str = "consistent",
+         steps: int = DEFAULT_STEPS, learning_rate: float = DEFAULT_LEARNING_RATE,
+         t_end: float = _defaults.T_END, dt: float = _defaults.DT, settle_time: float | None = None,
+         formulation: str = "consistent",
          margin: float | None = None, penalty_weight: float = DEFAULT_PENALTY_WEIGHT,
          sharpness: float = DEFAULT_SHARPNESS, progress=None) -> TuneResult:
     """Minimise the smooth peak of ``objective`` over ``parameters`` within ``bounds``.
@@ -117,12 +126,11 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
         2
     """
     parameters = tuple(parameters)
-    margin = DEFAULT_MARGIN if margin is None else float(margin)
-    if not 0.0 < margin < 1.0:
-        raise ConfigError(f"config error: --margin = {margin!r}: must be in (0, 1)", key="margin")
+    margin = check_margin(margin)
     bounds = dict(default_bounds(params, parameters), **(bounds or {}))
     bounds = {k: tuple(map(float, bounds[k])) for k in parameters}
     check_bounds(params, bounds)
+    settle_time = _defaults.settle_time(t_end, settle_time)
     lo = jnp.array([bounds[k][0] for k in parameters])
     hi = jnp.array([bounds[k][1] for k in parameters])
     r_max = 1.0 - margin

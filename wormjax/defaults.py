@@ -1,0 +1,53 @@
+"""The defaults of every run, sweep and tuning, in one place.
+
+Every entry point (``simulate``, the metrics, ``sweep``, ``tune``, the configuration files
+and the ``wormjax`` command) takes its defaults from here, so a value is changed once.
+
+The settling time rule: peaks, RMS and extremes are taken over ``t >= settle_time``. Left
+out (None), it is ``min(SETTLE_TIME, SETTLE_FRACTION * t_end)``: 0.5 s for the default
+2 s run and a quarter of any run shorter than 2 s, so a short run never fails for a
+default it did not choose. A settle time that is given must lie in [0, t_end).
+
+Example:
+    >>> from wormjax import defaults
+    >>> defaults.settle_time(2.0), defaults.settle_time(0.1)
+    (0.5, 0.025)
+"""
+
+from __future__ import annotations
+
+import math
+
+# Time stepping (s). Halving DT changes every peak amplitude by less than 1 %
+# (tests/test_simulation.py::test_default_time_step_is_converged, docs/model.md).
+DT = 5e-6
+T_END = 2.0
+SETTLE_TIME = 0.5
+SETTLE_FRACTION = 0.25
+GAMMA = 0.5    # Newmark average acceleration: unconditionally stable, second order
+BETA = 0.25
+
+# Design tuning (wormjax.tune): Adam on the bounded log reparametrisation.
+TUNE_STEPS = 10
+TUNE_LEARNING_RATE = 0.2
+
+
+def settle_time(t_end: float, settle_time: float | None = None) -> float:
+    """The settling time (s) of a run of length t_end (s), by the rule of the module docstring.
+
+    Args:
+        t_end: the run's length (s), > 0.
+        settle_time: the value asked for (s), or None for the default rule.
+
+    Returns:
+        The settling time (s); a given value outside [0, t_end) raises ValueError naming it.
+    """
+    if settle_time is None:
+        return min(SETTLE_TIME, SETTLE_FRACTION * float(t_end))
+    value = float(settle_time)
+    if not (math.isfinite(value) and 0.0 <= value < float(t_end)):
+        raise ValueError(
+            f"settle_time must be in [0, t_end) = [0, {float(t_end):g}) s so that something is left "
+            f"to reduce, got settle_time = {settle_time!r} s (leave it out for "
+            f"min({SETTLE_TIME:g} s, t_end / {1 / SETTLE_FRACTION:g}))")
+    return value

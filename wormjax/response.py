@@ -1,0 +1,306 @@
+"""What a run returns: output channels, what to keep, running reductions, the response.
+
+- :class:`Observables`: linear output channels ``y = (matrix @ q - ref) (* f(t))``.
+- :class:`Save`: which DOFs and channels a run keeps, how histories are sampled, the
+  settling time of the reductions.
+- The running reductions (:func:`reduction_init`, :func:`reduction_update`,
+  :func:`reduction_finalise`): peak |y|, max, min, RMS, mean and an optional power mean
+  (a smooth peak) of each channel, in O(1) memory, over the samples after settling.
+- :class:`Stats`, :class:`State`, :class:`Response`: the results (pytrees).
+
+Nothing here steps a system: :mod:`wormjax.newmark` and :mod:`wormjax.steady` fill these.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "Observables",
+    "Reduction",
+    "Response",
+    "Save",
+    "State",
+    "Stats",
+    "observables",
+    "reduction_finalise",
+    "reduction_init",
+    "reduction_update",
+]
+
+
+def register(cls, data: Sequence[str]):
+    """Register a frozen dataclass as a pytree with ``data`` as its leaves (the rest static)."""
+    fields = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(
+        cls, data_fields=list(data), meta_fields=[f for f in fields if f not in data]
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Observables:
+    """Linear output channels ``y = (matrix @ q - ref) * (f(t) if scaled else 1)``.
+
+    matrix: (m, n) array; ref: (m,) array (same unit as ``matrix @ q``); both are pytree
+    leaves, so they can be traced, vmapped and differentiated.
+    names: m channel names; scaled: m booleans (static). Build with :func:`observables`.
+
+    The model uses these for the normal mesh force ``F_n = f(t) k (d . q)`` (scaled, a
+    row ``k d``), its components, the mesh deflection, the transmission error, bearing
+    reactions, and vibration about the static equilibrium (rows of the identity with
+    ``ref = q_static``).
+    """
+
+    matrix: jax.Array
+    ref: jax.Array
+    names: tuple = ()
+    scaled: tuple = ()
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    def __add__(self, other: "Observables") -> "Observables":
+        """Concatenate two channel sets."""
+        return Observables(
+            matrix=jnp.concatenate([self.matrix, other.matrix]),
+            ref=jnp.concatenate([self.ref, other.ref]),
+            names=self.names + other.names,
+            scaled=self.scaled + other.scaled,
+        )
+
+
+register(Observables, ["matrix", "ref"])
+
+
+def observables(names, matrix, ref=None, *, scaled=False) -> Observables:
+    """Build :class:`Observables` from names, an (m, n) matrix and optional references.
+
+    names: sequence of m distinct channel names.
+    matrix: (m, n), or (n,) for one channel.
+    ref: (m,) subtracted from ``matrix @ q`` (default 0).
+    scaled: one bool for all channels or m bools: multiply the channel by f(t).
+
+    Example:
+        >>> import numpy as np
+        >>> obs = observables(["F_n"], np.array([[2.0e8, -2.0e8]]), scaled=True)
+        >>> obs.names, obs.matrix.shape
+        (('F_n',), (1, 2))
+    """
+    names = (names,) if isinstance(names, str) else tuple(str(n) for n in names)
+    matrix = jnp.asarray(matrix, dtype=jnp.float64)
+    if matrix.ndim == 1:
+        matrix = matrix[None, :]
+    m = len(names)
+    if matrix.ndim != 2 or matrix.shape[0] != m:
+        raise ValueError(f"observables matrix must have shape ({m}, n) for {m} names, got {matrix.shape}")
+    if len(set(names)) != m:
+        raise ValueError(f"observables names must be distinct, got {names}")
+    ref = jnp.zeros(m) if ref is None else jnp.asarray(ref, dtype=jnp.float64).reshape(-1)
+    if ref.shape != (m,):
+        raise ValueError(f"observables ref must have shape ({m},), got {ref.shape}")
+    if isinstance(scaled, (bool, np.bool_)):
+        scaled = (bool(scaled),) * m
+    scaled = tuple(bool(s) for s in scaled)
+    if len(scaled) != m:
+        raise ValueError(f"observables scaled must be one bool or {m} bools, got {len(scaled)}")
+    return Observables(matrix=matrix, ref=ref, names=names, scaled=scaled)
+
+
+@dataclasses.dataclass(frozen=True)
+class Save:
+    """What :func:`integrate` keeps. Everything but ``observables`` is static configuration.
+
+    dofs: DOF names or indices that are channels (history and reductions); None = all.
+    observables: extra linear channels (:class:`Observables`), or None.
+    history: keep time histories (False: reductions and final state only, O(n) memory).
+    every: keep every k-th step of the history (steps that are multiples of ``every``).
+    t_start, t_stop: time window of the history (s); t_stop None = to the end.
+    velocities, accelerations: also keep v and a histories of the kept DOFs.
+    settle_time: reductions use the samples with t >= settle_time (s), to skip transients.
+    power: None, or an order p > 0 of the power mean also reduced (``Stats.smooth_peak``).
+
+    Reductions (always computed, per channel): peak |y|, max y, min y, RMS and mean; with
+    ``power`` also the power mean ``(mean |y|^p)^(1/p)`` over the same samples, a smooth
+    peak (p = 2 is the RMS; it rises to the peak as p -> infinity). It is kept as a running
+    log-sum-exp of ``p log|y|`` shifted by its running maximum (O(1) memory, no overflow).
+
+    Example:
+        >>> Save(dofs=("x1", "theta_R"), every=10, settle_time=0.5).every
+        10
+    """
+
+    dofs: tuple | None = None
+    observables: Observables | None = None
+    history: bool = True
+    every: int = 1
+    t_start: float = 0.0
+    t_stop: float | None = None
+    velocities: bool = False
+    accelerations: bool = False
+    settle_time: float = 0.0
+    power: float | None = None
+
+
+register(Save, ["observables"])
+
+
+@dataclasses.dataclass(frozen=True)
+class State:
+    """Newmark state at one time: displacements q, velocities v, accelerations a, each (n,)."""
+
+    q: jax.Array
+    v: jax.Array
+    a: jax.Array
+
+
+register(State, ["q", "v", "a"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Stats:
+    """Running reductions per channel over the samples with t >= settle_time.
+
+    peak: max |y|; max, min: extremes; rms: sqrt(mean y^2); mean: mean y. Arrays (n_channels,)
+    in the order of ``names`` (the kept DOFs, then the observables).
+    smooth_peak: power mean ``(mean |y|^p)^(1/p)`` of order ``Save.power`` (None without).
+    """
+
+    peak: jax.Array
+    max: jax.Array
+    min: jax.Array
+    rms: jax.Array
+    mean: jax.Array
+    names: tuple = ()
+    smooth_peak: jax.Array | None = None
+
+    def of(self, name: str) -> dict:
+        """The reductions of one channel as a dict."""
+        i = _index_of(self.names, name, "channel")
+        out = {k: getattr(self, k)[..., i] for k in ("peak", "max", "min", "rms", "mean")}
+        if self.smooth_peak is not None:
+            out["smooth_peak"] = self.smooth_peak[..., i]
+        return out
+
+
+register(Stats, ["peak", "max", "min", "rms", "mean", "smooth_peak"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Response:
+    """What :func:`integrate` returns (a pytree; histories are None where not kept).
+
+    t: (k,) sample times (s). q, v, a: (k, n_kept) histories of the kept DOFs.
+    y: (k, m) histories of the observables. stats: :class:`Stats` per channel.
+    final: :class:`State` at the last step (all DOFs). first_nonfinite: index of the first
+    step with a non-finite displacement (or velocity where kept), -1 if none.
+    dof_names, observable_names: column names (static). dt (s), n_steps (static).
+    """
+
+    t: jax.Array | None
+    q: jax.Array | None
+    v: jax.Array | None
+    a: jax.Array | None
+    y: jax.Array | None
+    stats: Stats
+    final: State
+    first_nonfinite: jax.Array
+    dof_names: tuple = ()
+    observable_names: tuple = ()
+    dt: float = 0.0
+    n_steps: int = 0
+
+    @property
+    def t_end(self) -> float:
+        return self.n_steps * self.dt
+
+    def channel(self, name: str):
+        """History of one kept DOF or observable, by name."""
+        if name in self.dof_names:
+            if self.q is None:
+                raise ValueError("no history was kept (Save(history=False))")
+            return self.q[..., self.dof_names.index(name)]
+        if name in self.observable_names:
+            if self.y is None:
+                raise ValueError("no history was kept (Save(history=False))")
+            return self.y[..., self.observable_names.index(name)]
+        raise KeyError(f"no channel {name!r}; kept: {self.dof_names + self.observable_names}")
+
+    def peak(self, name: str):
+        """Peak |y| of one channel after the settle time."""
+        return self.stats.of(name)["peak"]
+
+
+register(Response, ["t", "q", "v", "a", "y", "stats", "final", "first_nonfinite"])
+
+
+def _index_of(names, name, what):
+    if name not in names:
+        raise KeyError(f"no {what} {name!r}; known: {tuple(names)}")
+    return names.index(name)
+
+
+# ----------------------------------------------------------------------------- running reductions
+
+
+class Reduction(NamedTuple):
+    """Running reductions per channel (a pytree of (n_channels,) arrays).
+
+    peak, max, min: extremes so far; sum_sq, sum: of y^2 and y. shift, acc: the power
+    mean's running log-sum-exp of ``p log|y|`` (shift its running maximum, acc the sum of
+    ``exp(p log|y| - shift)``), None without a power mean.
+    """
+
+    peak: jax.Array
+    max: jax.Array
+    min: jax.Array
+    sum_sq: jax.Array
+    sum: jax.Array
+    shift: jax.Array | None = None
+    acc: jax.Array | None = None
+
+
+def reduction_init(n_channels: int, power: float | None = None) -> Reduction:
+    """Empty reductions of n_channels channels (with a power mean of order ``power``)."""
+    empty = jnp.zeros(n_channels)
+    if power is None:
+        return Reduction(empty, empty - jnp.inf, empty + jnp.inf, empty, empty)
+    return Reduction(empty, empty - jnp.inf, empty + jnp.inf, empty, empty, empty - jnp.inf, empty)
+
+
+def reduction_update(red: Reduction, y, mask, power: float | None = None) -> Reduction:
+    """Fold the samples y (k, n_channels) whose mask (k,) is True into the reductions."""
+    m = mask[:, None]
+    out = Reduction(
+        peak=jnp.maximum(red.peak, jnp.max(jnp.where(m, jnp.abs(y), 0.0), axis=0)),
+        max=jnp.maximum(red.max, jnp.max(jnp.where(m, y, -jnp.inf), axis=0)),
+        min=jnp.minimum(red.min, jnp.min(jnp.where(m, y, jnp.inf), axis=0)),
+        sum_sq=red.sum_sq + jnp.sum(jnp.where(m, y * y, 0.0), axis=0),
+        sum=red.sum + jnp.sum(jnp.where(m, y, 0.0), axis=0),
+    )
+    if power is None:
+        return out
+    # The shift is a constant of the gradient (the value does not depend on it).
+    y2 = y * y
+    live = m & (y2 > 0.0)
+    z = jnp.where(live, (0.5 * power) * jnp.log(jnp.where(live, y2, 1.0)), -jnp.inf)
+    shift = jax.lax.stop_gradient(jnp.maximum(red.shift, jnp.max(z, axis=0)))
+    base = jnp.where(jnp.isfinite(shift), shift, 0.0)
+    acc = red.acc * jnp.exp(jnp.where(jnp.isfinite(red.shift), red.shift - base, -jnp.inf)) \
+        + jnp.sum(jnp.exp(z - base), axis=0)
+    return out._replace(shift=shift, acc=acc)
+
+
+def reduction_finalise(red: Reduction, count, names: tuple, power: float | None = None) -> Stats:
+    """The :class:`Stats` of ``count`` samples folded into ``red``."""
+    smooth = None
+    if power is not None:
+        base = jnp.where(jnp.isfinite(red.shift), red.shift, 0.0)
+        smooth = jnp.exp((base + jnp.log(red.acc / count)) / power)
+    return Stats(peak=red.peak, max=red.max, min=red.min, rms=jnp.sqrt(red.sum_sq / count),
+                 mean=red.sum / count, names=names, smooth_peak=smooth)

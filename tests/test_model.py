@@ -9,6 +9,8 @@ import pytest
 import wormjax
 from wormjax import mesh, params as params_mod
 
+import numpy_reference
+
 MUS = [0.0, 0.03, 0.05, 0.08]
 FORMULATIONS = ["consistent", "paper"]
 
@@ -207,13 +209,30 @@ def test_balanced_load_has_a_static_equilibrium_that_presses_the_flank(paper, fo
     assert normal_load > 0
 
 
-def test_torque_balance_carries_the_efficiency(paper):
-    """Output power over input power of the balanced load equals the efficiency."""
-    a = wormjax.assemble(paper.replace(mu=0.07))
-    r = np.asarray(a.rigid_mode)
-    power_in = float(a.motor_torque) * r[mesh.dof_index("theta_M")]
-    power_out = -float(a.receiver_torque) * r[mesh.dof_index("theta_R")]
-    assert power_out / power_in == pytest.approx(float(wormjax.efficiency(paper.replace(mu=0.07))), rel=1e-10)
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_torque_balance_carries_the_efficiency(paper, formulation):
+    """Virtual power in numpy: the receiver torque is the reaction of a clamped receiver
+    under the motor torque, and output over input power along the rigid rotation (the null
+    vector of K by SVD) is the efficiency."""
+    p = paper.replace(mu=0.07)
+    a = wormjax.assemble(p, formulation)
+    K = np.asarray(a.K(a.mean_fluctuation))
+    i_m, i_r = mesh.dof_index("theta_M"), mesh.dof_index("theta_R")
+    free = [i for i in range(mesh.N_DOF) if i != i_r]
+    load = np.zeros(mesh.N_DOF)
+    load[i_m] = float(a.motor_torque)
+    q = np.zeros(mesh.N_DOF)
+    q[free] = np.linalg.solve(K[np.ix_(free, free)], load[free])
+    reaction = K[i_r] @ q
+    assert float(a.receiver_torque) == pytest.approx(reaction, rel=1e-9)
+    omega = np.linalg.svd(K)[2][-1]
+    omega *= np.sign(float(a.motor_torque) * omega[i_m])   # the motor turns the way it pushes
+    power_in = float(a.motor_torque) * omega[i_m]
+    power_out = -reaction * omega[i_r]
+    assert power_out / power_in == pytest.approx(float(wormjax.efficiency(p, formulation)), rel=1e-9)
+    if formulation == "consistent":   # the literal mesh turns the wheel backwards: no physical bound
+        assert 0.0 < power_out < power_in
+        assert power_out / power_in == pytest.approx(numpy_reference.worm_efficiency(p), rel=1e-9)
 
 
 def test_static_normal_load_matches_the_motor_torque(paper):

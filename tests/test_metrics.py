@@ -6,7 +6,9 @@ import pytest
 
 import wormjax
 from wormjax import metrics as M
-from wormjax import newmark
+from wormjax import mesh, newmark
+
+import numpy_reference
 
 # Short horizon at dt = 1e-5 (3000 steps): long enough for the vibration to build up.
 KW = dict(t_end=0.03, dt=1e-5, settle_time=0.005)
@@ -17,13 +19,31 @@ def paper():
     return wormjax.paper_preset()
 
 
-def test_peak_and_rms_match_simulate(paper):
+@pytest.fixture(scope="module")
+def reference(paper):
+    """The same run in numpy (acceleration-form Newmark of the assembled matrices)."""
+    return numpy_reference.drive_run(paper, **KW)
+
+
+def _ref_channel(reference, name):
+    if name == "F_n":
+        return reference["F_n"]
+    return reference["vib"][:, mesh.dof_index(name)]
+
+
+def test_peak_and_rms_match_a_numpy_run(paper, reference):
     r = wormjax.simulate(paper, history=False, floquet=False, **KW)
     for dof in ("theta_gx", "y2", "F_n"):
-        assert float(M.peak_amplitude(paper, dof, **KW)) == pytest.approx(float(r.peak(dof)), rel=1e-13)
-    assert float(M.rms_amplitude(paper, "y2", **KW)) == pytest.approx(float(r.rms("y2")), rel=1e-13)
+        y = _ref_channel(reference, dof)
+        assert float(M.peak_amplitude(paper, dof, **KW)) == pytest.approx(np.abs(y).max(), rel=1e-7)
+        assert float(r.peak(dof)) == pytest.approx(np.abs(y).max(), rel=1e-7)
+    rms = np.sqrt(np.mean(_ref_channel(reference, "y2") ** 2))
+    assert float(M.rms_amplitude(paper, "y2", **KW)) == pytest.approx(rms, rel=1e-7)
+    assert float(r.rms("y2")) == pytest.approx(rms, rel=1e-7)
+    fn = reference["F_n"]
     lo, hi = M.mesh_force_extremes(paper, **KW)
-    assert (float(lo), float(hi)) == pytest.approx(tuple(float(x) for x in r.extremes("F_n")), rel=1e-13)
+    assert (float(lo), float(hi)) == pytest.approx((fn.min(), fn.max()), rel=1e-9)
+    assert tuple(float(x) for x in r.extremes("F_n")) == pytest.approx((fn.min(), fn.max()), rel=1e-9)
 
 
 def test_smooth_peak_is_the_power_mean_and_tends_to_the_peak():
@@ -42,16 +62,25 @@ def test_smooth_peak_is_the_power_mean_and_tends_to_the_peak():
     assert float(out2.stats.smooth_peak[0]) == pytest.approx(float(out2.stats.rms[0]), rel=1e-12)
 
 
-def test_metric_dispatcher(paper):
-    names = ("peak:y2", "rms:y2", "smooth_peak:y2", "peak:F_n", "min_mesh_force", "efficiency",
-             "back_driving_efficiency", "floquet_radius")
-    vals = M.metrics(paper, names, **KW)
-    # one run reduces all the channels asked for; a single-channel run agrees to round-off
-    assert float(vals[0]) == pytest.approx(float(M.peak_amplitude(paper, "y2", **KW)), rel=1e-12)
-    assert float(vals[2]) == pytest.approx(float(M.peak_amplitude(paper, "y2", smooth="lse", **KW)), rel=1e-12)
-    assert float(vals[4]) == pytest.approx(float(M.mesh_force_extremes(paper, **KW)[0]), rel=1e-12)
-    assert float(vals[5]) == float(wormjax.efficiency(paper))
-    assert float(vals[7]) == pytest.approx(float(wormjax.floquet_radius(paper, KW["dt"])), rel=1e-12)
+def test_metric_dispatcher(paper, reference):
+    names = ("peak:y2", "rms:y2", "smooth_peak:y2", "peak:F_n", "min_mesh_force", "max_mesh_force",
+             "efficiency", "back_driving_efficiency", "floquet_radius")
+    vals = dict(zip(names, (float(v) for v in M.metrics(paper, names, **KW))))
+    y, fn = _ref_channel(reference, "y2"), reference["F_n"]
+    p = M.DEFAULT_SHARPNESS
+    expected = {
+        "peak:y2": np.abs(y).max(), "rms:y2": np.sqrt(np.mean(y**2)),
+        "smooth_peak:y2": np.abs(y).max() * np.mean((np.abs(y) / np.abs(y).max()) ** p) ** (1.0 / p),
+        "peak:F_n": np.abs(fn).max(),
+        "min_mesh_force": fn.min(), "max_mesh_force": fn.max(),
+        "efficiency": numpy_reference.worm_efficiency(paper),
+        "back_driving_efficiency": numpy_reference.wheel_efficiency(paper),
+        "floquet_radius": numpy_reference.floquet_radius(wormjax.assemble(paper).system, KW["dt"]),
+    }
+    for name in names:
+        rel = 1e-7 if name.endswith(":y2") else 1e-9
+        assert vals[name] == pytest.approx(expected[name], rel=rel), name
+    assert float(M.metric(paper, "smooth_peak:y2", **KW)) == pytest.approx(expected["smooth_peak:y2"], rel=1e-7)
     for bad in ("peak:nope", "bogus", "rms"):
         with pytest.raises(ValueError):
             M.parse(bad)

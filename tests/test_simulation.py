@@ -12,6 +12,8 @@ from wormjax import fluctuation as fl
 from wormjax import mesh
 from wormjax.simulation import DEFAULT_DT
 
+import numpy_reference
+
 
 @pytest.fixture(scope="module")
 def paper():
@@ -72,9 +74,18 @@ def test_no_rigid_body_drift(paper, short_run):
 
 
 def test_every_run_reports_its_floquet_radius(paper, short_run):
-    assert short_run.floquet is not None
-    assert short_run.floquet.radius == pytest.approx(float(wormjax.floquet_radius(paper, 1e-5)), rel=1e-12)
-    assert "floquet" in short_run.summary()
+    """The report's radius is that of a numpy monodromy with the rigid mode deflated, and
+    its growth is that radius raised to the number of periods of the run."""
+    report = short_run.floquet
+    assert report is not None
+    radius = numpy_reference.floquet_radius(wormjax.assemble(paper).system, 1e-5)
+    assert report.radius == pytest.approx(radius, abs=1e-10)
+    period = 2.0 * np.pi / (float(paper.worm_starts) * float(paper.worm_speed))   # one tooth pair
+    assert report.period == pytest.approx(period, rel=1e-14)
+    assert report.steps == round(period / 1e-5)
+    assert report.growth == pytest.approx(radius ** (0.08 / period), rel=1e-9)
+    assert report.stable == (radius < 1.0)
+    assert short_run.summary()["floquet"]["radius"] == report.radius
 
 
 def test_unstable_set_is_reported_with_its_growth(paper):

@@ -14,6 +14,8 @@ from benchmarks import bench_alternatives as alt  # noqa: E402
 from benchmarks import bench_limit, bench_scaling  # noqa: E402
 from benchmarks import run as suite  # noqa: E402
 
+import numpy_reference  # noqa: E402
+
 
 @pytest.fixture(scope="module")
 def drive():
@@ -44,10 +46,40 @@ def test_numba_and_ross_cases(drive):
 
 
 def test_solve_ivp_case_tightens_the_tolerance(drive):
+    """From the static state at the mean of f, f = 2 stays constant over the horizon: the
+    motion is the matrix exponential of the first-order system about the equilibrium at
+    f = 2. The case tightens rtol until the peaks settle, and its peaks are those."""
+    from scipy.linalg import expm
+
     _, d = drive
-    r = alt.case_solve_ivp(d, 2e-4, method="DOP853", rtols=(1e-4, 1e-6), limit_s=30.0)
-    assert r["tries"] and "run_s" in r
-    assert alt.relative_difference(r["peaks"], r["peaks"]) == 0.0
+    d = dict(d, q0=d["static"])
+    dt, horizon = alt.DEFAULT_DT, 2e-4
+    r = alt.case_solve_ivp(d, horizon, method="DOP853", rtols=(1e-4, 1e-7, 1e-12), match=0.05,
+                           limit_s=30.0)
+    assert [t["rtol"] for t in r["tries"]] == [1e-4, 1e-7]   # settled: the third is not run
+    assert r["matched"] and r["rtol"] == 1e-7
+    assert 0.0 <= r["tries"][1]["change_from_previous"] < 0.05
+
+    s = d["system"]
+    assert float(s.fluctuation(0.0)) == 2.0 and float(s.fluctuation(horizon * float(s.mesh_frequency))) == 2.0
+    M, C, Kc, Kt, F = numpy_reference.arrays(s)
+    K = Kc + 2.0 * Kt
+    n = len(F)
+    q_eq = np.linalg.lstsq(K, F, rcond=None)[0]
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-np.linalg.solve(M, K), -np.linalg.solve(M, C)]])
+    step = expm(A * dt)
+    z = np.concatenate([d["static"] - q_eq, np.zeros(n)])
+    peaks = np.zeros(n)   # the sample at t = 0 is the static state itself
+    for _ in range(round(horizon / dt)):
+        z = step @ z
+        peaks = np.maximum(peaks, np.abs(z[:n] + q_eq - d["static"]))
+    moving = peaks > 1e-6 * peaks.max()
+    assert moving.sum() >= 10
+    np.testing.assert_allclose(np.asarray(r["peaks"])[moving], peaks[moving], rtol=1e-6)
+    # a match the tolerances cannot reach: every rtol is tried and the result says so
+    r = alt.case_solve_ivp(d, horizon, method="DOP853", rtols=(1e-4, 1e-7), match=1e-12, limit_s=30.0)
+    assert [t["rtol"] for t in r["tries"]] == [1e-4, 1e-7] and not r["matched"]
+    assert "did not settle" in r["note"]
 
 
 def test_limit_pieces():

@@ -14,6 +14,8 @@ import wormjax
 from wormjax import fluctuation, stability
 from wormjax.newmark import Save, integrate
 
+import numpy_reference
+
 
 def amplification_matrix(m, c, k, dt, gamma, beta):
     """Newmark (q, v, a) -> (q', v', a') for m a + c v + k q = 0, from the scheme's three
@@ -202,3 +204,50 @@ def test_traced_mesh_frequency_needs_steps_per_period():
         jax.jit(lambda s: stability.floquet_radius(s, 1e-3))(sysm)
     with pytest.raises(ValueError, match="gamma must be >= 1/2"):
         stability.floquet_radius(sysm, 1e-3, gamma=0.3)
+
+
+def rectangular_system(n=4, seed=1):
+    """A random system whose mesh stiffness (nonsymmetric rank one) jumps twice a period."""
+    rng = np.random.default_rng(seed)
+    M = np.diag(rng.uniform(0.5, 2.0, n))
+    B = rng.standard_normal((n, n))
+    Kc = B @ B.T * 50.0 + 200.0 * np.eye(n)
+    u, w = 30.0 * rng.standard_normal(n), rng.standard_normal(n)
+    C = 0.3 * M + 1e-3 * Kc
+    return wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), rng.standard_normal(n),
+                                        fluctuation.Rectangular(1.4123), mesh_frequency=2.0)
+
+
+@pytest.mark.parametrize("make", [pytest.param(rectangular_system, marks=pytest.mark.slow), rigid_chain],
+                         ids=["rectangular", "rigid_chain"])
+def test_monodromy_is_the_jacobian_of_one_period_of_integrate(make):
+    """d(q, v, a)(T) / d(q0, v0) by reverse-mode autodiff through integrate equals the
+    monodromy applied to (q0, v0, a0(q0, v0)), a0 from the equation of motion at t = 0;
+    its (q, v) block is the numpy monodromy."""
+    sysm = make()
+    n, steps = sysm.n, 100
+    mono = stability.monodromy(sysm, 1.0 / float(sysm.mesh_frequency) / steps)
+    assert mono.steps == steps
+    dt = float(mono.dt)
+
+    def final(q0, v0):
+        out = integrate(sysm, t_end=steps * dt, dt=dt, q0=q0, v0=v0, save=Save(history=False),
+                        check_dt=False)
+        assert out.n_steps == steps
+        return jnp.concatenate([out.final.q, out.final.v, out.final.a])
+
+    rng = np.random.default_rng(7)
+    Jq, Jv = jax.jacrev(final, argnums=(0, 1))(jnp.asarray(rng.standard_normal(n)),
+                                                 jnp.asarray(rng.standard_normal(n)))
+    J = np.hstack([np.asarray(Jq), np.asarray(Jv)])
+    M, C, Kc, Kt, _ = numpy_reference.arrays(sysm)
+    K0 = Kc + float(sysm.fluctuation(0.0)) * Kt
+    start = np.vstack([np.eye(2 * n), -np.linalg.solve(M, np.hstack([K0, C]))])
+    Phi = np.asarray(mono.matrix)
+    expected = Phi @ start
+    for rows in (slice(0, n), slice(n, 2 * n), slice(2 * n, 3 * n)):
+        for cols in (slice(0, n), slice(n, 2 * n)):
+            block = expected[rows, cols]
+            np.testing.assert_allclose(J[rows, cols], block, rtol=0, atol=1e-10 * np.abs(block).max())
+    qv, _ = numpy_reference.monodromy_qv(sysm, dt)
+    np.testing.assert_allclose(J[: 2 * n], qv, rtol=0, atol=1e-10 * np.abs(qv).max())

@@ -72,7 +72,7 @@ Example:
     >>> from wormjax import config
     >>> c = config.from_dict({"params": {"mu": 0.06}, "simulation": {"t_end": 1.0}})
     >>> float(c.params.mu), c.simulation.t_end, c.simulation.dt
-    (0.06, 1.0, 1e-05)
+    (0.06, 1.0, 5e-06)
 """
 
 from __future__ import annotations

@@ -10,6 +10,27 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
+
+def _version() -> str:
+    """The installed distribution's version, else the one in the checkout's pyproject.toml."""
+    from importlib import metadata
+    from pathlib import Path
+
+    try:
+        return metadata.version("wormjax")
+    except metadata.PackageNotFoundError:
+        pass
+    try:
+        import tomllib
+
+        with open(Path(__file__).resolve().parent.parent / "pyproject.toml", "rb") as f:
+            return str(tomllib.load(f)["project"]["version"])
+    except (OSError, KeyError, ValueError):
+        return "unknown"
+
+
+__version__ = _version()
+
 from wormjax import fluctuation, mesh, system  # noqa: E402
 from wormjax.geometry import check as check_geometry  # noqa: E402
 from wormjax.mesh import DOF_NAMES  # noqa: E402
@@ -30,7 +51,7 @@ from wormjax.presets import consistent_preset, paper_preset, preset  # noqa: E40
 from wormjax.simulation import DriveResponse, floquet_radius, simulate  # noqa: E402
 
 __all__ = [
-    "Assembly", "DOF_NAMES", "DriveResponse", "floquet_radius", "simulate", "Params", "assemble", "back_driving_efficiency", "check_geometry",
+    "__version__", "Assembly", "DOF_NAMES", "DriveResponse", "floquet_radius", "simulate", "Params", "assemble", "back_driving_efficiency", "check_geometry",
     "consistent_preset", "efficiency", "fluctuation", "load_report", "mesh", "mesh_fluctuation", "modes",
     "paper_preset", "peak_amplitude", "preset", "self_locking_friction", "static_equilibrium", "system",
 ]

@@ -45,7 +45,15 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int)
     ap.add_argument("--learning-rate", type=float, default=tune.DEFAULT_LEARNING_RATE)
     args = ap.parse_args(argv)
-    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite)
+    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite, option="--out")
+    with folder:
+        status = _study(args, folder)
+        folder.commit(command=["python", f"studies/design_tuning.py", *(sys.argv[1:] if argv is None else argv)],
+                      wormjax_version=wormjax.__version__)
+    return status
+
+
+def _study(args, folder) -> int:
     s = dict(SMOKE if args.smoke else FULL)
     if args.steps is not None:
         s["steps"] = args.steps
@@ -65,7 +73,10 @@ def main(argv=None) -> int:
     p0, p1 = float(before.peak(obj)), float(after.peak(obj))
     header = ["iteration", "loss", "peak", "floquet_radius", *names]
     folder.write_csv("path.csv", header, [[i] + [r[h] for h in header[1:]] for i, r in enumerate(result.path)])
-    fig = plots.tuning_path(result.path, names, title=f"tuning {', '.join(names)}: smooth peak of {obj}")
+    from wormjax.simulation import CHANNEL_UNITS, VIBRATION_PREFIX
+
+    fig = plots.tuning_path(result.path, names, objective=f"smooth peak of {obj} [{CHANNEL_UNITS[VIBRATION_PREFIX + obj]}]",
+                            title=f"tuning {', '.join(names)}: smooth peak of {obj}")
     folder.write_figure("path.png", fig)
     plots.close(fig)
     fig = plots.time_histories(np.asarray(before.t), {f"{obj} start": np.asarray(before.channel(obj)),
@@ -98,4 +109,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(output.script_exit(main, "design_tuning.py"))

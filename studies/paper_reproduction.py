@@ -1,9 +1,11 @@
-"""Reproduce the paper's Figs 5-9 and check its claims (a)-(c) (../shared/MODEL_NOTES.md).
+"""Reproduce the paper's Figs 5-9 and check its claims (a)-(c) (docs/model.md).
 
     python studies/paper_reproduction.py --out docs/figures            # full 2 s horizon
     python studies/paper_reproduction.py --smoke --out /tmp/paper      # short horizon, CI
 
-Writes into the output folder: report.md (settings, the claims table), fig5_6_worm.png
+The committed docs/figures holds this study's outputs: the first command regenerates
+them in place (a folder holding only the files named below may be replaced; any other
+file in it stops the study, unless --overwrite). Writes into the output folder: report.md (settings, the claims table), fig5_6_worm.png
 (worm displacements), fig7_bearing_theta_gy.png (bronze vs cast-iron wheel, angular
 displacement of the wheel bearing about Y), fig8_9_friction.png (rotation amplitudes of
 theta_wy and theta_gx against mu, both wheels) and claims.json (every number of the
@@ -31,6 +33,8 @@ SMOKE = dict(t_end=0.05, dt=1e-5, settle_time=0.0125, mus=(0.05, 0.065, 0.08), c
 WHEELS = ("bronze", "cast_iron")
 VARIANTS = (("consistent", True), ("consistent", False), ("paper", True), ("paper", False))
 HISTORY_SAMPLE = 1e-4  # s
+OWN_OUTPUTS = ("report.md", "claims.json", "fig5_6_worm.png", "fig7_bearing_theta_gy.png", "fig8_9_friction.png",
+               "manifest.json")
 
 
 def undamped(params):
@@ -112,12 +116,22 @@ def claims_for(formulation, damped, s, log):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="results/paper_reproduction")
+    ap.add_argument("--out", default="results/paper_reproduction",
+                    help="results folder (docs/figures for the README's figures); one that holds only this "
+                         "study's own outputs is replaced")
     ap.add_argument("--smoke", action="store_true", help="short horizon and few points (CI)")
-    ap.add_argument("--overwrite", action="store_true")
+    ap.add_argument("--overwrite", action="store_true", help="replace a folder that holds other files too")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite)
+    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite, replaces=OWN_OUTPUTS, option="--out")
+    with folder:
+        status = _study(args, folder)
+        folder.commit(command=["python", f"studies/paper_reproduction.py", *(sys.argv[1:] if argv is None else argv)],
+                      wormjax_version=wormjax.__version__)
+    return status
+
+
+def _study(args, folder) -> int:
     s = SMOKE if args.smoke else FULL
     log = (lambda *a: None) if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
     t0 = time.monotonic()
@@ -147,7 +161,7 @@ def main(argv=None) -> int:
     fig, ax = plt.subplots(figsize=(8, 3.4))
     for wheel in WHEELS:
         ax.plot(t, series[wheel], lw=0.6, label=f"{wheel} (peak {peaks7[wheel]:.3g} rad, r={radii7[wheel]:.7g})")
-    ax.axvline(s["settle_time"], color="0.5", ls=":", lw=0.8)
+    ax.axvline(s["settle_time"], color="0.5", ls=":", lw=0.8, label=plots.settle_label(s["settle_time"]))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("theta_gy [rad]")
     ax.set_title("Fig 7: wheel bearing angular displacement about Y, bronze vs cast iron", fontsize=10)
@@ -166,10 +180,11 @@ def main(argv=None) -> int:
             sweep[wheel].append(dict(mu=mu, radius=radius, **pk))
         log(f"figs 8-9 {wheel} done ({time.monotonic() - t0:.0f} s)")
     curves = {f"peak {d} [rad]": {w: [row[d] for row in sweep[w]] for w in WHEELS} for d in ("theta_wy", "theta_gx")}
-    curves["Floquet radius"] = {w: [row["radius"] for row in sweep[w]] for w in WHEELS}
-    fig = plots.sweep_curves(s["mus"], curves, xlabel="friction coefficient mu",
+    curves["Floquet radius [-]"] = {w: [row["radius"] for row in sweep[w]] for w in WHEELS}
+    fig = plots.sweep_curves(s["mus"], curves, xlabel="friction coefficient mu [-]",
                              stability={w: [row["radius"] for row in sweep[w]] for w in WHEELS},
-                             title="Figs 8-9: rotation amplitudes against friction", logy=True)
+                             title=f"Figs 8-9: rotation amplitudes against friction (paper preset, consistent "
+                                   f"mesh, t_end = {s['t_end']} s, peaks after {s['settle_time']} s)", logy=True)
     folder.write_figure("fig8_9_friction.png", fig)
     plots.close(fig)
     dev = {w: deviation([row["theta_gx"] for row in sweep[w]]) for w in WHEELS}
@@ -228,4 +243,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(output.script_exit(main, "paper_reproduction.py"))

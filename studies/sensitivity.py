@@ -39,7 +39,15 @@ def main(argv=None) -> int:
     ap.add_argument("--smoke", action="store_true")
     ap.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
-    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite)
+    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite, option="--out")
+    with folder:
+        status = _study(args, folder)
+        folder.commit(command=["python", f"studies/sensitivity.py", *(sys.argv[1:] if argv is None else argv)],
+                      wormjax_version=wormjax.__version__)
+    return status
+
+
+def _study(args, folder) -> int:
     s = SMOKE if args.smoke else FULL
     names = s["params"]
     base = wormjax.paper_preset()
@@ -101,4 +109,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(output.script_exit(main, "sensitivity.py"))

@@ -43,6 +43,8 @@ def test_default_simulate_writes_expected_files(tmp_path, monkeypatch, capsys):
 def test_progress_bar_on_stderr_and_quiet(tmp_path, capsys):
     rc, _, err = run(["simulate", "--t-end", "0.02", "--dt", "1e-5", "--out", str(tmp_path / "a")], capsys)
     assert rc == 0 and "100%" in err
+    # stderr is not a terminal here: a few plain lines, no carriage-return redraws
+    assert "\r" not in err and len(err.splitlines()) <= cli.PROGRESS_MARKS + 2, err
     rc, _, err = run(["simulate", *SHORT, "--out", str(tmp_path / "b")], capsys)
     assert rc == 0 and "%" not in err
 
@@ -169,12 +171,13 @@ def test_existing_results_folder_refused_and_untouched(tmp_path, capsys):
     (folder / "keep.txt").write_text("old")
     stamp = os.stat(folder / "keep.txt").st_mtime_ns
     rc, _, err = run(["simulate", *SHORT, "--out", str(folder)], capsys)
-    assert rc == 2 and "not empty" in err and str(folder) in err
+    assert rc == 2 and "not empty" in err and str(folder) in err and "--overwrite" in err
     assert os.listdir(folder) == ["keep.txt"]
     assert (folder / "keep.txt").read_text() == "old" and os.stat(folder / "keep.txt").st_mtime_ns == stamp
     rc, _, err = run(["simulate", *SHORT, "--out", str(folder), "--overwrite"], capsys)
     assert rc == 0, err
-    assert (folder / "keep.txt").read_text() == "old" and (folder / "summary.json").exists()
+    assert not (folder / "keep.txt").exists() and (folder / "summary.json").exists()  # replaced, not merged
+    assert sorted(os.listdir(tmp_path)) == ["r"]
 
 
 def test_interrupt_during_run_writes_nothing(tmp_path, capsys, monkeypatch):
@@ -187,7 +190,7 @@ def test_interrupt_during_run_writes_nothing(tmp_path, capsys, monkeypatch):
     assert not (tmp_path / "r").exists()
 
 
-def test_interrupted_write_leaves_no_partial_file(tmp_path, capsys, monkeypatch):
+def test_interrupted_write_leaves_nothing(tmp_path, capsys, monkeypatch):
     import wormjax.output as output
 
     def broken_savez(f, **arrays):
@@ -196,12 +199,10 @@ def test_interrupted_write_leaves_no_partial_file(tmp_path, capsys, monkeypatch)
 
     monkeypatch.setattr(output.np, "savez", broken_savez)
     folder = tmp_path / "r"
-    rc, _, _ = run(["simulate", *SHORT, "--out", str(folder)], capsys)
+    rc, _, err = run(["simulate", *SHORT, "--out", str(folder)], capsys)
     assert rc == cli.EXIT_INTERRUPTED
-    names = sorted(os.listdir(folder))
-    assert names == ["config.toml", "summary.json"]  # written before the interrupted NPZ, complete
-    json.loads((folder / "summary.json").read_text())
-    tomllib.loads((folder / "config.toml").read_text())
+    assert len(err.strip().splitlines()) == 1 and "interrupted" in err and "Traceback" not in err
+    assert os.listdir(tmp_path) == []  # neither the folder nor its temporary sibling
 
 
 def test_core_modules_do_not_import_matplotlib():

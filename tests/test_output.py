@@ -179,37 +179,96 @@ def test_non_empty_folder_is_refused_and_untouched(tmp_path):
     assert _snapshot(folder) == before
 
 
-def test_folder_is_created_only_at_the_first_write(tmp_path):
+def test_nothing_appears_at_the_target_until_commit(tmp_path):
     folder = O.prepare_results_folder(tmp_path / "a" / "run")
-    assert not (tmp_path / "a").exists()
-    path = folder.write_json("sub/summary.json", {"ok": True})
-    assert path == tmp_path / "a" / "run" / "sub" / "summary.json"
+    assert os.listdir(tmp_path) == []  # the check leaves nothing (its probe is removed)
+    staged = folder.write_json("sub/summary.json", {"ok": True})
     folder.write_text("notes.txt", "second write in our own folder is fine")
+    assert not (tmp_path / "a" / "run").exists()
+    stage = staged.parents[1]
+    assert O.STAGE_TAG in stage.name and (stage / O.INCOMPLETE_MARKER).exists()  # clearly marked meanwhile
+    assert folder.commit(command=["x"]) == tmp_path / "a" / "run"
+    assert os.listdir(tmp_path / "a") == ["run"]
+    assert sorted(os.listdir(tmp_path / "a" / "run")) == ["manifest.json", "notes.txt", "sub"]
     assert folder.written == ["sub/summary.json", "notes.txt"]
 
 
-def test_folder_filled_between_check_and_first_write_is_refused(tmp_path):
+def test_manifest_lists_every_file_with_size_and_checksum(tmp_path):
+    import hashlib
+
+    with O.ResultsFolder(tmp_path / "run") as folder:
+        folder.write_text("a.txt", "alpha")
+        folder.write_npz("h.npz", t=np.arange(4.0))
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert manifest["complete"] is True
+    assert [f["name"] for f in manifest["files"]] == ["a.txt", "h.npz"]
+    for entry in manifest["files"]:
+        data = (tmp_path / "run" / entry["name"]).read_bytes()
+        assert entry["size"] == len(data) and entry["sha256"] == hashlib.sha256(data).hexdigest()
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt, RuntimeError])
+def test_exception_inside_the_folder_leaves_nothing(tmp_path, exc):
+    with pytest.raises(exc):
+        with O.ResultsFolder(tmp_path / "new" / "deeper" / "run") as folder:
+            folder.write_text("a.txt", "x")
+            raise exc()
+    assert os.listdir(tmp_path) == []  # the temporary folder and the parents it made are gone
+
+
+def test_folder_filled_during_the_run_is_not_merged_into(tmp_path):
     folder = O.ResultsFolder(tmp_path / "run")
+    folder.write_text("a.txt", "x")
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "other.txt").write_text("someone else")
-    with pytest.raises(O.ResultsFolderError):
-        folder.write_text("a.txt", "x")
+    with pytest.raises(O.ResultsFolderError) as info:
+        folder.commit()
+    assert "another program" in str(info.value)
     assert os.listdir(tmp_path / "run") == ["other.txt"]
 
 
 def test_empty_folder_is_accepted(tmp_path):
     (tmp_path / "run").mkdir()
-    O.ResultsFolder(tmp_path / "run").write_text("a.txt", "x")
+    with O.ResultsFolder(tmp_path / "run") as folder:
+        folder.write_text("a.txt", "x")
     assert (tmp_path / "run" / "a.txt").read_text() == "x"
 
 
-def test_overwrite_replaces_same_names_only(tmp_path):
+def test_overwrite_replaces_the_whole_contents(tmp_path):
     folder = tmp_path / "run"
     folder.mkdir()
     (folder / "a.txt").write_text("old")
     (folder / "b.txt").write_text("other")
-    O.ResultsFolder(folder, overwrite=True).write_text("a.txt", "new")
-    assert (folder / "a.txt").read_text() == "new" and (folder / "b.txt").read_text() == "other"
+    with O.ResultsFolder(folder, overwrite=True) as results:
+        results.write_text("a.txt", "new")
+        assert (folder / "b.txt").read_text() == "other"  # untouched until the new results are complete
+    assert sorted(os.listdir(folder)) == ["a.txt", "manifest.json"]
+    assert (folder / "a.txt").read_text() == "new"
+    assert os.listdir(tmp_path) == ["run"]  # no old copy or temporary folder left
+
+
+def test_own_outputs_may_be_replaced_anything_else_is_refused(tmp_path):
+    folder = tmp_path / "figures"
+    folder.mkdir()
+    (folder / "fig.png").write_text("old")
+    with O.ResultsFolder(folder, replaces={"fig.png", "manifest.json"}) as results:
+        results.write_text("fig.png", "new")
+    assert (folder / "fig.png").read_text() == "new"
+    (folder / "mine.txt").write_text("a user's notes")
+    with pytest.raises(O.ResultsFolderError, match="--overwrite"):
+        O.ResultsFolder(folder, replaces={"fig.png", "manifest.json"})
+
+
+@pytest.mark.parametrize("where", ["under a file", "unwritable"])
+def test_unusable_target_is_refused_at_the_check(tmp_path, where):
+    if where == "under a file":
+        (tmp_path / "f").write_text("a file")
+        path, problem = tmp_path / "f" / "run", "not a folder"
+    else:
+        path, problem = "/proc/wormjax-run", "cannot write"
+    with pytest.raises(O.ResultsFolderError) as info:
+        O.ResultsFolder(path, option="--out")
+    assert str(info.value).startswith(f"--out {path}: ") and problem in str(info.value)
 
 
 def test_folder_path_that_is_a_file_is_refused(tmp_path):

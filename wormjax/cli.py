@@ -4,8 +4,14 @@ Every subcommand reads an optional TOML configuration (``--config``; without one
 built-in ``paper`` preset), applies the command-line overrides to it, and checks the whole
 configuration and the results folder before computing anything. A bad configuration
 prints one message naming the key and value to stderr and exits with status 2, writing
-nothing. Results go to a folder that must not exist or be empty unless ``--overwrite``;
-every file is written atomically (a complete file or none).
+nothing. Before any work it also estimates the run (steps, memory of the histories,
+expected time) and refuses one above ``MEMORY_LIMIT`` or ``TIME_LIMIT`` unless ``--force``.
+
+Results go to a folder that must not exist or be empty unless ``--overwrite`` (which
+replaces its whole contents). Writability is proven by a probe file before any work; the
+files are written into a temporary sibling folder, ``<name>.incomplete-<random>``, that is
+renamed into place with its ``manifest.json`` when complete, so an interrupted run (Ctrl-C:
+exit status 130) leaves nothing.
 
 Examples:
     wormjax simulate                          # paper preset, 2 s, results/simulate
@@ -37,9 +43,26 @@ CONFIG_TOML = "config.toml"
 HISTORY_SAMPLE = 1e-4  # s between kept samples of the saved histories (unless [simulation] every > 1)
 SHORT_SETTLE_FRACTION = 0.25  # settle_time = this * t_end where --t-end is below the default settle time
 
+# Resource limits, checked before any work (--force runs anyway).
+MEMORY_LIMIT = 1 << 30  # bytes of histories held in memory
+TIME_LIMIT = 600.0  # s of expected run time
+# Stated costs of the estimate: one Newmark step with histories kept took 0.9 us on the
+# project's 2 shared CPU cores (wormjax simulate --t-end 300: 53 s for 6e7 steps); a
+# vmapped sweep step costs about 9 us per batch of 64 points (README, Performance).
+STEP_COST = 1e-6  # s per step of one run
+SWEEP_STEP_COST = 2e-7  # s per step and parameter set of a sweep
+TUNE_EVALUATION_COST = 6.0  # one tuning iteration (forward, gradient, Floquet) in forward runs
+START_COST = 10.0  # s: compilation, Floquet radius, figures
+HISTORY_COPIES = 2  # the integrator's arrays and their copies on the host while the files are written
+PROGRESS_MARKS = 4  # lines of progress written into a stream that is not a terminal
+
 
 class TextProgress:
-    """A text progress bar on stderr, for simulate's ``progress=`` callback."""
+    """A text progress bar on stderr, for simulate's ``progress=`` callback.
+
+    On a terminal the bar is redrawn in place (carriage returns); into a file or a pipe it
+    writes one plain line at each quarter of the run.
+    """
 
     def __init__(self, label: str, *, stream=None, width: int = 30):
         self.label = label
@@ -47,17 +70,26 @@ class TextProgress:
         self.width = width
         self.start = time.monotonic()
         self._last = -1
+        isatty = getattr(self.stream, "isatty", None)
+        self.terminal = bool(isatty and isatty())
+        self.open_line = False
 
     def __call__(self, fraction, done=None, total=None):
         fraction = min(max(float(fraction), 0.0), 1.0)
-        filled = int(round(fraction * self.width))
         percent = int(fraction * 100)
-        if percent == self._last and fraction < 1.0:
+        step = percent if self.terminal else percent * PROGRESS_MARKS // 100
+        if step == self._last and fraction < 1.0:
             return
-        self._last = percent
+        self._last = step
         elapsed = time.monotonic() - self.start
+        if not self.terminal:
+            self.stream.write(f"{self.label}: {percent:3d}% {elapsed:6.1f} s\n")
+            self.stream.flush()
+            return
+        filled = int(round(fraction * self.width))
         self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] {percent:3d}% "
                           f"{elapsed:6.1f} s")
+        self.open_line = fraction < 1.0
         if fraction >= 1.0:
             self.stream.write("\n")
         self.stream.flush()
@@ -109,6 +141,9 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, t
     if getattr(args, "config", None):
         source = args.config
         data = _config.read_toml(args.config)
+        if not data:
+            raise UsageError(f"--config {args.config}: the file holds no settings (an empty configuration is "
+                             "refused; leave out --config for the built-in preset)")
     if not isinstance(data, dict):
         data = {"": data}
     for key in ("preset", "wheel", "formulation"):
@@ -125,6 +160,8 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, t
         simulation["t_end"] = args.t_end
     if getattr(args, "dt", None) is not None:
         simulation["dt"] = args.dt
+    if getattr(args, "every", None) is not None:
+        simulation["every"] = args.every
     if simulation:
         table = data.setdefault("simulation", {})
         if isinstance(table, dict):
@@ -149,9 +186,23 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, t
 
 
 def _folder(args, default: str):
+    """The checked results folder of a command (kept on ``args`` so that an interrupt or an
+    error removes what it holds)."""
     from wormjax.output import prepare_results_folder
 
-    return prepare_results_folder(args.out or default, overwrite=args.overwrite)
+    folder = prepare_results_folder(args.out or default, overwrite=args.overwrite, option="--out")
+    args.results = folder
+    return folder
+
+
+def _finish(args, folder, cfg, **extra):
+    """Complete the results folder: manifest.json with the command line, the version and
+    the resolved configuration, then the rename into place."""
+    from wormjax import __version__, config as _config
+
+    folder.commit(command=["wormjax", *args.argv], wormjax_version=__version__,
+                  configuration=_config.resolve(cfg), **extra)
+    _say(args, f"\nwrote {', '.join([*folder.written, 'manifest.json'])} to {folder.path}")
 
 
 def _say(args, text: str = "") -> None:
@@ -159,11 +210,85 @@ def _say(args, text: str = "") -> None:
 
 
 def _progress(args, label: str):
-    return None if args.quiet else TextProgress(label)
+    if args.quiet:
+        return None
+    args.progress = TextProgress(label)
+    return args.progress
 
 
-def _every(sim) -> int:
-    return sim.every if sim.every > 1 else max(1, int(round(HISTORY_SAMPLE / sim.dt)))
+def _every(sim, args=None) -> int:
+    if sim.every > 1 or getattr(args, "every", None) is not None:
+        return sim.every
+    return max(1, int(round(HISTORY_SAMPLE / sim.dt)))
+
+
+def _bytes(n: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 3600 else f"{s / 3600:.3g} h"
+
+
+def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points: int = 1,
+             iterations: int = 0) -> dict:
+    """Steps, bytes of the histories held in memory and written, and expected run time (s)
+    of a command, from the stated costs ``STEP_COST``, ``SWEEP_STEP_COST`` and ``START_COST``."""
+    from wormjax.simulation import channel_names
+
+    sim = cfg.simulation
+    steps = int(math.ceil(sim.t_end / sim.dt - 1e-9))
+    samples = steps // every + 1 if history and command == "simulate" else 0
+    per_sample = 8 * (1 + len(sim.dofs) + len(channel_names()))
+    memory = HISTORY_COPIES * samples * per_sample
+    file_bytes = samples * 8 * (1 + 2 * len(sim.dofs) + 2)  # t, q, vibration, F_n, transmission error
+    if command == "sweep":
+        run_time = steps * points * SWEEP_STEP_COST
+    elif command == "tune":
+        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * STEP_COST
+    else:
+        run_time = steps * STEP_COST
+    return dict(steps=steps, points=points, history_samples=samples, history_memory_bytes=memory,
+                history_file_bytes=file_bytes, expected_seconds=START_COST + run_time,
+                step_cost_s=SWEEP_STEP_COST if command == "sweep" else STEP_COST,
+                memory_limit_bytes=MEMORY_LIMIT, time_limit_s=TIME_LIMIT)
+
+
+def check_resources(args, cfg, command: str, **kwargs) -> dict:
+    """The run's :func:`estimate`, said on stderr (unless --quiet); above a limit (or where
+    the step resolves no mode that carries the response) a :class:`UsageError` naming the
+    option to change, unless --force."""
+    from wormjax import model, newmark
+
+    est = estimate(cfg, command, **kwargs)
+    sim = cfg.simulation
+    force = getattr(args, "force", False)
+    if not force:
+        for warning in newmark.check_time_step(model.assemble(cfg.params, cfg.formulation).system, sim.dt):
+            raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
+                             "(or give --force to run anyway)")
+        if est["history_memory_bytes"] > MEMORY_LIMIT:
+            every = kwargs.get("every", 1)
+            raise UsageError(
+                f"--t-end {sim.t_end:g}: the histories ({est['history_samples']} samples, every {every} steps) "
+                f"need about {_bytes(est['history_memory_bytes'])} of memory, above the limit of "
+                f"{_bytes(MEMORY_LIMIT)}: raise --every (now {every}), give --history off, shorten --t-end, "
+                "or give --force")
+        if est["expected_seconds"] > TIME_LIMIT:
+            raise UsageError(
+                f"--t-end {sim.t_end:g}: {est['steps'] * est['points']:.3g} steps at --dt {sim.dt:g} are expected "
+                f"to take about {_duration(est['expected_seconds'])}, above the limit of {_duration(TIME_LIMIT)}: "
+                "shorten --t-end, raise --dt, or give --force")
+    if not args.quiet:
+        memory = (f", histories {_bytes(est['history_memory_bytes'])} in memory and "
+                  f"{_bytes(est['history_file_bytes'])} on disk" if est["history_samples"] else "")
+        runs = f" x {est['points']} points" if est["points"] > 1 else ""
+        print(f"wormjax {command}: {est['steps']} steps{runs}{memory}, expected about "
+              f"{_duration(est['expected_seconds'])}", file=sys.stderr)
+    return est
 
 
 def _header(cfg) -> str:
@@ -181,14 +306,15 @@ def _natural_frequencies(params, formulation):
     return [float(f) for f in state.elastic_frequencies if np.isfinite(f)]
 
 
-def run_simulation(cfg, *, progress=None):
+def run_simulation(cfg, *, progress=None, every: int | None = None, history: bool = True):
     """(response, summary dict) of the run a configuration describes."""
     from wormjax import model, simulation
 
     sim = cfg.simulation
     response = simulation.simulate(
         cfg.params, t_end=sim.t_end, dt=sim.dt, formulation=cfg.formulation, settle_time=sim.settle_time,
-        dofs=sim.dofs, every=_every(sim), gamma=sim.gamma, beta=sim.beta, progress=progress)
+        dofs=sim.dofs, every=_every(sim) if every is None else every, gamma=sim.gamma, beta=sim.beta,
+        progress=progress, history=history)
     summary = response.summary()
     summary["load"] = model.load_report(cfg.params, cfg.formulation)
     summary["mesh_frequency"] = float(model.mesh_frequency(cfg.params))
@@ -233,18 +359,25 @@ def cmd_simulate(args) -> int:
     if args.print_config:
         sys.stdout.write(_config.dumps_toml(_config.resolve(cfg), header=_header(cfg)))
         return 0
+    history = args.history != "off"
+    every = _every(cfg.simulation, args)
+    est = check_resources(args, cfg, "simulate", every=every, history=history)
     folder = _folder(args, "results/simulate")
-    response, summary = run_simulation(cfg, progress=_progress(args, "simulate"))
+    response, summary = run_simulation(cfg, progress=_progress(args, "simulate"), every=every, history=history)
+    folder.write_json(SUMMARY_JSON, summary)
+    folder.write_text(CONFIG_TOML, _config.dumps_toml(_config.resolve(cfg), header=_header(cfg)))
+    text = summary_text(summary)
+    folder.write_text(TABLE_TXT, text + "\n")
+    if not history:
+        _say(args, text)
+        _finish(args, folder, cfg, estimate=est)
+        return 0
     names = list(response.dof_names)
     t = np.asarray(response.t)
     vib = np.stack([np.asarray(response.channel(d)) for d in names], axis=1)
-    folder.write_json(SUMMARY_JSON, summary)
-    folder.write_text(CONFIG_TOML, _config.dumps_toml(_config.resolve(cfg), header=_header(cfg)))
     folder.write_npz(HISTORY_NPZ, t=t, q=np.asarray(response.q), vibration=vib, dof_names=np.array(names),
                      F_n=np.asarray(response.channel("F_n")),
                      transmission_error=np.asarray(response.channel("transmission_error")))
-    text = summary_text(summary)
-    folder.write_text(TABLE_TXT, text + "\n")
     shown = [d for d in ("theta_wy", "theta_gx", "theta_gy", "y1") if d in names] or names[:4]
     series = {d: vib[:, names.index(d)] for d in shown}
     fig = plots.time_histories(t, series, settle_time=cfg.simulation.settle_time,
@@ -259,7 +392,7 @@ def cmd_simulate(args) -> int:
         folder.write_figure("spectra.png", fig)
         plots.close(fig)
     _say(args, text)
-    _say(args, f"\nwrote {', '.join(folder.written)} to {folder.path}")
+    _finish(args, folder, cfg, estimate=est)
     return 0
 
 
@@ -275,13 +408,30 @@ def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     f_mesh = float(model.mesh_frequency(cfg.params))
     rpm0 = float(cfg.params.worm_speed) / RPM
     per_rpm = f_mesh / rpm0
-    natural = [float(f) for f in m.states["mean"].elastic_frequencies if np.isfinite(f)]
-    resonances = [dict(mode=i + 1, frequency=f, harmonic=k, resonant_rpm=f / (k * per_rpm))
-                  for i, f in enumerate(natural) for k in range(1, harmonics + 1)]
+    mean = m.states["mean"]
+    numbers = mode_numbers(mean)
+    elastic = [(numbers[i], float(f)) for i, f in enumerate(mean.frequencies)
+               if i not in mean.rigid and np.isfinite(f)]
+    natural = [f for _, f in elastic]
+    resonances = [dict(mode=n, frequency=f, harmonic=k, resonant_rpm=f / (k * per_rpm))
+                  for n, f in elastic for k in range(1, harmonics + 1)]
     radius = float(simulation.floquet_radius(cfg.params, cfg.simulation.dt, formulation=cfg.formulation))
     return dict(modes=m, natural=natural, mesh_frequency=f_mesh, operating_rpm=rpm0, per_rpm=per_rpm,
                 rpm=np.linspace(rpm_range[0] * rpm0, rpm_range[1] * rpm0, 200), resonances=resonances,
                 floquet_radius=radius, harmonics=harmonics)
+
+
+def mode_numbers(state) -> list[int]:
+    """The number of each mode of a modal state, the same in every output of ``modes``:
+    0 for the rigid-body mode, 1, 2, ... for the elastic modes in the order of the list."""
+    out, n = [], 0
+    for i in range(len(state.frequencies)):
+        if i in state.rigid:
+            out.append(0)
+        else:
+            n += 1
+            out.append(n)
+    return out
 
 
 def cmd_modes(args) -> int:
@@ -289,13 +439,16 @@ def cmd_modes(args) -> int:
     from wormjax.output import summary_table
 
     cfg = build_config(args)
+    if args.harmonics < 1:
+        raise UsageError(f"--harmonics {args.harmonics}: must be >= 1")
     folder = _folder(args, "results/modes")
     res = modes_result(cfg, harmonics=args.harmonics)
     m = res["modes"]
     rows = []
     for level_name, state in m.states.items():
+        numbers = mode_numbers(state)
         for i, f in enumerate(state.frequencies):
-            rows.append([level_name, state.level, i + 1, float(f), i in state.rigid, i in state.divergent,
+            rows.append([level_name, state.level, numbers[i], float(f), i in state.rigid, i in state.divergent,
                          i in state.flutter])
     folder.write_csv("frequencies.csv", ["level", "f", "mode", "frequency_Hz", "rigid", "divergent", "flutter"], rows)
     folder.write_npz("shapes.npz", dof_names=np.array(m.dof_names),
@@ -309,18 +462,22 @@ def cmd_modes(args) -> int:
     plots.close(fig)
     near = sorted(res["resonances"], key=lambda r: abs(r["resonant_rpm"] - res["operating_rpm"]))[:5]
     summary = dict(frequencies={k: [float(f) for f in s.frequencies] for k, s in m.states.items()},
+                   mode_numbers={k: mode_numbers(s) for k, s in m.states.items()},
                    mesh_frequency=res["mesh_frequency"], operating_rpm=res["operating_rpm"],
                    floquet_radius=res["floquet_radius"], nearest_resonances=near, warnings=m.warnings())
     folder.write_json(SUMMARY_JSON, summary)
-    table = summary_table([{"mode": i + 1, **{f"{k} f [Hz]": float(s.frequencies[i]) for k, s in m.states.items()}}
-                           for i in range(len(m.dof_names))], title="Natural frequencies at min/mean/max of f")
+    numbers = mode_numbers(m.states["mean"])
+    table = summary_table([{"mode": numbers[i], **{f"{k} f [Hz]": float(s.frequencies[i])
+                                                   for k, s in m.states.items()}}
+                           for i in range(len(m.dof_names))],
+                          title="Natural frequencies at min/mean/max of f (mode 0: rigid-body rotation)")
     text = [table, "", f"mesh frequency {res['mesh_frequency']:.5g} Hz at {res['operating_rpm']:.5g} rpm; "
                        f"Floquet radius {res['floquet_radius']:.6g}",
             summary_table(near, title="Resonant speeds nearest the operating speed")]
     text += [f"warning: {w}" for w in m.warnings()]
     folder.write_text(TABLE_TXT, "\n".join(text) + "\n")
     _say(args, "\n".join(text))
-    _say(args, f"\nwrote {', '.join(folder.written)} to {folder.path}")
+    _finish(args, folder, cfg)
     return 0
 
 
@@ -359,6 +516,7 @@ def cmd_sweep(args) -> int:
     cfg = build_config(args, sweep=sweep_table or None)
     if cfg.sweep is None:
         raise UsageError("nothing to sweep: give [sweep] in the configuration or --set NAME=V1,V2,...")
+    est = check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size)
     folder = _folder(args, "results/sweep")
     rows, metrics = run_sweep(cfg, progress=_progress(args, f"sweep ({cfg.sweep.size} runs)"))
     names = list(cfg.sweep.names)
@@ -376,7 +534,12 @@ def cmd_sweep(args) -> int:
                   for label, g in groups.items()} for m in metrics}
     stability = {label: [next((r["floquet_radius"] for r in g if r[x_name] == x), math.nan) for x in xs]
                  for label, g in groups.items()}
-    fig = plots.sweep_curves(xs, curves, xlabel=x_name, stability=stability, title=f"sweep of {', '.join(names)}")
+    sim = cfg.simulation
+    fig = plots.sweep_curves(xs, {metric_label(m): c for m, c in curves.items()}, xlabel=param_label(x_name),
+                             stability=stability,
+                             title=f"sweep of {', '.join(names)}: {cfg.preset} preset, {cfg.wheel} wheel, "
+                                   f"{cfg.formulation} mesh, t_end = {sim.t_end:g} s, dt = {sim.dt:g} s, "
+                                   f"peaks after {sim.settle_time:g} s")
     folder.write_figure("sweep.png", fig)
     plots.close(fig)
     text = summary_table(rows, header, title=f"sweep ({cfg.sweep.mode}, {len(rows)} runs)")
@@ -384,10 +547,32 @@ def cmd_sweep(args) -> int:
     _say(args, text)
     unstable = [r for r in rows if r["floquet_radius"] > 1.0]
     if unstable:
+        peaks = [m for m in metrics if m.startswith("peak")]
+        consequence = (f"their {', '.join(peaks)} values only show how far a growing vibration got in t_end"
+                       if peaks else "the drive is parametrically unstable there")
         _say(args, f"warning: {len(unstable)} of {len(rows)} points are Floquet-unstable (radius > 1); "
-                   "their peak amplitudes are not meaningful")
-    _say(args, f"\nwrote {', '.join(folder.written)} to {folder.path}")
+                   f"{consequence}")
+    _finish(args, folder, cfg, estimate=est)
     return 0
+
+
+def param_label(name: str) -> str:
+    """A parameter's name with its SI unit, for an axis: ``"k_g [N/m]"``."""
+    from wormjax.params import field_info
+
+    unit = next((info["unit"] for info in field_info() if info["name"] == name), "")
+    return f"{name} [{unit or '-'}]"
+
+
+def metric_label(metric: str) -> str:
+    """A sweep metric with its unit, for an axis: ``"peak theta_gx [rad]"``."""
+    from wormjax.simulation import CHANNEL_UNITS, VIBRATION_PREFIX
+
+    kind, _, target = metric.partition(":")
+    if target:
+        unit = CHANNEL_UNITS.get(VIBRATION_PREFIX + target, CHANNEL_UNITS.get(target, ""))
+        return f"{kind} {target} [{unit or '-'}]"
+    return {"floquet_radius": "Floquet radius [-]"}.get(metric, f"{metric} [-]")
 
 
 # --- tune ---------------------------------------------------------------------------------
@@ -413,6 +598,11 @@ def cmd_tune(args) -> int:
     bounds = tune.default_bounds(cfg.params, tc.parameters)
     bounds.update(tc.bounds_dict())
     tune.check_bounds(cfg.params, bounds)
+    if tc.steps < 1:
+        raise UsageError(f"--steps {tc.steps}: must be >= 1")
+    if args.margin is not None and not (math.isfinite(args.margin) and 0.0 <= args.margin < 1.0):
+        raise UsageError(f"--margin {args.margin:g}: must be in [0, 1)")
+    est = check_resources(args, cfg, "tune", history=False, iterations=tc.steps)
     folder = _folder(args, "results/tune")
     sim = cfg.simulation
     progress = _progress(args, f"tune ({tc.steps} steps)")
@@ -420,23 +610,37 @@ def cmd_tune(args) -> int:
                        learning_rate=tc.learning_rate, t_end=sim.t_end, dt=sim.dt, settle_time=sim.settle_time,
                        formulation=cfg.formulation, margin=args.margin,
                        progress=None if progress is None else (lambda i, n, rec: progress(i / n, i, n)))
-    header = ["iteration", "loss", "peak", "floquet_radius", *tc.parameters]
-    folder.write_csv("path.csv", header, [[i] + [rec[h] for h in header[1:]] for i, rec in enumerate(result.path)])
-    folder.write_json(SUMMARY_JSON, result.to_dict())
-    fig = plots.tuning_path(result.path, tc.parameters, title=f"tuning of {', '.join(tc.parameters)}: "
-                                                                 f"peak of {tc.objective}")
+    from wormjax.simulation import CHANNEL_UNITS, VIBRATION_PREFIX
+
+    unit = CHANNEL_UNITS[VIBRATION_PREFIX + tc.objective]
+    keys = ["loss", "peak", "floquet_radius", *tc.parameters]
+    header = ["iteration", "loss", "smooth_peak", "floquet_radius", *tc.parameters]
+    folder.write_csv("path.csv", header, [[i] + [rec[k] for k in keys] for i, rec in enumerate(result.path)])
+    folder.write_json(SUMMARY_JSON, dict(result.to_dict(), peak_is="smooth peak (soft maximum of |vibration| "
+                                                                 f"after settle_time) of {tc.objective}, {unit}"))
+    sim = cfg.simulation
+    fig = plots.tuning_path(result.path, tc.parameters, objective=f"smooth peak of {tc.objective} [{unit}]",
+                            units={p: param_label(p) for p in tc.parameters},
+                            title=f"tuning of {', '.join(tc.parameters)}: smooth peak of {tc.objective} "
+                                  f"(t_end = {sim.t_end:g} s, peaks after {sim.settle_time:g} s)")
     folder.write_figure("path.png", fig)
     plots.close(fig)
-    rows = [{"": "start", **{k: result.path[0][k] for k in header[2:]}},
-            {"": "best", **{k: result.best[k] for k in header[2:]}}]
-    text = summary_table(rows, title=f"tuning: peak of {tc.objective} over {', '.join(tc.parameters)}")
+    shown = {f"smooth peak [{unit}]": "peak", "Floquet radius": "floquet_radius",
+             **{param_label(p): p for p in tc.parameters}}
+    rows = [{"": "start", **{k: result.path[0][v] for k, v in shown.items()}},
+            {"": "best", **{k: result.best[v] for k, v in shown.items()}}]
+    text = summary_table(rows, title=f"tuning: smooth peak (soft maximum) of {tc.objective} over "
+                                     f"{', '.join(tc.parameters)}")
     folder.write_text(TABLE_TXT, text + "\n")
     _say(args, text)
-    _say(args, f"\nwrote {', '.join(folder.written)} to {folder.path}")
+    _finish(args, folder, cfg, estimate=est)
     return 0
 
 
 # --- check --------------------------------------------------------------------------------
+
+
+LOAD_UNITS = {"motor_torque": "N m", "receiver_torque": "N m"}  # every other entry is a ratio (-)
 
 
 def check_text(cfg) -> tuple[str, dict]:
@@ -457,8 +661,8 @@ def check_text(cfg) -> tuple[str, dict]:
         rows.append({"parameter": info["name"], "value": value, "unit": info["unit"], "meaning": info["doc"]})
     lines += ["", summary_table(rows, title="Parameters (SI)")]
     load = model.load_report(cfg.params, cfg.formulation)
-    lines += ["", summary_table([{"quantity": k, "value": v} for k, v in load.items()],
-                                title=f"Load report ({cfg.formulation} mesh)")]
+    lines += ["", summary_table([{"quantity": k, "value": v, "unit": LOAD_UNITS.get(k, "-")}
+                                 for k, v in load.items()], title=f"Load report ({cfg.formulation} mesh)")]
     return "\n".join(lines), dict(geometry=found, parameters=rows, load=load)
 
 
@@ -466,21 +670,56 @@ def cmd_check(args) -> int:
     cfg = build_config(args)
     folder = _folder(args, "") if args.out else None
     text, data = check_text(cfg)
+    _say(args, text)
     if folder is not None:
         folder.write_json(SUMMARY_JSON, data)
         folder.write_text(TABLE_TXT, text + "\n")
-    _say(args, text)
+        _finish(args, folder, cfg)
     return 0
 
 
 # --- parser -------------------------------------------------------------------------------
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad command line is a :class:`UsageError` (one line, exit status 2)."""
+
+    def error(self, message):
+        raise UsageError(message)
+
+
+VALUE_OPTIONS = ("--t-end", "--dt", "--every", "--param", "--set", "--steps", "--learning-rate", "--margin",
+                 "--harmonics")
+
+
+def _attach_negative_values(argv):
+    """``--dt -1e-6`` -> ``--dt=-1e-6``: argparse takes a negative number in exponent
+    notation for an option and would answer "expected one argument"."""
+    out, i = [], 0
+    argv = list(argv)
+    while i < len(argv):
+        token = argv[i]
+        if token in VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-"):
+            try:
+                float(argv[i + 1])
+            except ValueError:
+                pass
+            else:
+                out.append(f"{token}={argv[i + 1]}")
+                i += 2
+                continue
+        out.append(token)
+        i += 1
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from wormjax import __version__
     from wormjax.config import FORMULATIONS, PRESETS, WHEELS
 
-    parser = argparse.ArgumentParser(prog="wormjax", description="Dynamics of a 14-DOF worm gear drive.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser = _Parser(prog="wormjax", description="Dynamics of a 14-DOF worm gear drive.")
+    parser.add_argument("--version", action="version", version=f"wormjax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     def common(p, default_out):
         p.add_argument("--config", metavar="FILE", help="TOML configuration (default: the paper preset)")
@@ -489,14 +728,22 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--formulation", choices=FORMULATIONS, help="mesh formulation")
         p.add_argument("--param", action="append", metavar="NAME=VALUE", help="override one [params] value (SI)")
         p.add_argument("--out", metavar="DIR", help=f"results folder (default {default_out or 'none'})")
-        p.add_argument("--overwrite", action="store_true", help="write into an existing, non-empty results folder")
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace the whole contents of an existing, non-empty results folder")
         p.add_argument("--t-end", type=float, help="simulated time (s)")
         p.add_argument("--dt", type=float, help="time step (s)")
-        p.add_argument("--quiet", action="store_true", help="no progress bars")
+        p.add_argument("--quiet", action="store_true", help="no progress bars, no resource estimate")
+        p.add_argument("--force", action="store_true",
+                       help=f"run even above the resource limits ({MEMORY_LIMIT >> 30} GiB of histories, "
+                            f"{TIME_LIMIT:g} s expected) or with a step that resolves no mode")
 
     p = sub.add_parser("simulate", help="one run: time histories, peaks, spectra, Floquet radius")
     common(p, "results/simulate")
     p.add_argument("--print-config", action="store_true", help="write the full resolved TOML to stdout and exit")
+    p.add_argument("--every", type=int, metavar="N",
+                   help=f"keep every N-th step in the histories (default: one sample per {HISTORY_SAMPLE:g} s)")
+    p.add_argument("--history", choices=("on", "off"), default="on",
+                   help="off: keep no histories (peaks, extremes and RMS only; memory independent of t_end)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("modes", help="natural frequencies, mode shapes, Floquet radius, interference diagram")
@@ -526,32 +773,62 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_of(argv) -> str:
+    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "check")), "")
+
+
+def _interrupted(args, command: str) -> int:
+    folder = getattr(args, "results", None)
+    progress = getattr(args, "progress", None)
+    start = "\n" if progress is not None and progress.open_line else ""
+    if folder is None:
+        where = "nothing was written"
+    elif folder.committed:
+        where = f"{folder.path} was complete before the interrupt"
+    else:
+        folder.abort()
+        where = f"nothing was written to {folder.path}"
+    print(f"{start}wormjax {command}: interrupted; {where}", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
 def main(argv=None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit status:
+    0, 2 for a bad command line, configuration or results folder, 130 for an interrupt."""
     from wormjax.config import ConfigError
     from wormjax.output import ResultsFolderError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "func", None) is None:
-        parser.print_help(sys.stderr)
-        return EXIT_USAGE
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = _command_of(argv)
+    args = argparse.Namespace(command=command)
     try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(_attach_negative_values(argv))
+        except SystemExit as done:  # --help, --version
+            return int(done.code or 0)
+        args.argv = argv
+        if getattr(args, "func", None) is None:
+            parser.print_help(sys.stderr)
+            return EXIT_USAGE
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return int(args.func(args) or 0)
     except (ConfigError, ResultsFolderError, UsageError) as err:
-        print(f"wormjax {args.command}: {err}", file=sys.stderr)
+        folder = getattr(args, "results", None)
+        if folder is not None and not folder.committed:
+            folder.abort()
+        print(f"wormjax{' ' + command if command else ''}: {err}", file=sys.stderr)
         return EXIT_USAGE
-    except Exception as err:  # an interrupt raised inside a JAX callback arrives wrapped
+    except KeyboardInterrupt:
+        return _interrupted(args, command)
+    except BaseException as err:  # an interrupt raised inside a JAX callback arrives wrapped
+        folder = getattr(args, "results", None)
+        if folder is not None and not folder.committed:
+            folder.abort()
         if "KeyboardInterrupt" not in f"{type(err).__name__}: {err}":
             raise
-        print(f"\nwormjax {args.command}: interrupted; files already written are complete, none is partial",
-              file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except KeyboardInterrupt:
-        print(f"\nwormjax {args.command}: interrupted; files already written are complete, none is partial",
-              file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted(args, command)
 
 
 if __name__ == "__main__":

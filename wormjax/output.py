@@ -1,5 +1,8 @@
 """Results folders and atomic file writers.
 
+A :class:`ResultsFolder` is filled in a temporary sibling folder and renamed into place
+when complete, with a ``manifest.json`` of every file's size and SHA-256.
+
 Every writer builds its content in a temporary file in the target's directory and moves
 it over the target with :func:`os.replace`, so a reader (or a later run) sees either the
 complete old file or the complete new one; an exception or a KeyboardInterrupt in the
@@ -22,13 +25,17 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import math
 import numbers
 import os
+import shutil
+import signal
 import stat
 import tempfile
+import threading
 from collections.abc import Mapping
 from pathlib import Path, PurePath
 
@@ -40,7 +47,8 @@ INF_JSON = "Infinity"
 
 
 class ResultsFolderError(RuntimeError):
-    """The results folder cannot be used (not empty without overwrite, or not a folder)."""
+    """The results folder cannot be used (not empty without overwrite, not a folder, not
+    writable)."""
 
 
 # --- atomic writing ------------------------------------------------------------------------
@@ -244,75 +252,194 @@ def write_figure(path, fig, *, dpi: float | None = None) -> Path:
 
 # --- results folder --------------------------------------------------------------------------
 
+MANIFEST_JSON = "manifest.json"
+INCOMPLETE_MARKER = "INCOMPLETE.txt"
+STAGE_TAG = ".incomplete-"  # the temporary sibling folder is named "<name>.incomplete-<random>"
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(CHUNK_SIZE), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _reason(err: OSError) -> str:
+    return err.strerror or type(err).__name__
+
+
+class _DeferInterrupt:
+    """Block SIGINT for a few renames, so that Ctrl-C arrives before or after them."""
+
+    def __enter__(self):
+        self._blocked = False
+        if os.name == "posix" and threading.current_thread() is threading.main_thread():
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            self._blocked = True
+        return self
+
+    def __exit__(self, *exc):
+        if self._blocked:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        return False
+
 
 class ResultsFolder:
-    """A folder for the results of one run.
+    """A folder for the results of one run, which appears complete or not at all.
 
-    Constructing it checks, without writing anything, that ``path`` is usable: it must not
-    exist, or be an empty folder, or ``overwrite`` must be true (then files of the same
-    names are replaced and other files are left as they are). The folder itself is created
-    at the first write. Names are relative paths inside the folder (subfolders allowed).
+    Constructing it checks the target before any computation, creating nothing that
+    stays: ``path`` must not exist, or be an empty folder, or ``overwrite`` must be true
+    (then its whole contents are replaced, never merged), or it may hold only files named
+    in ``replaces`` (a program's own outputs, which it may regenerate). Writability is
+    proven by creating and removing a probe file in the nearest existing parent (and in
+    the target when it exists).
+
+    The files are written into a temporary sibling folder ``<name>.incomplete-<random>``
+    (which holds ``INCOMPLETE.txt`` while it is being filled); :meth:`commit` writes
+    ``manifest.json`` (every file with its size and SHA-256, and the ``info`` given) and
+    renames the folder into place. :meth:`abort` (or an exception inside a ``with``
+    block) removes it, and any parent folder it created. ``option`` is how messages name
+    the folder (e.g. ``"--out"``).
 
     Example:
         >>> import tempfile, os
-        >>> folder = ResultsFolder(os.path.join(tempfile.mkdtemp(), "run"))  # checks only
-        >>> _ = folder.write_text("notes.txt", "ok")
-        >>> folder.written
-        ['notes.txt']
+        >>> target = os.path.join(tempfile.mkdtemp(), "run")
+        >>> with ResultsFolder(target) as folder:   # checks only
+        ...     _ = folder.write_text("notes.txt", "ok")
+        ...     os.path.exists(target)
+        False
+        >>> sorted(os.listdir(target))
+        ['manifest.json', 'notes.txt']
     """
 
-    def __init__(self, path, *, overwrite: bool = False):
+    def __init__(self, path, *, overwrite: bool = False, replaces=(), option: str = "results folder"):
         self.path = Path(path)
         self.overwrite = bool(overwrite)
+        self.replaces = frozenset(replaces)
+        self.option = option
         self.written: list[str] = []
-        self._started = False
+        self.committed = False
+        self.manifest: dict | None = None
+        self._stage: Path | None = None
+        self._made: list[Path] = []
         self.check()
 
     def __repr__(self) -> str:
         return f"ResultsFolder({str(self.path)!r}, overwrite={self.overwrite})"
 
-    def check(self) -> "ResultsFolder":
-        """Raise :class:`ResultsFolderError` if the folder cannot be used; writes nothing."""
-        p = self.path
-        if p.exists() or p.is_symlink():
-            if not p.is_dir():
-                raise ResultsFolderError(f"results folder {p}: exists and is not a folder")
-            if not self.overwrite and not self._started:
-                entries = sorted(os.listdir(p))
-                if entries:
-                    shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
-                    raise ResultsFolderError(
-                        f"results folder {p} is not empty ({len(entries)} entries: {shown}); "
-                        "choose another folder or allow overwriting"
-                    )
+    def __enter__(self) -> "ResultsFolder":
         return self
 
+    def __exit__(self, kind, value, traceback) -> bool:
+        if kind is not None:
+            self.abort()
+        elif not self.committed:
+            self.commit()
+        return False
+
+    # -- checks ---------------------------------------------------------------------------
+
+    def _fail(self, problem: str):
+        raise ResultsFolderError(f"{self.option} {self.path}: {problem}")
+
+    @property
+    def real(self) -> Path:
+        """The target's absolute path, symbolic links resolved."""
+        return Path(os.path.realpath(os.path.abspath(self.path)))
+
+    def _replaceable(self, entries) -> bool:
+        return self.overwrite or (bool(self.replaces) and set(entries) <= self.replaces)
+
+    def _probe(self, directory: Path) -> None:
+        try:
+            fd, probe = tempfile.mkstemp(prefix=".wormjax-probe-", dir=directory)
+        except OSError as err:
+            self._fail(f"cannot write in {directory} ({_reason(err)})")
+        os.close(fd)
+        os.unlink(probe)
+
+    def check(self) -> "ResultsFolder":
+        """Raise :class:`ResultsFolderError` if the folder cannot be used; leaves nothing behind."""
+        real = self.real
+        if real.exists():
+            if not real.is_dir():
+                self._fail("exists and is not a folder")
+            try:
+                entries = sorted(os.listdir(real))
+            except OSError as err:
+                self._fail(f"cannot read the folder ({_reason(err)})")
+            if entries and not self._replaceable(entries):
+                shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+                self._fail(f"is not empty ({len(entries)} entries: {shown}); give --overwrite to replace "
+                           "its contents, or choose another folder")
+            if entries:
+                self._probe(real)
+        ancestor = real.parent
+        while not ancestor.exists() and ancestor != ancestor.parent:
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            self._fail(f"{ancestor} is a file, not a folder")
+        self._probe(ancestor)
+        return self
+
+    # -- writing --------------------------------------------------------------------------
+
+    @property
+    def stage(self) -> Path | None:
+        """The temporary folder being filled (None before the first write and after commit)."""
+        return self._stage
+
     def start(self) -> Path:
-        """Check again and create the folder (done by the first write)."""
-        if not self._started:
-            self.check()
-            self.path.mkdir(parents=True, exist_ok=True)
-            self._started = True
-        return self.path
+        """Create the temporary folder (done by the first write); returns it."""
+        if self._stage is None:
+            if self.committed:
+                raise ResultsFolderError(f"{self.option} {self.path}: already complete")
+            real = self.real
+            missing = []
+            parent = real.parent
+            while not parent.exists():
+                missing.append(parent)
+                parent = parent.parent
+            try:
+                for folder in reversed(missing):
+                    folder.mkdir()
+                    self._made.append(folder)
+                self._stage = Path(tempfile.mkdtemp(prefix=real.name + STAGE_TAG, dir=real.parent))
+                write_text(self._stage / INCOMPLETE_MARKER,
+                           f"An unfinished run: it becomes {real} when complete. Safe to delete.\n")
+            except OSError as err:
+                self.abort()
+                self._fail(f"cannot create the results ({_reason(err)})")
+        return self._stage
 
     def file(self, name) -> Path:
-        """The path of ``name`` inside the folder (no absolute paths, no ``..``)."""
+        """The final path of ``name`` inside the folder (no absolute paths, no ``..``)."""
+        return self.path / self._relative(name)
+
+    @staticmethod
+    def _relative(name) -> PurePath:
         rel = PurePath(name)
         if rel.is_absolute() or ".." in rel.parts or not rel.parts:
             raise ValueError(f"results file name must be a relative path inside the folder, got {name!r}")
-        return self.path / rel
+        if str(rel) in (MANIFEST_JSON, INCOMPLETE_MARKER):
+            raise ValueError(f"{name!r} is written by the results folder itself")
+        return rel
 
     def _target(self, name) -> Path:
-        self.start()
-        target = self.file(name)
+        rel = self._relative(name)
+        target = self.start() / rel
         target.parent.mkdir(parents=True, exist_ok=True)
         return target
 
     def _done(self, name, target: Path) -> Path:
-        self.written.append(str(PurePath(name)))
+        key = str(PurePath(name))
+        if key not in self.written:
+            self.written.append(key)
         return target
 
     def write_json(self, name, obj, **kwargs) -> Path:
+        """Write into the temporary folder; returns where the file is until :meth:`commit`."""
         return self._done(name, write_json(self._target(name), obj, **kwargs))
 
     def write_npz(self, name, **arrays) -> Path:
@@ -327,11 +454,74 @@ class ResultsFolder:
     def write_figure(self, name, fig, **kwargs) -> Path:
         return self._done(name, write_figure(self._target(name), fig, **kwargs))
 
+    # -- completion -----------------------------------------------------------------------
 
-def prepare_results_folder(path, overwrite: bool = False) -> ResultsFolder:
+    def commit(self, **info) -> Path:
+        """Write ``manifest.json`` (``files``: name, size in bytes and SHA-256 of every file
+        written, then ``info``) and move the folder into place, replacing the target's
+        contents where that is allowed. Returns the target path."""
+        stage = self.start()
+        files = [dict(name=name, size=(stage / name).stat().st_size, sha256=_sha256(stage / name))
+                 for name in self.written]
+        self.manifest = dict(complete=True, files=files, **to_jsonable(info))
+        write_json(stage / MANIFEST_JSON, self.manifest)
+        real = self.real
+        with _DeferInterrupt():
+            os.unlink(stage / INCOMPLETE_MARKER)
+            _fsync_dir(str(stage))
+            old = None
+            if real.exists():
+                entries = os.listdir(real) if real.is_dir() else None
+                if entries is None or (entries and not self._replaceable(entries)):
+                    write_text(stage / INCOMPLETE_MARKER, f"{real} was filled by someone else during the run; "
+                                                          "these results were not moved there.\n")
+                    self._fail(f"was filled by another program during the run; the results are in {stage}")
+                if entries:
+                    old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old-", dir=real.parent))
+                    os.rename(real, old / real.name)
+            os.rename(stage, real)
+            _fsync_dir(str(real.parent))
+            self._stage = None
+            self.committed = True
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return self.path
+
+    def abort(self) -> None:
+        """Remove the temporary folder and the parent folders it created (idempotent)."""
+        if self._stage is not None:
+            shutil.rmtree(self._stage, ignore_errors=True)
+            self._stage = None
+        while self._made:
+            folder = self._made.pop()
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+
+
+def prepare_results_folder(path, overwrite: bool = False, *, replaces=(), option: str = "results folder"
+                           ) -> ResultsFolder:
     """Check a results folder before any computation (raises :class:`ResultsFolderError`);
-    nothing is created until the first write."""
-    return ResultsFolder(path, overwrite=overwrite)
+    nothing is created until the first write, and nothing appears at ``path`` until
+    :meth:`ResultsFolder.commit`."""
+    return ResultsFolder(path, overwrite=overwrite, replaces=replaces, option=option)
+
+
+def script_exit(main, name: str) -> int:
+    """Run a script's ``main()`` and turn an unusable results folder into one line on
+    stderr with exit status 2, an interrupt into exit status 130 (the folder is removed by
+    then: see :class:`ResultsFolder`)."""
+    import sys
+
+    try:
+        return int(main() or 0)
+    except ResultsFolderError as err:
+        print(f"{name}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted; nothing was written", file=sys.stderr)
+        return 130
 
 
 # --- terminal table ----------------------------------------------------------------------------

@@ -23,7 +23,8 @@ def _unit(name: str) -> str:
 
 
 def time_histories(t, series: dict, *, title: str | None = None, settle_time: float | None = None):
-    """One panel per entry of ``series`` (name -> (k,) history), against t (s)."""
+    """One panel per entry of ``series`` (name -> (k,) history), against t (s); a dotted
+    line, named in the legend, marks ``settle_time`` (peaks are taken after it)."""
     names = list(series)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.9 * len(names) + 0.6), sharex=True, squeeze=False)
     for ax, name in zip(axes[:, 0], names):
@@ -31,12 +32,19 @@ def time_histories(t, series: dict, *, title: str | None = None, settle_time: fl
         ax.set_ylabel(f"{name}\n[{_unit(name)}]", fontsize=8)
         ax.grid(alpha=0.3)
         if settle_time:
-            ax.axvline(settle_time, color="0.5", ls=":", lw=0.8)
+            ax.axvline(settle_time, color="0.5", ls=":", lw=0.8, label=settle_label(settle_time))
+    if settle_time:
+        axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("t [s]")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def settle_label(settle_time: float) -> str:
+    """Legend text of the dotted settling-time line."""
+    return f"settle_time = {settle_time:g} s (peaks after it)"
 
 
 def amplitude_spectrum(t, x):
@@ -63,13 +71,15 @@ def spectra(t, series: dict, mesh_frequency: float, *, harmonics: int = 8, natur
         keep = freqs <= f_max
         ax.semilogy(freqs[keep], np.maximum(amp[keep], 1e-300), lw=0.7)
         for k in range(1, harmonics + 1):
-            ax.axvline(k * mesh_frequency, color="C3", ls="--", lw=0.6, alpha=0.6)
-        for f in () if natural is None else natural:
-            if 0 < f <= f_max:
-                ax.axvline(f, color="C2", ls=":", lw=0.8)
+            ax.axvline(k * mesh_frequency, color="C3", ls="--", lw=0.6, alpha=0.6,
+                       label=f"k f_mesh, f_mesh = {mesh_frequency:.4g} Hz" if k == 1 else None)
+        shown = [f for f in (() if natural is None else natural) if 0 < f <= f_max]
+        for j, f in enumerate(shown):
+            ax.axvline(f, color="C2", ls=":", lw=0.8, label="natural frequencies (mean f)" if j == 0 else None)
         ax.set_ylabel(f"|{name}|\n[{_unit(name)}]", fontsize=8)
         ax.grid(alpha=0.3, which="both")
-    axes[-1, 0].set_xlabel(f"frequency [Hz]  (dashed: k f_mesh, f_mesh = {mesh_frequency:.4g} Hz)")
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("frequency [Hz]  (dashed: harmonics k f_mesh; dotted: natural frequencies)")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
@@ -110,7 +120,10 @@ def campbell(rpm, natural, mesh_frequency_per_rpm: float, *, harmonics: int = 4,
 def sweep_curves(x, curves: dict, *, xlabel: str, stability=None, title: str | None = None,
                  logy: bool = False):
     """One panel per metric (name -> {label: (n,) values}) against x; if ``stability``
-    ({label: (n,) Floquet radii}) is given, points with radius > 1 are drawn hollow."""
+    ({label: (n,) Floquet radii}) is given, points with radius > 1 are drawn hollow.
+    A panel whose name starts with "Floquet radius" has a linear axis (``logy`` applies to
+    the others) and a dashed line at radius 1, the stability limit. Name the panels with
+    their units, e.g. ``"peak theta_gx [rad]"``."""
     names = list(curves)
     fig, axes = plt.subplots(len(names), 1, figsize=(7, 2.4 * len(names) + 0.6), sharex=True, squeeze=False)
     x = np.asarray(x, dtype=float)
@@ -126,17 +139,27 @@ def sweep_curves(x, curves: dict, *, xlabel: str, stability=None, title: str | N
                 ok = radius <= 1.0
                 ax.plot(x[ok], y[ok], "o", color=f"C{i}", ms=4)
                 ax.plot(x[~ok], y[~ok], "o", mfc="none", color=f"C{i}", ms=6)
-        if logy:
+        radius_panel = is_radius(name)
+        if radius_panel:
+            ax.axhline(1.0, color="C3", ls="--", lw=0.8, label="radius 1: stability limit")
+            ax.ticklabel_format(axis="y", style="plain", useOffset=False)
+            ax.legend(fontsize=7)
+        elif logy:
             ax.set_yscale("log")
         ax.set_ylabel(name, fontsize=8)
         ax.grid(alpha=0.3)
-        if len(curves[name]) > 1:
+        if len(curves[name]) > 1 or radius_panel:
             ax.legend(fontsize=7)
     axes[-1, 0].set_xlabel(xlabel)
     if title:
         fig.suptitle(title + ("" if stability is None else "  (hollow: Floquet radius > 1)"), fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def is_radius(name: str) -> bool:
+    """Whether a panel name is a Floquet radius (drawn linear, with the line at 1)."""
+    return name.lower().replace("_", " ").startswith("floquet radius")
 
 
 def sensitivity_bars(names, autodiff, finite_difference=None, *, title: str | None = None):
@@ -161,20 +184,25 @@ def sensitivity_bars(names, autodiff, finite_difference=None, *, title: str | No
     return fig
 
 
-def tuning_path(path, names, *, title: str | None = None):
+def tuning_path(path, names, *, objective: str = "smooth peak amplitude", units=None,
+                title: str | None = None):
     """Objective, Floquet radius and normalised parameters per iteration of a tuning run
-    (``path``: list of dicts with 'objective', 'floquet_radius' and the parameter values)."""
+    (``path``: list of dicts with 'peak' (the smooth peak), 'floquet_radius' and the
+    parameter values). objective: its axis label with unit; units: name -> legend label
+    (e.g. ``{"k_g": "k_g [N/m]"}``)."""
+    units = units or {}
     it = np.arange(len(path))
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     axes[0].semilogy(it, [p["peak"] for p in path], "o-", ms=3)
-    axes[0].set_ylabel("peak amplitude")
+    axes[0].set_ylabel(objective, fontsize=8)
     axes[1].plot(it, [p["floquet_radius"] for p in path], "o-", ms=3)
-    axes[1].axhline(1.0, color="C3", ls="--", lw=0.8)
-    axes[1].set_ylabel("Floquet radius")
+    axes[1].axhline(1.0, color="C3", ls="--", lw=0.8, label="radius 1: stability limit")
+    axes[1].set_ylabel("Floquet radius [-]", fontsize=8)
+    axes[1].legend(fontsize=7)
     for name in names:
         v = np.array([p[name] for p in path])
-        axes[2].plot(it, v / v[0], "o-", ms=3, label=name)
-    axes[2].set_ylabel("value / start")
+        axes[2].plot(it, v / v[0], "o-", ms=3, label=f"{units.get(name, name)}, start {v[0]:.4g}")
+    axes[2].set_ylabel("value / start value [-]", fontsize=8)
     axes[2].legend(fontsize=8)
     axes[2].set_xlabel("iteration")
     for ax in axes:

@@ -44,7 +44,7 @@ HISTORY_SAMPLE = 1e-4  # s between kept samples of the saved histories (unless [
 SHORT_SETTLE_FRACTION = 0.25  # settle_time = this * t_end where --t-end is below the default settle time
 
 # Resource limits, checked before any work (--force runs anyway).
-MEMORY_LIMIT = 1 << 30  # bytes of histories held in memory
+MEMORY_LIMIT = 1e9  # bytes of histories held in memory
 TIME_LIMIT = 600.0  # s of expected run time
 # Stated costs of the estimate: one Newmark step with histories kept took 0.9 us on the
 # project's 2 shared CPU cores (wormjax simulate --t-end 300: 53 s for 6e7 steps); a
@@ -734,7 +734,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--dt", type=float, help="time step (s)")
         p.add_argument("--quiet", action="store_true", help="no progress bars, no resource estimate")
         p.add_argument("--force", action="store_true",
-                       help=f"run even above the resource limits ({MEMORY_LIMIT >> 30} GiB of histories, "
+                       help=f"run even above the resource limits ({_bytes(MEMORY_LIMIT)} of histories, "
                             f"{TIME_LIMIT:g} s expected) or with a step that resolves no mode")
 
     p = sub.add_parser("simulate", help="one run: time histories, peaks, spectra, Floquet radius")

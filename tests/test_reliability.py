@@ -1,0 +1,240 @@
+"""Every class of bad input against every command: exit status 2, one line on stderr naming
+the key and the value, no traceback, and the results folder absent or unchanged; an
+interrupt anywhere: exit status 130, one line, nothing left behind.
+
+The bad inputs are refused before any computation, so the table runs in-process and fast;
+the computations are replaced by a function that fails the test if it is reached.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from wormjax import cli
+
+COMMANDS = ("simulate", "modes", "sweep", "tune", "check")
+EXTRA = {"sweep": ["--set", "mu=0.05,0.06"], "tune": ["--steps", "1"]}
+INTEGRATING = ("simulate", "sweep", "tune")  # the commands a horizon applies to
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Make every computation fail the test: a refusal must come before it."""
+    import wormjax.modal
+    import wormjax.simulation
+    import wormjax.sweep
+    import wormjax.tune
+
+    def reached(*args, **kwargs):
+        raise AssertionError("the command started computing before refusing")
+
+    monkeypatch.setattr(wormjax.simulation, "simulate", reached)
+    monkeypatch.setattr(wormjax.simulation, "floquet_radius", reached)
+    monkeypatch.setattr(wormjax.sweep, "sweep", reached)
+    monkeypatch.setattr(wormjax.tune, "tune", reached)
+    monkeypatch.setattr(wormjax.modal, "modes", reached)
+
+
+def _snapshot(root: Path) -> dict:
+    """Every path under root with its bytes and modification time (files) or None (folders,
+    whose time the writability probe changes)."""
+    return {str(p.relative_to(root)): (p.read_bytes(), p.stat().st_mtime_ns) if p.is_file() else None
+            for p in sorted(root.rglob("*"))}
+
+
+def _files(tmp_path, case):
+    """Write the configuration file a case needs; returns its path (or None)."""
+    if case.get("file") is None:
+        return None
+    path = tmp_path / "bad.toml"
+    path.write_bytes(case["file"].encode("utf-8"))
+    return path
+
+
+# (class, command-line options, configuration file text, pieces the message must hold)
+BAD = [
+    ("negative t_end", ["--t-end", "-1"], None, ["t_end", "-1"]),
+    ("negative dt, exponent", ["--dt", "-1e-6"], None, ["dt", "-1e-06"]),
+    ("negative param", ["--param", "mu=-0.01"], None, ["mu", "-0.01"]),
+    ("zero dt", ["--dt", "0"], None, ["dt", "0"]),
+    ("zero stiffness", ["--param", "k_g=0"], None, ["k_g", "0"]),
+    ("NaN t_end", ["--t-end", "nan"], None, ["t_end", "nan"]),
+    ("NaN param", ["--param", "k_w=nan"], None, ["k_w", "nan"]),
+    ("inf t_end", ["--t-end", "inf"], None, ["t_end", "inf"]),
+    ("inf param", ["--param", "k_g=inf"], None, ["k_g", "inf"]),
+    ("wrong type, command line", ["--dt", "abc"], None, ["--dt", "abc"]),
+    ("wrong type, param", ["--param", "mu=abc"], None, ["mu", "abc"]),
+    ("wrong type, file", [], '[params]\nmu = "a"\n', ["mu", '"a"']),
+    ("unknown key, file", [], "[params]\nk_gg = 1e8\n", ["k_gg", "unknown"]),
+    ("unknown key, command line", ["--param", "k_gg=1e8"], None, ["k_gg", "unknown"]),
+    ("unknown section", [], "[simulaton]\nt_end = 1.0\n", ["simulaton"]),
+    ("empty file", [], "", ["--config", "bad.toml", "empty"]),
+    ("comments only", [], "# nothing here\n", ["--config", "bad.toml", "empty"]),
+    ("invalid TOML", [], "[params\nmu = 0.05\n", ["bad.toml", "TOML"]),
+    ("not UTF-8", [], "\udcff", ["bad.toml", "UTF-8"]),
+    ("missing file", ["--config", "{tmp}/missing.toml"], None, ["missing.toml", "cannot read"]),
+    ("unknown option", ["--colour", "red"], None, ["--colour"]),
+    ("bad choice", ["--wheel", "steel"], None, ["--wheel", "steel"]),
+]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("kind,options,text,pieces", BAD, ids=[b[0] for b in BAD])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, no_work, command, kind, options,
+                                                        text, pieces):
+    if kind == "not UTF-8":
+        path = tmp_path / "bad.toml"
+        path.write_bytes(b"mu = \xff\n")
+    else:
+        path = _files(tmp_path, dict(file=text))
+    args = [command, *(a.format(tmp=tmp_path) for a in options), *EXTRA.get(command, []),
+            "--out", str(tmp_path / "out"), "--quiet"]
+    if path is not None:
+        args += ["--config", str(path)]
+    before = _snapshot(tmp_path)
+    rc = cli.main(args)
+    out, err = capsys.readouterr()
+    assert rc == 2, (rc, err)
+    assert len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err and err.startswith(f"wormjax {command}: ")
+    for piece in pieces:
+        assert piece in err, (piece, err)
+    assert _snapshot(tmp_path) == before  # nothing created, nothing changed
+
+
+@pytest.mark.parametrize("command", INTEGRATING)
+@pytest.mark.parametrize("t_end, option", [("1e6", "--t-end"), ("300", "--history off")])
+def test_huge_horizon_is_refused_before_starting(tmp_path, capsys, no_work, command, t_end, option):
+    if command != "simulate" and option == "--history off":
+        pytest.skip("only simulate keeps histories")
+    rc = cli.main([command, "--t-end", t_end, *EXTRA.get(command, []), "--out", str(tmp_path / "o"), "--quiet"])
+    _, err = capsys.readouterr()
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"--t-end {float(t_end):g}" in err and option in err and "--force" in err
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("kind", ["under a file", "unwritable", "is a file", "not empty"])
+def test_unusable_results_folder_is_refused_before_any_work(tmp_path, capsys, no_work, command, kind):
+    (tmp_path / "a_file").write_text("x")
+    out = {"under a file": tmp_path / "a_file" / "run", "unwritable": Path("/proc/wormjax-results"),
+           "is a file": tmp_path / "a_file", "not empty": tmp_path / "full"}[kind]
+    if kind == "not empty":
+        out.mkdir()
+        (out / "keep.txt").write_text("keep")
+    before = _snapshot(tmp_path)
+    rc = cli.main([command, *EXTRA.get(command, []), "--t-end", "0.01", "--dt", "1e-5", "--out", str(out),
+                   "--quiet"])
+    _, err = capsys.readouterr()
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"--out {out}" in err and "Traceback" not in err
+    if kind == "not empty":
+        assert "--overwrite" in err
+    assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_parent_is_refused(tmp_path, capsys, no_work):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        rc = cli.main(["simulate", "--out", str(locked / "run"), "--quiet"])
+    finally:
+        locked.chmod(0o755)
+    _, err = capsys.readouterr()
+    assert rc == 2 and "cannot write" in err and os.listdir(locked) == []
+
+
+# --- interrupts ---------------------------------------------------------------------------
+
+SHORT = ["--t-end", "0.01", "--dt", "1e-5"]
+
+
+def _interrupt_at(monkeypatch, point):
+    """Raise KeyboardInterrupt at one point of a simulate run."""
+    import wormjax.output as output
+
+    if point == "integrating":
+        def progress(self, fraction, done=None, total=None):
+            raise KeyboardInterrupt
+        monkeypatch.setattr(cli.TextProgress, "__call__", progress)
+        return
+    writer = {"writing history.npz": "write_npz", "writing a figure": "write_figure",
+              "writing the manifest": "write_json"}[point]
+    original = getattr(output, writer)
+
+    def interrupted(path, *args, **kwargs):
+        if point != "writing the manifest" or Path(path).name == output.MANIFEST_JSON:
+            raise KeyboardInterrupt
+        return original(path, *args, **kwargs)
+    monkeypatch.setattr(output, writer, interrupted)
+
+
+@pytest.mark.parametrize("point", ["integrating", "writing history.npz", "writing a figure",
+                                   "writing the manifest"])
+@pytest.mark.parametrize("existing", [False, True], ids=["new folder", "--overwrite"])
+def test_interrupt_leaves_nothing_or_the_old_folder(tmp_path, capsys, monkeypatch, point, existing):
+    out = tmp_path / "run"
+    extra = []
+    if existing:
+        out.mkdir()
+        (out / "old.txt").write_text("previous results")
+        extra = ["--overwrite"]
+    before = _snapshot(tmp_path)
+    _interrupt_at(monkeypatch, point)
+    rc = cli.main(["simulate", *SHORT, "--out", str(out), *extra,
+                   *([] if point == "integrating" else ["--quiet"])])
+    _, err = capsys.readouterr()
+    assert rc == cli.EXIT_INTERRUPTED
+    lines = [line for line in err.strip().splitlines() if not line.startswith("wormjax simulate: ") or
+             "interrupted" in line]
+    assert len(lines) == 1 and "interrupted" in lines[0] and "Traceback" not in err, err
+    assert _snapshot(tmp_path) == before  # no partial folder, no temporary sibling, old results intact
+
+
+def test_sigint_to_the_command_exits_130_and_leaves_nothing(tmp_path):
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "wormjax.cli", "simulate", "--t-end", "40", "--history", "off",
+                             "--out", str(out)], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    lines = []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # wait until the estimate is out: the work has begun
+        line = proc.stderr.readline()
+        lines.append(line)
+        if "expected about" in line or not line:
+            break
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, rest = proc.communicate(timeout=120)
+    err = "".join(lines) + rest
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("wormjax simulate: interrupted"), err
+    assert os.listdir(tmp_path) == []
+
+
+def test_interrupt_after_the_folder_is_complete_keeps_it(tmp_path, capsys, monkeypatch):
+    calls = []
+
+    def say(args, text=""):
+        calls.append(text)
+        if text.startswith("\nwrote"):
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_say", say)
+    rc = cli.main(["simulate", *SHORT, "--out", str(tmp_path / "run"), "--quiet"])
+    _, err = capsys.readouterr()
+    assert rc == cli.EXIT_INTERRUPTED and "complete" in err
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert {f["name"] for f in manifest["files"]} == set(os.listdir(tmp_path / "run")) - {"manifest.json"}

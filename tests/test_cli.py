@@ -211,3 +211,231 @@ def test_core_modules_do_not_import_matplotlib():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "False"
+
+
+# --- issue 13: what a new user met -----------------------------------------------------------
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture
+def figures(monkeypatch):
+    """The figures a command makes, by file name (captured as they are closed)."""
+    from wormjax import output, plots
+
+    made, names, original = {}, [], output.write_figure
+
+    def write(path, fig, **kwargs):
+        made[os.path.basename(path)] = fig
+        return original(path, fig, **kwargs)
+
+    monkeypatch.setattr(output, "write_figure", write)
+    monkeypatch.setattr(plots, "close", lambda fig: names.append(fig))
+    return made
+
+
+@pytest.mark.parametrize("command", ["simulate", "modes", "check", "sweep"])
+def test_unwritable_out_is_refused_before_the_run(tmp_path, capsys, monkeypatch, command):
+    # item 1: found only after the whole run, with a traceback and exit status 1
+    import wormjax.modal
+    import wormjax.simulation
+    import wormjax.sweep
+
+    def reached(*a, **k):
+        raise AssertionError("computed before checking the results folder")
+
+    for module, name in ((wormjax.simulation, "simulate"), (wormjax.modal, "modes"), (wormjax.sweep, "sweep")):
+        monkeypatch.setattr(module, name, reached)
+    (tmp_path / "file").write_text("x")
+    for out in ("/proc/x", str(tmp_path / "file" / "x")):
+        extra = ["--set", "mu=0.05"] if command == "sweep" else []
+        rc, _, err = run([command, *SHORT, *extra, "--out", out], capsys)
+        assert rc == 2 and f"--out {out}" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_huge_horizon_refused_and_estimate_matches_the_file(tmp_path, capsys):
+    # item 2: --t-end 1e6 ran into an out-of-memory traceback; --t-end 300 silently wrote 744 MB
+    rc, _, err = run(["simulate", "--t-end", "1e6", "--out", str(tmp_path / "a")], capsys)
+    assert rc == 2 and "--t-end 1e+06" in err and "--every" in err and "--history off" in err
+    rc, _, err = run(["simulate", "--t-end", "300", "--out", str(tmp_path / "a")], capsys)
+    assert rc == 2 and "--force" in err
+    assert not (tmp_path / "a").exists()
+    est = cli.estimate(cli.build_config(cli.build_parser().parse_args(["simulate", "--t-end", "300"])), "simulate",
+                       every=20)
+    assert est["history_file_bytes"] == pytest.approx(744e6, rel=0.01)  # the size the issue measured
+    assert est["steps"] == 60_000_000
+    # the estimate of a run that does go ahead is said first and matches what it writes
+    rc, _, err = run(["simulate", "--t-end", "0.05", "--dt", "1e-5", "--out", str(tmp_path / "b")], capsys)
+    assert rc == 0 and "5000 steps" in err and "expected about" in err
+    manifest = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    size = (tmp_path / "b" / "history.npz").stat().st_size
+    assert manifest["estimate"]["history_file_bytes"] == pytest.approx(size, rel=0.05)
+
+
+def test_history_off_keeps_the_peaks_and_writes_no_history(tmp_path, capsys):
+    rc, out, err = run(["simulate", *SHORT, "--history", "off", "--out", str(tmp_path / "r")], capsys)
+    assert rc == 0, err
+    assert sorted(os.listdir(tmp_path / "r")) == ["config.toml", "manifest.json", "summary.json", "table.txt"]
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["peak_amplitude"]["theta_gx"] > 0
+
+
+def _study_module(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, "studies", f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_paper_reproduction_regenerates_its_committed_folder(tmp_path, monkeypatch):
+    # item 3: `--out docs/figures` (the README's command) failed on a fresh clone
+    import shutil
+
+    figures = tmp_path / "docs" / "figures"
+    shutil.copytree(os.path.join(ROOT, "docs", "figures"), figures)
+    assert os.listdir(figures)
+    study = _study_module("paper_reproduction")
+
+    def quick(args, folder):  # the study's work, reduced to writing its outputs
+        for name in study.OWN_OUTPUTS[:-1]:
+            folder.write_text(name, "new " + name)
+        return 0
+
+    monkeypatch.setattr(study, "_study", quick)
+    assert study.main(["--out", str(figures)]) == 0
+    assert (figures / "report.md").read_text() == "new report.md"
+    assert sorted(os.listdir(figures)) == sorted(study.OWN_OUTPUTS)
+    (figures / "notes.txt").write_text("a user's file")
+    from wormjax.output import ResultsFolderError
+
+    with pytest.raises(ResultsFolderError, match="--overwrite"):
+        study.main(["--out", str(figures)])
+    assert (figures / "notes.txt").exists()
+
+
+def test_paper_reproduction_help_points_inside_the_repository():
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "studies", "paper_reproduction.py"), "--help"],
+                          capture_output=True, text=True, timeout=120, env=dict(os.environ, PYTHONPATH=ROOT))
+    assert proc.returncode == 0, proc.stderr
+    assert "../" not in proc.stdout
+    for word in proc.stdout.split():
+        word = word.strip("().,;")
+        if word.endswith(".md"):
+            assert os.path.exists(os.path.join(ROOT, word)), word
+
+
+def test_overwrite_replaces_another_commands_files(tmp_path, capsys):
+    # item 4: `simulate --out D` then `modes --out D --overwrite` kept history.npz, spectra.png, ...
+    folder = tmp_path / "D"
+    assert run(["simulate", *SHORT, "--out", str(folder)], capsys)[0] == 0
+    assert "history.npz" in os.listdir(folder)
+    rc, _, err = run(["modes", "--quiet", "--out", str(folder), "--overwrite"], capsys)
+    assert rc == 0, err
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert set(os.listdir(folder)) == {f["name"] for f in manifest["files"]} | {"manifest.json"}
+    assert "history.npz" not in os.listdir(folder) and "campbell.csv" in os.listdir(folder)
+    assert manifest["command"] == ["wormjax", "modes", "--quiet", "--out", str(folder), "--overwrite"]
+    assert manifest["configuration"]["params"]["mu"] == 0.05
+    import wormjax
+
+    assert manifest["wormjax_version"] == wormjax.__version__
+    assert sorted(os.listdir(tmp_path)) == ["D"]
+
+
+def test_one_mode_numbering_in_every_modes_output(tmp_path, capsys):
+    # item 8: the 23.27 Hz mode was "mode 2" in the table and frequencies.csv, "mode 1" elsewhere
+    rc, out, err = run(["modes", "--quiet", "--out", str(tmp_path / "m")], capsys)
+    assert rc == 0, err
+    freq = [r for r in csv.DictReader(open(tmp_path / "m" / "frequencies.csv")) if r["level"] == "mean"]
+    first = min((r for r in freq if r["rigid"] == "False"), key=lambda r: float(r["frequency_Hz"]))
+    assert float(first["frequency_Hz"]) == pytest.approx(23.27, abs=0.01)
+    number = first["mode"]
+    camp = [r for r in csv.DictReader(open(tmp_path / "m" / "campbell.csv"))
+            if abs(float(r["frequency_Hz"]) - float(first["frequency_Hz"])) < 1e-9]
+    assert camp and {r["mode"] for r in camp} == {number}
+    summary = json.loads((tmp_path / "m" / "summary.json").read_text())
+    near = [r for r in summary["nearest_resonances"] if abs(r["frequency"] - float(first["frequency_Hz"])) < 1e-9]
+    assert near and {str(r["mode"]) for r in near} == {number}
+    row = next(line for line in out.splitlines() if line.split()[:1] == [number])
+    assert "23.27" in row
+
+
+def test_dt_values_and_empty_file(tmp_path, capsys):
+    # item 9
+    rc, _, err = run(["simulate", "--dt", "-1e-6", "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and "dt" in err and "-1e-06" in err and "expected one argument" not in err
+    rc, _, err = run(["simulate", "--dt", "1e-3", "--quiet", "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and "--dt 0.001" in err and "resolves none" in err and "--force" in err
+    (tmp_path / "empty.toml").write_text("")
+    rc, _, err = run(["simulate", "--config", str(tmp_path / "empty.toml"), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 2 and "empty.toml" in err and len(err.strip().splitlines()) == 1
+    assert sorted(os.listdir(tmp_path)) == ["empty.toml"]
+
+
+def test_simulate_figures_explain_their_lines(tmp_path, capsys, figures):
+    # item 10: the dotted lines of time_histories.png and spectra.png were unexplained
+    assert run(["simulate", *SHORT, "--out", str(tmp_path / "r")], capsys)[0] == 0
+    legend = figures["time_histories.png"].axes[0].get_legend()
+    assert legend is not None and any("settle_time" in t.get_text() for t in legend.get_texts())
+    texts = [t.get_text() for t in figures["spectra.png"].axes[0].get_legend().get_texts()]
+    assert any("natural" in t for t in texts) and any("f_mesh" in t for t in texts)
+
+
+def _radius_panel(fig):
+    return next(ax for ax in fig.axes if ax.get_ylabel().startswith("Floquet radius"))
+
+
+def test_sweep_figure_units_stability_line_and_warning(tmp_path, capsys, figures):
+    # item 10: no units, no line at radius 1, no wheel or t_end; a warning about peaks it never computed
+    rc, out, err = run(["sweep", *SHORT, "--set", "mu=0.05,0.08", "--wheel", "cast_iron", "--formulation", "paper",
+                        "--metrics", "efficiency", "--out", str(tmp_path / "s")], capsys)
+    assert rc == 0, err
+    fig = figures["sweep.png"]
+    assert all("[" in ax.get_ylabel() for ax in fig.axes) and fig.axes[-1].get_xlabel() == "mu [-]"
+    radius = _radius_panel(fig)
+    assert radius.get_yscale() == "linear"
+    assert any(list(line.get_ydata()) == [1.0, 1.0] for line in radius.get_lines())
+    title = fig.texts[0].get_text()
+    assert "cast_iron" in title and "t_end = 0.05 s" in title
+    assert "peak amplitudes are not meaningful" not in out
+
+
+def test_study_friction_figure_radius_panel():
+    # item 10: the Floquet panel of fig8_9_friction.png (log axis: ticks like 1.2x10^0, no line at 1)
+    from wormjax import plots
+
+    fig = plots.sweep_curves([0.05, 0.06, 0.07], {"peak theta_gx [rad]": {"bronze": [1e-6, 2e-6, 5e-6]},
+                                                  "Floquet radius [-]": {"bronze": [0.99, 0.999, 1.1]}},
+                             xlabel="mu [-]", stability={"bronze": [0.99, 0.999, 1.1]}, logy=True)
+    assert fig.axes[0].get_yscale() == "log"
+    radius = _radius_panel(fig)
+    assert radius.get_yscale() == "linear"
+    assert any(list(line.get_ydata()) == [1.0, 1.0] for line in radius.get_lines())
+    plots.close(fig)
+
+
+def test_tune_names_the_smooth_peak(tmp_path, capsys, figures):
+    # item 10: tune's "peak" is the smoothed peak and nothing said so
+    rc, out, err = run(["tune", *SHORT, "--steps", "1", "--out", str(tmp_path / "t")], capsys)
+    assert rc == 0, err
+    assert "smooth peak" in out
+    assert next(csv.reader(open(tmp_path / "t" / "path.csv")))[2] == "smooth_peak"
+    labels = [ax.get_ylabel() for ax in figures["path.png"].axes]
+    assert "smooth peak of theta_gy [rad]" in labels and "Floquet radius [-]" in labels
+
+
+def test_version_and_check_units(tmp_path, capsys):
+    # item 11
+    import wormjax
+
+    proc = subprocess.run([sys.executable, "-m", "wormjax.cli", "--version"], capture_output=True, text=True,
+                          timeout=120, cwd=ROOT)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"wormjax {wormjax.__version__}"
+    assert wormjax.__version__ == tomllib.load(open(os.path.join(ROOT, "pyproject.toml"), "rb"))["project"]["version"]
+    rc, out, _ = run(["check", "--out", str(tmp_path / "c")], capsys)
+    assert rc == 0
+    load = out[out.index("Load report"):]
+    assert "unit" in load.splitlines()[1]
+    assert next(line for line in load.splitlines() if line.startswith("motor_torque")).rstrip().endswith("N m")
+    assert sorted(os.listdir(tmp_path / "c")) == ["manifest.json", "summary.json", "table.txt"]

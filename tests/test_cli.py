@@ -104,7 +104,7 @@ def test_sweep_from_config_zip(tmp_path, capsys):
     assert len(list(csv.DictReader(open(tmp_path / "z" / "sweep.csv")))) == 2
 
 
-def test_tune_few_steps(tmp_path, capsys):
+def test_tune_few_steps(tmp_path, capsys, figures):
     rc, out, err = run(["tune", *SHORT, "--steps", "2", "--out", str(tmp_path / "t")], capsys)
     assert rc == 0, err
     summary = json.loads((tmp_path / "t" / "summary.json").read_text())
@@ -115,6 +115,11 @@ def test_tune_few_steps(tmp_path, capsys):
             assert lo < rec[name] < hi
     assert summary["best"]["loss"] <= summary["path"][0]["loss"]
     assert (tmp_path / "t" / "path.png").exists()
+    # issue 13, item 10: tune's "peak" is the smooth peak, and every output says so
+    assert "smooth peak" in out
+    assert next(csv.reader(open(tmp_path / "t" / "path.csv")))[2] == "smooth_peak"
+    labels = [ax.get_ylabel() for ax in figures["path.png"].axes]
+    assert "smooth peak of theta_gy [rad]" in labels and "Floquet radius [-]" in labels
 
 
 def test_check_subprocess(tmp_path):
@@ -220,17 +225,16 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture
 def figures(monkeypatch):
-    """The figures a command makes, by file name (captured as they are closed)."""
-    from wormjax import output, plots
+    """The figures a command makes, by file name (captured as they are written)."""
+    from wormjax import output
 
-    made, names, original = {}, [], output.write_figure
+    made, original = {}, output.write_figure
 
     def write(path, fig, **kwargs):
         made[os.path.basename(path)] = fig
         return original(path, fig, **kwargs)
 
     monkeypatch.setattr(output, "write_figure", write)
-    monkeypatch.setattr(plots, "close", lambda fig: names.append(fig))
     return made
 
 
@@ -413,16 +417,6 @@ def test_study_friction_figure_radius_panel():
     assert radius.get_yscale() == "linear"
     assert any(list(line.get_ydata()) == [1.0, 1.0] for line in radius.get_lines())
     plots.close(fig)
-
-
-def test_tune_names_the_smooth_peak(tmp_path, capsys, figures):
-    # item 10: tune's "peak" is the smoothed peak and nothing said so
-    rc, out, err = run(["tune", *SHORT, "--steps", "1", "--out", str(tmp_path / "t")], capsys)
-    assert rc == 0, err
-    assert "smooth peak" in out
-    assert next(csv.reader(open(tmp_path / "t" / "path.csv")))[2] == "smooth_peak"
-    labels = [ax.get_ylabel() for ax in figures["path.png"].axes]
-    assert "smooth peak of theta_gy [rad]" in labels and "Floquet radius [-]" in labels
 
 
 def test_version_and_check_units(tmp_path, capsys):

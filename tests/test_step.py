@@ -85,12 +85,12 @@ def test_linearise_and_transpose_describe_the_step():
 
 def test_steps_per_period_adjusts_dt_and_refuses_bad_counts():
     sysm = small_system()   # mesh frequency 2 Hz
-    assert step.steps_per_period(sysm, 0.005) == (100, pytest.approx(0.005))
+    assert step.steps_per_period(sysm.mesh_frequency, 0.005) == (100, pytest.approx(0.005))
     with pytest.warns(UserWarning, match="dt adjusted"):
-        steps, dt = step.steps_per_period(sysm, 0.0049)
+        steps, dt = step.steps_per_period(sysm.mesh_frequency, 0.0049)
     assert steps == 102 and float(dt) == pytest.approx(0.5 / 102)
     with pytest.raises(ValueError, match="steps_per_period must be an integer >= 1, got 0"):
-        step.steps_per_period(sysm, 0.005, 0)
+        step.steps_per_period(sysm.mesh_frequency, 0.005, 0)
 
 
 def _final_state(sysm, adjoint, q0, v0, scale):

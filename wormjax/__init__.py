@@ -48,10 +48,10 @@ from wormjax.model import (  # noqa: E402
 )
 from wormjax.params import Params  # noqa: E402
 from wormjax.presets import consistent_preset, paper_preset, preset  # noqa: E402
-from wormjax.simulation import DriveResponse, floquet_radius, simulate  # noqa: E402
+from wormjax.simulation import DriveResponse, floquet_radius, simulate, steady_state  # noqa: E402
 
 __all__ = [
     "__version__", "Assembly", "DOF_NAMES", "DriveResponse", "floquet_radius", "simulate", "Params", "assemble", "back_driving_efficiency", "check_geometry",
     "consistent_preset", "efficiency", "fluctuation", "load_report", "mesh", "mesh_fluctuation", "modes",
-    "paper_preset", "peak_amplitude", "preset", "self_locking_friction", "static_equilibrium", "system",
+    "paper_preset", "peak_amplitude", "preset", "self_locking_friction", "static_equilibrium", "steady_state", "system",
 ]

@@ -115,7 +115,8 @@ def power_ratio(rigid_mode, left_null):
     return (left_null[_I_M] * rigid_mode[_I_R]) / (left_null[_I_R] * rigid_mode[_I_M])
 
 
-def _check_formulation(formulation: str) -> None:
+def check_formulation(formulation: str) -> None:
+    """Raise ValueError unless formulation is one of :data:`wormjax.mesh.FORMULATIONS`."""
     if formulation not in _mesh.FORMULATIONS:
         raise ValueError(f"formulation must be one of {_mesh.FORMULATIONS}, got {formulation!r}")
 
@@ -132,7 +133,7 @@ def assemble(params, formulation: str = "consistent") -> Assembly:
         >>> a.M.shape, a.Kt.shape, a.F.shape, a.dof_names[12]
         ((14, 14), (14, 14), (14,), 'theta_gx')
     """
-    _check_formulation(formulation)
+    check_formulation(formulation)
     _params.validate(params)
     p = params
     M = mass_matrix(p)
@@ -206,13 +207,13 @@ def efficiency(params, formulation: str = "consistent"):
         >>> round(float(wormjax.efficiency(wormjax.paper_preset().replace(mu=0.0))), 12)
         1.0
     """
-    _check_formulation(formulation)
+    check_formulation(formulation)
     return _ratio_at(params, params.mu, formulation)
 
 
 def back_driving_efficiency(params, formulation: str = "consistent"):
     """Efficiency with the wheel driving the worm; <= 0 means the drive self-locks."""
-    _check_formulation(formulation)
+    check_formulation(formulation)
     return 1.0 / _ratio_at(params, -params.mu, formulation)
 
 

@@ -59,6 +59,7 @@ __all__ = [
     "check_time_step",
     "integrate",
     "observables",
+    "steps",
 ]
 
 
@@ -492,6 +493,26 @@ def _steps_bwd(unroll, residuals, cotangents):
 _steps.defvjp(_steps_fwd, _steps_bwd)
 
 
+def steps(op: _step.StepOperator, z0, xs: _step.StepInputs, *, adjoint=CheckpointAdjoint(), unroll: int = 2):
+    """The states after each of a sequence of steps, differentiated as ``adjoint`` says.
+
+    Args:
+        op: the step operator. z0: (2n,) the state (q, v) before the first step.
+        xs: the steps' :class:`wormjax.step.StepInputs` (leaves (k,)); dt may be traced.
+        adjoint: :class:`CheckpointAdjoint` (hand-written reverse pass; a time-dependent
+            load falls back to autodiff) or :class:`DirectAdjoint`.
+        unroll: unrolling of the loop (speed only).
+
+    Returns:
+        (z_k, Z): the last state and the (k, 2n) states z_1 .. z_k.
+    """
+    if not isinstance(adjoint, ADJOINTS):
+        raise TypeError(f"adjoint must be wormjax.newmark.CheckpointAdjoint() or DirectAdjoint(), got {adjoint!r}")
+    if isinstance(adjoint, CheckpointAdjoint) and xs.g_now is None:
+        return _steps(unroll, op, z0, xs)
+    return _steps_forward(unroll, op, z0, xs)
+
+
 def _nonfinite(bad, Z, start):
     row_bad = ~jnp.all(jnp.isfinite(Z), axis=1)
     return jnp.where((bad < 0) & jnp.any(row_bad), start + 1 + jnp.argmax(row_bad), bad)
@@ -509,10 +530,8 @@ def _chunk(run: _Run, length: int, keep: bool):
         g = None if run.load is None else jax.vmap(run.load.shape)(ks * plan.dt)
         xs = _step.inputs_at(op, f, g)
         f_next = f[1:]
-        if plan.custom_vjp and not plan.has_load:
-            z, Z = _steps(plan.unroll, op, z, xs)
-        else:
-            z, Z = _steps_forward(plan.unroll, op, z, xs)
+        adjoint = CheckpointAdjoint() if plan.custom_vjp else DirectAdjoint()
+        z, Z = steps(op, z, xs, adjoint=adjoint, unroll=plan.unroll)
         Z = Z if (keep_full or plan.keep_v) else Z[:, :n]
         q = Z[:, :n]
         mask = start + 1 + jnp.arange(length) >= plan.k_settle

@@ -5,8 +5,10 @@ coordinates). Besides it, every run carries channels (running peaks, extremes, R
 where kept, histories):
 
 - ``vib.<dof>``: vibration of each DOF about the static equilibrium at the mean mesh
-  stiffness (the state with no rigid-body component, docs/model.md section 4). "Peak
-  amplitude" in wormjax always means the peak of these after the settling time.
+  stiffness (the state with no rigid-body component, docs/model.md section 4), with the
+  rigid-body component of every sample removed (:func:`wormjax.statics.rigid_projector`:
+  a rigid rotation is not vibration). "Peak amplitude" in wormjax always means the peak
+  of these after the settling time.
 - ``F_n``: the normal mesh load f(t) k_wg (d . q) (N), and its components ``F_x``,
   ``F_y``, ``F_z`` of (1)-(3). F_n < 0 would mean the flanks separate, which the linear
   model does not represent: ``F_n`` min tells whether it stays in contact.
@@ -17,11 +19,16 @@ where kept, histories):
 
 Every run is reported with the Floquet radius of its discretised system (note 11),
 warnings about the time step, and the first non-finite step if there is one.
+
+Two responses answer two questions: :func:`simulate` the paper's, a run from rest (the
+start-up, whose first torsional mode decays over tens of seconds), and :func:`steady_state`
+the operating state, one period of the periodic orbit the time stepping converges to.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import warnings
 
 import jax
@@ -30,9 +37,13 @@ import jax.numpy as jnp
 from wormjax import checks as _checks
 from wormjax import defaults as _defaults
 from wormjax import mesh as _mesh
+from wormjax import params as _params
+from wormjax import step as _step
 from wormjax import model as _model
 from wormjax import newmark as _newmark
 from wormjax import stability as _stability
+from wormjax import statics as _statics
+from wormjax import steady as _steady
 
 
 VIBRATION_PREFIX = "vib."
@@ -69,12 +80,13 @@ def drive_observables(params, assembly, static=None) -> _newmark.Observables:
     te_row = params.wheel_pitch_radius * (eye[i_gx] - (r[i_gx] / r[i_wy]) * eye[i_wy])
     bearing_rows = jnp.stack([getattr(params, kname) * eye[_mesh.dof_index(dof)]
                               for _, dof, kname in BEARING_CHANNELS])
+    projector = _statics.rigid_projector(assembly.system)
     rows = jnp.concatenate([
-        eye,
+        projector,
         jnp.stack([k * d, t11 * k * d, t12 * k * d, t13 * k * d, d, te_row]),
         bearing_rows,
     ])
-    ref = jnp.concatenate([static, jnp.zeros(5), (te_row @ static)[None], jnp.zeros(len(BEARING_CHANNELS))])
+    ref = jnp.concatenate([projector @ static, jnp.zeros(5), (te_row @ static)[None], jnp.zeros(len(BEARING_CHANNELS))])
     scaled = (False,) * n + (True, True, True, True, False, False) + (False,) * len(BEARING_CHANNELS)
     return _newmark.observables(channel_names(), rows, ref, scaled=scaled)
 
@@ -91,6 +103,7 @@ class DriveResponse:
     final: state at the last step. first_nonfinite: -1 or the first bad step.
     floquet: :class:`wormjax.stability.FloquetReport` (None under tracing or when off).
     warnings: what the run found worth saying (time step, stability, contact loss).
+    closure: for a steady state, how well one period closes the orbit (relative), else None.
     """
 
     t: jax.Array | None
@@ -102,6 +115,7 @@ class DriveResponse:
     static: jax.Array
     final: _newmark.State
     first_nonfinite: jax.Array
+    closure: jax.Array | None = None
     dof_names: tuple = ()
     channel_names: tuple = ()
     formulation: str = "consistent"
@@ -149,6 +163,8 @@ class DriveResponse:
                          for c in MESH_CHANNELS + tuple(n for n, _, _ in BEARING_CHANNELS)},
             "warnings": list(self.warnings),
         }
+        if self.closure is not None:
+            out["closure"] = float(self.closure)
         if self.floquet is not None:
             out["floquet"] = {"radius": self.floquet.radius, "growth_over_run": self.floquet.growth,
                               "stable": self.floquet.stable, "message": self.floquet.message}
@@ -157,7 +173,7 @@ class DriveResponse:
 
 jax.tree_util.register_dataclass(
     DriveResponse,
-    data_fields=["t", "q", "v", "a", "y", "channels", "static", "final", "first_nonfinite"],
+    data_fields=["t", "q", "v", "a", "y", "channels", "static", "final", "first_nonfinite", "closure"],
     meta_fields=["dof_names", "channel_names", "formulation", "dt", "n_steps", "settle_time",
                  "floquet", "warnings"],
 )
@@ -219,6 +235,79 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
         if fn_min < 0.0:
             found.append(f"the normal mesh load falls to {fn_min:.4g} N < 0: the flanks would separate, "
                          f"which this linear model does not represent")
+        response = dataclasses.replace(response, warnings=tuple(found))
+        for message in found:
+            warnings.warn(message, stacklevel=2)
+    return response
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "formulation", "gamma", "beta"))
+def _steady_parts(params, dt, *, steps, formulation, gamma, beta):
+    """The orbit, its period response with the drive's channels, the static state, closure."""
+    assembly = _model.assemble(params, formulation)
+    static = _model.static_equilibrium(assembly)
+    orbit = _steady.periodic_orbit(assembly.system, gamma=gamma, beta=beta, steps=steps)
+    out = _steady.orbit_response(assembly.system, orbit, drive_observables(params, assembly, static))
+    return orbit, out, static, _steady.closure(assembly.system, orbit, out.final)
+
+
+def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | None = None,
+                 formulation: str = "consistent", gamma: float = _defaults.GAMMA,
+                 beta: float = _defaults.BETA) -> DriveResponse:
+    """The operating state: one mesh period of the drive's periodic steady state.
+
+    The T-periodic orbit of the discretised drive under its constant load
+    (:func:`wormjax.steady.periodic_orbit`, the state the time stepping converges to),
+    then one period of the ordinary step from it. The response has the channels and
+    methods of :func:`simulate`'s (``peak``, ``rms``, ``extremes``, ``channel``,
+    ``summary``) over the N samples of the period, ``closure`` (how well the period
+    closes the orbit) and ``floquet`` (the orbit's stability). An unstable drive
+    (Floquet radius > 1) has no operating state: its peaks are NaN, with a warning.
+
+    Args:
+        params: a :class:`wormjax.Params`.
+        dt: requested step (s); the period is round(T / dt) steps of T / steps.
+        steps_per_period: the number of steps per mesh period instead of dt (needed where
+            the worm speed is traced, e.g. vmapped).
+        formulation: ``"consistent"`` or ``"paper"``. gamma, beta: Newmark parameters.
+
+    Returns:
+        A :class:`DriveResponse` of one period (``settle_time`` 0).
+
+    Example:
+        >>> import wormjax
+        >>> r = wormjax.steady_state(wormjax.paper_preset(), dt=1e-5)
+        >>> r.n_steps, bool(r.extremes("F_n")[0] > 0)   # in operation the flanks stay loaded
+        (4000, True)
+    """
+    _model.check_formulation(formulation)
+    _params.validate(params)
+    gamma, beta = _checks.scheme(gamma, beta)
+    concrete = not _checks.is_traced(params)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        steps, dt_used = _step.steps_per_period(_model.mesh_frequency(params), dt, steps_per_period)
+    found = [str(w.message) for w in caught]
+    orbit, out, static, closure = _steady_parts(params, dt_used, steps=steps, formulation=formulation,
+                                                gamma=gamma, beta=beta)
+    report = None
+    if concrete:
+        report = _stability.report_of(orbit.multipliers, period=1.0 / float(_model.mesh_frequency(params)),
+                                      steps=steps, dt=float(dt_used))
+        if not report.stable:
+            found.append(f"Floquet: {report.message}; the drive has no operating state, its steady "
+                         f"peaks are NaN")
+    response = DriveResponse(
+        t=out.t, q=out.q, v=out.v, a=None, y=out.y, channels=out.stats, static=static,
+        final=out.final, first_nonfinite=out.first_nonfinite, closure=closure,
+        dof_names=out.dof_names, channel_names=out.observable_names, formulation=formulation,
+        dt=float(dt_used) if concrete else 0.0, n_steps=steps, settle_time=0.0, floquet=report,
+    )
+    if concrete:
+        fn_min = float(response.extremes("F_n")[0])
+        if fn_min < 0.0:
+            found.append(f"the normal mesh load falls to {fn_min:.4g} N < 0 in the operating state: "
+                         f"the flanks would separate, which this linear model does not represent")
         response = dataclasses.replace(response, warnings=tuple(found))
         for message in found:
             warnings.warn(message, stacklevel=2)

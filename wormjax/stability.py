@@ -41,10 +41,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from wormjax import checks as _checks
+from wormjax import period as _period
 from wormjax import statics as _statics
 from wormjax import step as _step
 
-__all__ = ["FloquetReport", "Monodromy", "monodromy", "multipliers", "radius", "report"]
+__all__ = ["FloquetReport", "Monodromy", "elastic_multipliers", "monodromy", "multipliers", "radius",
+           "report", "report_of"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,7 +73,7 @@ def _check(system, gamma, beta):
 
 def monodromy(system, dt, *, gamma=0.5, beta=0.25, steps_per_period=None) -> Monodromy:
     """The linear part of the Newmark period map on (q, v): the product of the steps of one
-    mesh period (:func:`wormjax.step.compose`).
+    mesh period (:func:`wormjax.period.period_map`).
 
     Args:
         system: a :class:`wormjax.system.LinearSystem`.
@@ -92,15 +94,14 @@ def monodromy(system, dt, *, gamma=0.5, beta=0.25, steps_per_period=None) -> Mon
         (2, 2)
     """
     gamma, beta = _check(system, gamma, beta)
-    steps, dt_used = _step.steps_per_period(system, dt, steps_per_period)
+    steps, dt_used = _step.steps_per_period(system.mesh_frequency, dt, steps_per_period)
     return Monodromy(matrix=_period_map(system, dt_used, gamma, beta, steps)[0], dt=dt_used,
                      period=system.mesh_period, steps=steps)
 
 
 @functools.partial(jax.jit, static_argnames=("gamma", "beta", "steps"))
 def _period_map(system, dt, gamma, beta, steps):
-    op = _step.build(system, dt, gamma, beta)
-    return _step.compose(op, _step.inputs(system, op, dt, 0, steps))
+    return _period.period_map(system, _step.build(system, dt, gamma, beta), dt, steps)
 
 
 def _scaled_monodromy(system, dt, gamma, beta, steps):
@@ -111,18 +112,9 @@ def _scaled_monodromy(system, dt, gamma, beta, steps):
     return Psi * scale[:, None] / scale[None, :]
 
 
-def _complement_basis(l, pivot):
-    """(n, n-1) orthonormal basis of the vectors orthogonal to l (Householder, no SVD)."""
-    n = l.shape[0]
-    e = jnp.zeros(n).at[pivot].set(1.0)
-    sign = jnp.where(l[pivot] >= 0.0, 1.0, -1.0)
-    v = l + sign * jnp.linalg.norm(l) * e
-    H = jnp.eye(n) - 2.0 * jnp.outer(v, v) / (v @ v)
-    keep = np.array([j for j in range(n) if j != pivot])
-    return H[:, keep]
-
-
-def _elastic_multipliers(system, Psi):
+def elastic_multipliers(system, Psi):
+    """The multipliers of a period map Psi (2n, 2n) with the rigid pair deflated, sorted by
+    decreasing modulus (Psi may be given in any diagonal scaling of (q, v))."""
     n = system.M.shape[0]
     modes = _statics.rigid_mode(system)
     if modes is None:
@@ -133,7 +125,7 @@ def _elastic_multipliers(system, Psi):
         U = jnp.stack([jnp.concatenate([r, zeros]), jnp.concatenate([zeros, r])], axis=1)
         W = jnp.stack([jnp.concatenate([l, zeros]), jnp.concatenate([zeros, l])], axis=1) / (l @ r)
         Pi = jnp.eye(2 * n) - U @ W.T
-        Qh = _complement_basis(l, system.rigid_pivot)
+        Qh = _statics.complement_basis(l, system.rigid_pivot)
         Q = jax.scipy.linalg.block_diag(Qh, Qh)   # basis of range(Pi) = {l.x = l.y = 0}
         lam = jnp.linalg.eigvals(Q.T @ Pi @ Psi @ Q)
     order = jnp.argsort(-jnp.abs(lam))
@@ -142,7 +134,7 @@ def _elastic_multipliers(system, Psi):
 
 @functools.partial(jax.jit, static_argnames=("gamma", "beta", "steps"))
 def _multipliers(system, dt, gamma, beta, steps):
-    return _elastic_multipliers(system, _scaled_monodromy(system, dt, gamma, beta, steps))
+    return elastic_multipliers(system, _scaled_monodromy(system, dt, gamma, beta, steps))
 
 
 def multipliers(system, dt, *, gamma=0.5, beta=0.25, steps_per_period=None):
@@ -159,7 +151,7 @@ def multipliers(system, dt, *, gamma=0.5, beta=0.25, steps_per_period=None):
         (2,)
     """
     gamma, beta = _check(system, gamma, beta)
-    steps, dt_used = _step.steps_per_period(system, dt, steps_per_period)
+    steps, dt_used = _step.steps_per_period(system.mesh_frequency, dt, steps_per_period)
     return _multipliers(system, dt_used, gamma, beta, steps)
 
 
@@ -216,10 +208,26 @@ def report(system, dt, *, t_end=None, gamma=0.5, beta=0.25, steps_per_period=Non
         True
     """
     gamma, beta = _check(system, gamma, beta)
-    steps, dt_used = _step.steps_per_period(system, dt, steps_per_period)
-    lam = np.asarray(_multipliers(system, dt_used, gamma, beta, steps))
+    steps, dt_used = _step.steps_per_period(system.mesh_frequency, dt, steps_per_period)
+    lam = _multipliers(system, dt_used, gamma, beta, steps)
+    return report_of(lam, period=float(system.mesh_period), steps=steps, dt=float(dt_used), t_end=t_end,
+                     marginal_tol=marginal_tol)
+
+
+def report_of(multipliers, *, period: float, steps: int, dt: float, t_end=None,
+              marginal_tol: float = 1e-9) -> FloquetReport:
+    """The :class:`FloquetReport` of elastic multipliers already computed (concrete).
+
+    Args:
+        multipliers: the elastic multipliers. period: T (s); steps: steps per period;
+        dt: the step (s). t_end: run length (s) for the growth, or None.
+        marginal_tol: a radius within it of 1 counts as marginally stable.
+
+    Returns:
+        A :class:`FloquetReport`.
+    """
+    lam = np.asarray(multipliers)
     radius = float(np.max(np.abs(lam)))
-    period = float(system.mesh_period)
     growth = None
     if t_end is not None:
         t_end = _checks.number("t_end", t_end)
@@ -239,6 +247,6 @@ def report(system, dt, *, t_end=None, gamma=0.5, beta=0.25, steps_per_period=Non
         if growth is not None:
             message += f"; the worst free vibration grows by a factor {growth:.3g} over {t_end:g} s"
     return FloquetReport(
-        radius=radius, multipliers=lam, period=period, steps=steps, dt=float(dt_used),
+        radius=radius, multipliers=lam, period=period, steps=steps, dt=dt,
         t_end=t_end, growth=growth, stable=stable, message=message,
     )

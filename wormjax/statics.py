@@ -25,7 +25,15 @@ import jax.numpy as jnp
 from wormjax import checks as _checks
 from wormjax import linalg as _linalg
 
-__all__ = ["balanced_solution", "null_vector", "rigid_mode", "static_solution", "stiffness"]
+__all__ = [
+    "balanced_solution",
+    "complement_basis",
+    "null_vector",
+    "rigid_mode",
+    "rigid_projector",
+    "static_solution",
+    "stiffness",
+]
 
 
 def stiffness(system, level):
@@ -76,6 +84,32 @@ def rigid_mode(system, level=None):
         return None
     K = stiffness(system, system.fluctuation.mean() if level is None else level)
     return null_vector(K, system.rigid_pivot), null_vector(K.T, system.rigid_pivot)
+
+
+def rigid_projector(system, level=None):
+    """``P = I - r (M l)^T / ((M l) . r)``: removes the rigid-body component of a
+    displacement (P r = 0) and keeps every vector with ``l^T M x = 0``; None without a
+    rigid-body mode. "Vibration about the equilibrium" is ``P (q - q_static)``: a rigid
+    rotation picked up by round-off or by the damping's coupling to the rotation is not
+    vibration."""
+    modes = rigid_mode(system, level)
+    if modes is None:
+        return None
+    r, l = modes
+    m = system.M.T @ l
+    return jnp.eye(r.shape[0]) - jnp.outer(r, m) / (m @ r)
+
+
+def complement_basis(vector, pivot: int):
+    """(n, n - 1) orthonormal basis of the vectors orthogonal to ``vector`` (a Householder
+    reflection; differentiable, no SVD). ``pivot``: an index where ``vector`` is not 0."""
+    n = vector.shape[0]
+    e = jnp.zeros(n).at[pivot].set(1.0)
+    sign = jnp.where(vector[pivot] >= 0.0, 1.0, -1.0)
+    v = vector + sign * jnp.linalg.norm(vector) * e
+    H = jnp.eye(n) - 2.0 * jnp.outer(v, v) / (v @ v)
+    keep = [j for j in range(n) if j != pivot]
+    return H[:, jnp.asarray(keep)]
 
 
 @jax.jit

@@ -279,11 +279,12 @@ def acceleration(op: StepOperator, q, v, f, g=None, w=None):
     return a
 
 
-def steps_per_period(system, dt, steps_per_period=None, *, stacklevel: int = 3):
+def steps_per_period(mesh_frequency, dt, steps_per_period=None, *, stacklevel: int = 3):
     """Steps in one mesh period and the step T / steps (s) that makes it exact.
 
     Args:
-        system: the system (its mesh frequency fixes T).
+        mesh_frequency: the mesh frequency (Hz), 1 / T; may be traced when
+            ``steps_per_period`` is given.
         dt: the requested step (s); ignored when ``steps_per_period`` is given.
         steps_per_period: the number of steps, given directly (needed when the mesh
             frequency is traced, under jit or vmap).
@@ -295,15 +296,15 @@ def steps_per_period(system, dt, steps_per_period=None, *, stacklevel: int = 3):
     if steps_per_period is not None:
         if not _checks.is_integer(steps_per_period) or steps_per_period < 1:
             raise ValueError(f"steps_per_period must be an integer >= 1, got {steps_per_period!r}")
-        return int(steps_per_period), system.mesh_period / steps_per_period
+        return int(steps_per_period), 1.0 / (mesh_frequency * steps_per_period)
     dt = _checks.number("dt", dt)
-    freq = _checks.concrete_float(system.mesh_frequency)
+    freq = _checks.concrete_float(mesh_frequency)
     if freq is None:
         raise TypeError(
             "the number of steps per period depends on mesh_frequency, which is traced here "
             "(jit or vmap); pass steps_per_period= to fix it")
     if not (math.isfinite(freq) and freq > 0.0):
-        raise ValueError(f"system.mesh_frequency must be > 0, got {freq!r}")
+        raise ValueError(f"mesh_frequency must be > 0, got {freq!r}")
     period = 1.0 / freq
     steps = max(1, int(round(period / dt)))
     dt_used = period / steps

@@ -1,0 +1,209 @@
+"""The periodic steady state of the discretised system: the operating state of the drive.
+
+Under the constant load and the T-periodic mesh stiffness, the Newmark steps of one mesh
+period compose into the affine period map ``z -> Phi z + c`` (:mod:`wormjax.period`). Its
+fixed point is the T-periodic orbit that the time stepping itself converges to, not an
+approximation of it: ``(I - Phi) z0 = c``.
+
+The drive turns freely, so the orbit is fixed only up to a rigid motion: the rigid-body
+mode r spans the invariant subspace ``{(a r, b r)}`` of Phi. The orbit is taken with
+``l^T M q0 = l^T M v0 = 0`` (l the left null vector of the stiffness), solving the square
+system
+
+    [(I - Phi) Q, U] [y; drift] = c,        z0 = Q y,
+
+with U = blockdiag(r, r) and Q an orthonormal basis of {l^T M q = l^T M v = 0}: the orbit
+closes up to ``U drift`` (the rigid rotation and velocity it gains per period, round-off
+and the mesh damper's coupling to the rotation), which no reported vibration contains
+(:func:`wormjax.statics.rigid_projector`). The system is solved in the scaled state
+(q, dt v), whose entries are of one order.
+
+Gradients go through the implicit function theorem: the solve is a primitive whose reverse
+pass is one solve with the transposed matrix, not the solver's elimination steps.
+
+Example:
+    >>> import numpy as np, wormjax
+    >>> from wormjax import steady
+    >>> sys = wormjax.system.from_matrices(np.eye(1), 0.5 * np.eye(1), 4.0 * np.eye(1),
+    ...                                    np.zeros((1, 1)), np.ones(1))
+    >>> orbit = steady.periodic_orbit(sys, 1e-2, steps=100)
+    >>> round(float(orbit.z0[0]), 6)   # a constant load: the static deflection 1 / 4
+    0.25
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from wormjax import checks as _checks
+from wormjax import linalg as _linalg
+from wormjax import newmark as _newmark
+from wormjax import response as _response
+from wormjax import period as _period
+from wormjax import stability as _stability
+from wormjax import statics as _statics
+from wormjax import step as _step
+
+__all__ = ["MARGINAL_TOL", "PeriodicOrbit", "closure", "orbit_response", "periodic_orbit"]
+
+
+@dataclasses.dataclass(frozen=True)
+class PeriodicOrbit:
+    """The T-periodic orbit of the discretised system (a pytree).
+
+    z0: (2n,) the state (q, v) at t = 0 (m, rad; m/s, rad/s). drift: (2,) the rigid
+    rotation (times r) and rigid velocity it gains per period (zeros without a
+    rigid-body mode). multipliers: the elastic Floquet multipliers (complex, sorted by
+    modulus); radius: the largest modulus (> 1: no operating state, the orbit is
+    unstable). dt: the step (s), ``T / steps``; steps: steps per period (static).
+    op: the step operator of dt.
+    """
+
+    z0: jax.Array
+    drift: jax.Array
+    multipliers: jax.Array
+    radius: jax.Array
+    dt: jax.Array
+    op: _step.StepOperator
+    steps: int = 0
+
+
+jax.tree_util.register_dataclass(
+    PeriodicOrbit, data_fields=["z0", "drift", "multipliers", "radius", "dt", "op"], meta_fields=["steps"])
+
+
+@jax.custom_vjp
+def _fixed_point_solve(A, b):
+    """A^-1 b, differentiated by the implicit function theorem."""
+    return _linalg.solve(A, b)
+
+
+def _fixed_point_solve_fwd(A, b):
+    x = _linalg.solve(A, b)
+    return x, (A, x)
+
+
+def _fixed_point_solve_bwd(residuals, x_bar):
+    A, x = residuals
+    mu = _linalg.solve(A.T, x_bar)
+    return -jnp.outer(mu, x), mu
+
+
+_fixed_point_solve.defvjp(_fixed_point_solve_fwd, _fixed_point_solve_bwd)
+
+
+@functools.partial(jax.jit, static_argnames=("gamma", "beta", "steps"))
+def _orbit(system, dt, gamma, beta, steps):
+    n = system.M.shape[0]
+    op = _step.build(system, dt, gamma, beta)
+    Phi, c = _period.period_map(system, op, dt, steps)
+    scale = jnp.concatenate([jnp.ones(n), jnp.full(n, dt)])
+    Phi_s = Phi * scale[:, None] / scale[None, :]
+    c_s = c * scale
+    eye = jnp.eye(2 * n)
+    modes = _statics.rigid_mode(system)
+    if modes is None:
+        z0_s = _fixed_point_solve(eye - Phi_s, c_s)
+        drift = jnp.zeros(2)
+    else:
+        r, l = modes
+        m = system.M.T @ l
+        Qh = _statics.complement_basis(m, system.rigid_pivot)
+        zero_q, zero_v = jnp.zeros((n, n - 1)), jnp.zeros(n)
+        Q = jnp.block([[Qh, zero_q], [zero_q, Qh]])
+        U = jnp.stack([jnp.concatenate([r, zero_v]), jnp.concatenate([zero_v, dt * r])], axis=1)
+        x = _fixed_point_solve(jnp.concatenate([(eye - Phi_s) @ Q, U], axis=1), c_s)
+        z0_s, drift = Q @ x[: 2 * n - 2], x[2 * n - 2:]
+    multipliers = _stability.elastic_multipliers(system, Phi_s)
+    return PeriodicOrbit(z0=z0_s / scale, drift=drift, multipliers=multipliers,
+                         radius=jnp.max(jnp.abs(multipliers)), dt=dt, op=op, steps=steps)
+
+
+def periodic_orbit(system, dt=None, *, gamma=0.5, beta=0.25, steps=None) -> PeriodicOrbit:
+    """The T-periodic orbit of the Newmark-discretised system under its constant load.
+
+    Args:
+        system: a :class:`wormjax.system.LinearSystem`.
+        dt: the requested step (s); the period is ``round(T / dt)`` steps and the step is
+            adjusted to ``T / steps`` (a warning above 1e-6 relative).
+        gamma, beta: Newmark parameters.
+        steps: steps per period, given directly (instead of dt; needed where the mesh
+            frequency is traced, under jit or vmap).
+
+    Returns:
+        A :class:`PeriodicOrbit`. Differentiable (implicit function theorem) and vmappable.
+    """
+    _checks.system(system)
+    gamma, beta = _checks.scheme(gamma, beta)
+    if steps is None and dt is None:
+        raise TypeError("periodic_orbit needs dt (s) or steps (per mesh period)")
+    steps, dt_used = _step.steps_per_period(system.mesh_frequency, dt, steps)
+    return _orbit(system, dt_used, gamma, beta, steps)
+
+
+# A radius within this of 1 is marginal (an undamped mode), not unstable: as the Floquet report.
+MARGINAL_TOL = 1e-9
+
+
+def orbit_response(system, orbit: PeriodicOrbit, obs=None, *, power=None, adjoint=None) -> _response.Response:
+    """One period of the ordinary time stepping from the orbit's start, as a response.
+
+    Args:
+        system: the system of the orbit. orbit: its :class:`PeriodicOrbit`.
+        obs: :class:`wormjax.response.Observables` to record and reduce (with every DOF).
+        power: order of the smooth peak (power mean) also reduced, or None.
+        adjoint: how the steps are differentiated (default
+            :class:`wormjax.newmark.CheckpointAdjoint`).
+
+    Returns:
+        A :class:`wormjax.response.Response` with the N samples t = dt .. T of one period
+        (z_N closes the orbit); its stats are over these samples and NaN where the orbit is
+        unstable (radius > 1 + MARGINAL_TOL): an unstable drive has no operating state.
+    """
+    n = system.M.shape[0]
+    steps = orbit.steps
+    xs = _step.inputs(system, orbit.op, orbit.dt, 0, steps)
+    adjoint = _newmark.CheckpointAdjoint() if adjoint is None else adjoint
+    z_end, Z = _newmark.steps(orbit.op, orbit.z0, xs, adjoint=adjoint)
+    q, v = Z[:, :n], Z[:, n:]
+    f = _step.levels(system, orbit.dt, jnp.arange(1, steps + 1))
+    names = tuple(system.dof_names) or tuple(f"q{i}" for i in range(n))
+    y, obs_names = None, ()
+    channels = q
+    if obs is not None:
+        y = q @ obs.matrix.T - obs.ref
+        y = jnp.where(jnp.asarray(obs.scaled, dtype=bool), y * f[:, None], y)
+        channels = jnp.concatenate([q, y], axis=1)
+        obs_names = obs.names
+    red = _response.reduction_update(_response.reduction_init(channels.shape[1], power), channels,
+                                     jnp.ones(steps, dtype=bool), power)
+    stats = _response.reduction_finalise(red, steps, names + obs_names, power)
+    stable = orbit.radius <= 1.0 + MARGINAL_TOL
+    stats = jax.tree_util.tree_map(lambda x: jnp.where(stable, x, jnp.nan), stats)
+    a_end = _step.acceleration(orbit.op, z_end[None, :n], z_end[None, n:], f[-1:], None,
+                               system.kt_deflection)[0]
+    row_bad = ~jnp.all(jnp.isfinite(Z), axis=1)
+    bad = jnp.where(jnp.any(row_bad), 1 + jnp.argmax(row_bad), -1)
+    return _response.Response(
+        t=jnp.arange(1, steps + 1) * orbit.dt, q=q, v=v, a=None, y=y, stats=stats,
+        final=_response.State(q=z_end[:n], v=z_end[n:], a=a_end), first_nonfinite=bad,
+        dof_names=names, observable_names=obs_names, dt=_checks.concrete_float(orbit.dt) or 0.0,
+        n_steps=steps,
+    )
+
+
+def closure(system, orbit: PeriodicOrbit, final) -> jax.Array:
+    """How well one period of stepping closes the orbit: ``|P (z_N - z_0)| / |P z_0|`` per
+    half of the state (displacements, velocities; the larger), P the rigid projector."""
+    n = system.M.shape[0]
+    P = _statics.rigid_projector(system)
+    P = jnp.eye(n) if P is None else P
+    dq, dv = P @ (final.q - orbit.z0[:n]), P @ (final.v - orbit.z0[n:])
+    ref_q, ref_v = jnp.linalg.norm(P @ orbit.z0[:n]), jnp.linalg.norm(P @ orbit.z0[n:])
+    tiny = jnp.finfo(jnp.float64).tiny
+    return jnp.maximum(jnp.linalg.norm(dq) / jnp.maximum(ref_q, tiny),
+                       jnp.linalg.norm(dv) / jnp.maximum(ref_v, tiny))

@@ -40,6 +40,13 @@ def static_state(K, F, M, *, rigid=True):
     return q - r * (l @ M @ q) / (l @ M @ r)
 
 
+def rigid_projector(K, M):
+    """I - r (M l)^T / ((M l) . r): removes the rigid-body component of a displacement."""
+    r, l = null_vectors(K)
+    m = M.T @ l
+    return np.eye(K.shape[0]) - np.outer(r, m) / (m @ r)
+
+
 def newmark(M, C, Kc, Kt, F, f_values, dt, q0, v0, *, gamma=0.5, beta=0.25):
     """Newmark-beta in acceleration form from (q0, v0) (n,) or (n, m); the acceleration is
     rebuilt from the equation of motion at t = 0. Returns the histories q, v (N+1, n[, m])."""
@@ -107,7 +114,7 @@ def floquet_radius(system, dt, *, gamma=0.5, beta=0.25):
 
 def drive_run(params, *, t_end, dt, settle_time, gamma=0.5, beta=0.25):
     """A run of the drive from rest in the static state at f(0): the vibration about the
-    static state at the mean of f and the normal load f k_wg d . q over the samples
+    static state at the mean of f (rigid-body component removed) and the normal load f k_wg d . q over the samples
     k >= ceil(settle_time / dt). Returns a dict of numpy arrays."""
     import wormjax
 
@@ -121,7 +128,8 @@ def drive_run(params, *, t_end, dt, settle_time, gamma=0.5, beta=0.25):
     k = math.ceil(settle_time / dt - 1e-9)
     k_wg = float(params.k_w) * float(params.k_g) / (float(params.k_w) + float(params.k_g))
     d = np.asarray(a.deflection_vector)
-    return dict(vib=q[k:] - static, F_n=f[k:] * k_wg * (q[k:] @ d), static=static, q=q)
+    P = rigid_projector(Kc + float(a.mean_fluctuation) * Kt, M)
+    return dict(vib=(q[k:] - static) @ P.T, F_n=f[k:] * k_wg * (q[k:] @ d), static=static, q=q)
 
 
 def worm_efficiency(params):

@@ -11,7 +11,8 @@ from wormjax import mesh, newmark
 import numpy_reference
 
 # Short horizon at dt = 1e-5 (3000 steps): long enough for the vibration to build up.
-KW = dict(t_end=0.03, dt=1e-5, settle_time=0.005)
+RUN = dict(t_end=0.03, dt=1e-5, settle_time=0.005)
+KW = dict(response="transient", **RUN)
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +23,7 @@ def paper():
 @pytest.fixture(scope="module")
 def reference(paper):
     """The same run in numpy (acceleration-form Newmark of the assembled matrices)."""
-    return numpy_reference.drive_run(paper, **KW)
+    return numpy_reference.drive_run(paper, **RUN)
 
 
 def _ref_channel(reference, name):
@@ -32,7 +33,7 @@ def _ref_channel(reference, name):
 
 
 def test_peak_and_rms_match_a_numpy_run(paper, reference):
-    r = wormjax.simulate(paper, history=False, floquet=False, **KW)
+    r = wormjax.simulate(paper, history=False, floquet=False, **RUN)
     for dof in ("theta_gx", "y2", "F_n"):
         y = _ref_channel(reference, dof)
         assert float(M.peak_amplitude(paper, dof, **KW)) == pytest.approx(np.abs(y).max(), rel=1e-7)

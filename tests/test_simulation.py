@@ -39,10 +39,16 @@ def test_channels_are_what_they_say(paper, short_run):
     t11, t12, t13 = (float(x) for x in mesh.projections(paper, paper.mu))
     np.testing.assert_allclose(r.channel("F_y"), t12 * np.asarray(r.channel("F_n")), rtol=1e-12)
     i = mesh.dof_index("theta_gx")
-    np.testing.assert_allclose(r.channel("theta_gx"), q[:, i] - float(r.static[i]), rtol=1e-12, atol=1e-18)
+    M, _, Kc, Kt, _ = numpy_reference.arrays(a.system)
+    P = numpy_reference.rigid_projector(Kc + float(a.mean_fluctuation) * Kt, M)
+    vib = (q - np.asarray(r.static)) @ P.T
+    np.testing.assert_allclose(r.channel("theta_gx"), vib[:, i], rtol=1e-9, atol=1e-12 * np.abs(vib[:, i]).max())
+    # the rigid rotation is not vibration: no vibration channel sees it
+    rows = np.asarray(wormjax.simulation.drive_observables(paper, a).matrix)[: mesh.N_DOF]
+    assert np.abs(rows @ np.asarray(a.rigid_mode)).max() < 1e-12
     np.testing.assert_allclose(r.channel("bearing_y2"), paper.k_y2 * q[:, mesh.dof_index("y2")], rtol=1e-12)
     # reductions agree with the histories
-    assert float(r.peak("theta_gx")) == pytest.approx(np.abs(q[:, i] - float(r.static[i])).max(), rel=1e-12)
+    assert float(r.peak("theta_gx")) == pytest.approx(np.abs(np.asarray(r.channel("theta_gx"))).max(), rel=1e-12)
     lo, hi = r.extremes("F_n")
     assert float(hi) == pytest.approx(float(np.max(r.channel("F_n"))), rel=1e-12)
 

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import jax
 import numpy as np
@@ -14,7 +15,7 @@ import wormjax
 from wormjax import metrics as M
 from wormjax import sweep as S
 
-KW = dict(t_end=0.03, dt=1e-5, settle_time=0.005)  # y2 vibrates after ~0.015 s
+KW = dict(response="transient", t_end=0.03, dt=1e-5, settle_time=0.005)  # y2 vibrates after ~0.015 s
 VALUES = {"mu": [0.03, 0.07], "k_g": [0.3e8, 0.4e8]}
 NAMES = ("peak:y2", "rms:theta_gx", "efficiency", "min_mesh_force")
 
@@ -94,16 +95,34 @@ def test_bad_sweeps_raise_before_computing(paper, monkeypatch, values, mode, mat
         S.sweep(paper, values, mode=mode, metrics=("efficiency",))
 
 
-def test_bad_metric_and_floquet_over_speed_raise(paper, monkeypatch):
+def test_bad_metric_and_run_options_of_the_other_response_raise(paper, monkeypatch):
     monkeypatch.setattr(S, "_evaluate", lambda *a, **k: (_ for _ in ()).throw(AssertionError()))
     with pytest.raises(ValueError, match="unknown metric"):
         S.sweep(paper, {"mu": [0.03]}, metrics=("bogus",))
-    with pytest.raises(ValueError, match="worm_speed"):
-        S.sweep(paper, {"worm_speed": [100.0, 150.0]}, metrics=("floquet_radius",))
+    with pytest.raises(ValueError, match="t_end applies to response='transient'"):
+        S.sweep(paper, {"mu": [0.03]}, metrics=("peak:y2",), t_end=0.1)
+    with pytest.raises(ValueError, match="response must be one of"):
+        S.sweep(paper, {"mu": [0.03]}, metrics=("peak:y2",), response="stationary")
     with pytest.raises(ValueError, match="k_g=-1"):
         S.sweep(paper, {"k_g": [-1.0]}, metrics=("peak:y2",))
     with pytest.raises(ValueError, match="batch_size"):
         S._batches(4, 0)
+
+
+def test_steady_sweep_over_worm_speed_equals_single_steady_states(paper):
+    """Every point takes the base's steps per period, so the worm speed sweeps; each point is
+    the steady state of that drive (vmap == loop), unstable points NaN."""
+    speeds = [140.0, 157.08]
+    steps = 2000
+    r = S.sweep(paper, {"worm_speed": speeds}, metrics=("peak:theta_gy", "floquet_radius"),
+                dt=1.0 / 25.0 / steps)
+    assert r.settings["steps_per_period"] == steps
+    for i, speed in enumerate(speeds):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # 140 rad/s is near the first torsional resonance
+            single = wormjax.steady_state(paper.replace(worm_speed=speed), steps_per_period=steps)
+        np.testing.assert_allclose(r.metrics["peak:theta_gy"][i], float(single.peak("theta_gy")), rtol=1e-10)
+        np.testing.assert_allclose(r.metrics["floquet_radius"][i], single.floquet.radius, rtol=1e-10)
 
 
 def test_save_writes_csv_npz_json(grid, tmp_path):
@@ -123,7 +142,7 @@ SHARDED = textwrap.dedent("""
     import jax, numpy as np, wormjax
     from wormjax import sweep as S
     assert len(jax.devices()) == 2, jax.devices()
-    kw = dict(t_end=0.03, dt=1e-5, settle_time=0.005, metrics=("peak:y2", "efficiency"))
+    kw = dict(response="transient", t_end=0.03, dt=1e-5, settle_time=0.005, metrics=("peak:y2", "efficiency"))
     values = {"mu": [0.03, 0.05, 0.07], "k_w": [0.8e8, 1.0e8]}  # 6 points -> batches of 4 padded
     p = wormjax.paper_preset()
     a = S.sweep(p, values, shard=True, batch_size=4, **kw)
@@ -135,7 +154,7 @@ SHARDED = textwrap.dedent("""
         assert ulp == 0, (m, x, y)
     # more points than the CPU per-device cap: split into several sharded batches
     many = {"mu": list(np.linspace(0.02, 0.07, 40))}
-    short = dict(t_end=0.002, dt=1e-5, settle_time=0.0, metrics=("peak:theta_gx",))
+    short = dict(response="transient", t_end=0.002, dt=1e-5, settle_time=0.0, metrics=("peak:theta_gx",))
     a = S.sweep(p, many, shard=True, **short).metrics["peak:theta_gx"]
     b = S.sweep(p, many, shard=False, **short).metrics["peak:theta_gx"]
     assert np.array_equal(a, b), (a, b)

@@ -229,13 +229,18 @@ def _duration(s: float) -> str:
 
 
 def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points: int = 1,
-             iterations: int = 0) -> dict:
+             iterations: int = 0, response: str = "transient") -> dict:
     """Steps, bytes of the histories held in memory and written, and expected run time (s)
-    of a command, from the stated costs ``STEP_COST``, ``SWEEP_STEP_COST`` and ``START_COST``."""
+    of a command, from the stated costs ``STEP_COST``, ``SWEEP_STEP_COST`` and ``START_COST``
+    (a steady state costs about one mesh period of steps)."""
+    from wormjax import model
     from wormjax.simulation import channel_names
 
     sim = cfg.simulation
-    steps = int(math.ceil(sim.t_end / sim.dt - 1e-9))
+    if response == "steady":
+        steps = max(1, int(round(1.0 / (float(model.mesh_frequency(cfg.params)) * sim.dt))))
+    else:
+        steps = int(math.ceil(sim.t_end / sim.dt - 1e-9))
     samples = steps // every + 1 if history and command == "simulate" else 0
     per_sample = 8 * (1 + len(sim.dofs) + len(channel_names()))
     memory = HISTORY_COPIES * samples * per_sample
@@ -487,13 +492,27 @@ def run_sweep(cfg, *, progress=None):
     metrics = list(cfg.sweep.metrics)
     if "floquet_radius" not in metrics:
         metrics.append("floquet_radius")
-    sim = cfg.simulation
     result = _sweep.sweep(cfg.params, {name: list(values) for name, values in cfg.sweep.values},
-                          mode=cfg.sweep.mode, metrics=tuple(metrics), t_end=sim.t_end, dt=sim.dt,
-                          settle_time=sim.settle, formulation=cfg.formulation, progress=progress)
+                          mode=cfg.sweep.mode, metrics=tuple(metrics), formulation=cfg.formulation,
+                          progress=progress, **response_options(cfg, cfg.sweep.response))
     header = result.header
     rows = [dict(zip(header, row)) for row in result.to_rows()]
     return rows, metrics
+
+
+def response_options(cfg, response: str) -> dict:
+    """The keyword arguments of a metric for the response asked for (wormjax.metrics)."""
+    sim = cfg.simulation
+    if response == "steady":
+        return dict(response="steady", dt=sim.dt)
+    return dict(response="transient", t_end=sim.t_end, dt=sim.dt, settle_time=sim.settle)
+
+
+def response_text(cfg, response: str) -> str:
+    sim = cfg.simulation
+    if response == "steady":
+        return f"operating state (one mesh period of the periodic orbit), dt = {sim.dt:g} s"
+    return f"t_end = {sim.t_end:g} s from rest, dt = {sim.dt:g} s, peaks after {sim.settle:g} s"
 
 
 def cmd_sweep(args) -> int:
@@ -508,10 +527,13 @@ def cmd_sweep(args) -> int:
         sweep_table["mode"] = args.mode
     if args.metrics:
         sweep_table["metrics"] = [m.strip() for m in args.metrics.split(",") if m.strip()]
+    if args.response:
+        sweep_table["response"] = args.response
     cfg = build_config(args, sweep=sweep_table or None)
     if cfg.sweep is None:
         raise UsageError("nothing to sweep: give [sweep] in the configuration or --set NAME=V1,V2,...")
-    est = check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size)
+    est = check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size,
+                          response=cfg.sweep.response)
     folder = _folder(args, "results/sweep")
     rows, metrics = run_sweep(cfg, progress=_progress(args, f"sweep ({cfg.sweep.size} runs)"))
     names = list(cfg.sweep.names)
@@ -533,8 +555,7 @@ def cmd_sweep(args) -> int:
     fig = plots.sweep_curves(xs, {metric_label(m): c for m, c in curves.items()}, xlabel=param_label(x_name),
                              stability=stability,
                              title=f"sweep of {', '.join(names)}: {cfg.preset} preset, {cfg.wheel} wheel, "
-                                   f"{cfg.formulation} mesh, t_end = {sim.t_end:g} s, dt = {sim.dt:g} s, "
-                                   f"peaks after {sim.settle:g} s")
+                                   f"{cfg.formulation} mesh, {response_text(cfg, cfg.sweep.response)}")
     folder.write_figure("sweep.png", fig)
     plots.close(fig)
     text = summary_table(rows, header, title=f"sweep ({cfg.sweep.mode}, {len(rows)} runs)")
@@ -542,9 +563,13 @@ def cmd_sweep(args) -> int:
     _say(args, text)
     unstable = [r for r in rows if r["floquet_radius"] > 1.0]
     if unstable:
-        peaks = [m for m in metrics if m.startswith("peak")]
-        consequence = (f"their {', '.join(peaks)} values only show how far a growing vibration got in t_end"
-                       if peaks else "the drive is parametrically unstable there")
+        peaks = [m for m in metrics if m.startswith(("peak", "rms", "smooth_peak"))]
+        if not peaks:
+            consequence = "the drive is parametrically unstable there"
+        elif cfg.sweep.response == "steady":
+            consequence = f"they have no operating state: their {', '.join(peaks)} values are NaN"
+        else:
+            consequence = f"their {', '.join(peaks)} values only show how far a growing vibration got in t_end"
         _say(args, f"warning: {len(unstable)} of {len(rows)} points are Floquet-unstable (radius > 1); "
                    f"{consequence}")
     _finish(args, folder, cfg, estimate=est)
@@ -586,6 +611,8 @@ def cmd_tune(args) -> int:
         tune_table["steps"] = args.steps
     if args.learning_rate is not None:
         tune_table["learning_rate"] = args.learning_rate
+    if args.response:
+        tune_table["response"] = args.response
     cfg = build_config(args, tune=tune_table, tune_defaults={
         "objective": tune.DEFAULT_OBJECTIVE, "parameters": list(tune.DEFAULT_PARAMETERS),
         "learning_rate": tune.DEFAULT_LEARNING_RATE, "steps": tune.DEFAULT_STEPS})
@@ -599,13 +626,12 @@ def cmd_tune(args) -> int:
         raise _config.ConfigError(f"config error: {err}") from None
     if tc.steps < 1:
         raise UsageError(f"--steps {tc.steps}: must be >= 1")
-    est = check_resources(args, cfg, "tune", history=False, iterations=tc.steps)
+    est = check_resources(args, cfg, "tune", history=False, iterations=tc.steps, response=tc.response)
     folder = _folder(args, "results/tune")
-    sim = cfg.simulation
     progress = _progress(args, f"tune ({tc.steps} steps)")
     result = tune.tune(cfg.params, tc.parameters, objective=tc.objective, bounds=bounds, steps=tc.steps,
-                       learning_rate=tc.learning_rate, t_end=sim.t_end, dt=sim.dt, settle_time=sim.settle,
-                       formulation=cfg.formulation, margin=args.margin,
+                       learning_rate=tc.learning_rate, formulation=cfg.formulation, margin=args.margin,
+                       **response_options(cfg, tc.response),
                        progress=None if progress is None else (lambda i, n, rec: progress(i / n, i, n)))
     from wormjax.simulation import CHANNEL_UNITS, VIBRATION_PREFIX
 
@@ -613,13 +639,13 @@ def cmd_tune(args) -> int:
     keys = ["loss", "peak", "floquet_radius", *tc.parameters]
     header = ["iteration", "loss", "smooth_peak", "floquet_radius", *tc.parameters]
     folder.write_csv("path.csv", header, [[i] + [rec[k] for k in keys] for i, rec in enumerate(result.path)])
-    folder.write_json(SUMMARY_JSON, dict(result.to_dict(), peak_is="smooth peak (soft maximum of |vibration| "
-                                                                 f"after settle_time) of {tc.objective}, {unit}"))
-    sim = cfg.simulation
+    folder.write_json(SUMMARY_JSON, dict(result.to_dict(), peak_is="smooth peak (soft maximum of |vibration|) "
+                                                                 f"of {tc.objective}, {unit}, in the "
+                                                                 f"{response_text(cfg, tc.response)}"))
     fig = plots.tuning_path(result.path, tc.parameters, objective=f"smooth peak of {tc.objective} [{unit}]",
                             units={p: param_label(p) for p in tc.parameters},
                             title=f"tuning of {', '.join(tc.parameters)}: smooth peak of {tc.objective} "
-                                  f"(t_end = {sim.t_end:g} s, peaks after {sim.settle:g} s)")
+                                  f"({response_text(cfg, tc.response)})")
     folder.write_figure("path.png", fig)
     plots.close(fig)
     shown = {f"smooth peak [{unit}]": "peak", "Floquet radius": "floquet_radius",
@@ -753,6 +779,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="NAME=V1,V2,...", help="values of a swept parameter (SI)")
     p.add_argument("--mode", choices=("grid", "zip"))
     p.add_argument("--metrics", help="comma-separated metrics, e.g. peak:theta_gx,efficiency,floquet_radius")
+    p.add_argument("--response", choices=("steady", "transient"),
+                   help="steady (default): the operating state; transient: --t-end from rest")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("tune", help="gradient-based design tuning (optax) subject to Floquet stability")
@@ -762,6 +790,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="optimiser iterations")
     p.add_argument("--learning-rate", type=float)
     p.add_argument("--margin", type=float, default=None, help="required Floquet margin: radius <= 1 - margin")
+    p.add_argument("--response", choices=("steady", "transient"),
+                   help="steady (default): minimise the operating state's peak; transient: of --t-end from rest")
     p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("check", help="geometry check, parameter table with units, load report")

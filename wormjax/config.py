@@ -30,6 +30,7 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
 
     [sweep]
     mode = "grid"               # "grid" (outer product) | "zip" (equal lengths)
+    response = "steady"         # "steady" (operating state) | "transient" (t_end from rest)
     metrics = ["peak:theta_gx", "efficiency", "floquet_radius"]
     [sweep.values]              # required, at least one; Params scalar fields (or _deg/_rpm)
     mu = [0.05, 0.06]
@@ -39,6 +40,7 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
     parameters = ["k_w", "k_g"] # required: Params scalar fields, in SI
     steps = 10                  # integer >= 1
     learning_rate = 0.2         # > 0
+    response = "steady"         # "steady" | "transient": the peak minimised
     [tune.bounds]               # optional, [low, high] per tuned parameter (or _deg/_rpm)
     k_w = [5e7, 2e8]
 
@@ -113,6 +115,7 @@ DEFAULT_DOFS = DOF_NAMES
 DEFAULT_GAMMA = _defaults.GAMMA
 DEFAULT_BETA = _defaults.BETA
 
+DEFAULT_RESPONSE = "steady"  # design metrics: the operating state (wormjax.metrics)
 DEFAULT_SWEEP_MODE = "grid"
 DEFAULT_SWEEP_METRICS = ("efficiency", "floquet_radius")
 
@@ -132,8 +135,8 @@ MOTOR_POWER = "motor_power"  # W, the [params] alternative to motor_torque
 TOP_LEVEL_KEYS = ("preset", "wheel", "formulation")
 SECTIONS = ("params", "fluctuation", "simulation", "sweep", "tune")
 SIMULATION_KEYS = ("t_end", "dt", "settle_time", "dofs", "every", "gamma", "beta")
-SWEEP_KEYS = ("mode", "metrics", "values")
-TUNE_KEYS = ("objective", "parameters", "steps", "learning_rate", "bounds")
+SWEEP_KEYS = ("mode", "metrics", "values", "response")
+TUNE_KEYS = ("objective", "parameters", "steps", "learning_rate", "bounds", "response")
 
 _FIELD_INFO = {info["name"]: info for info in _params.field_info()}
 # Fields of the shapes whose default is the preset's contact ratio.
@@ -201,6 +204,7 @@ class SweepConfig:
     values: tuple[tuple[str, tuple[float, ...]], ...]
     mode: str = DEFAULT_SWEEP_MODE
     metrics: tuple[str, ...] = DEFAULT_SWEEP_METRICS
+    response: str = DEFAULT_RESPONSE
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -220,7 +224,7 @@ class SweepConfig:
         return math.prod(lengths) if self.mode == "grid" else (lengths[0] if lengths else 0)
 
     def to_dict(self) -> dict:
-        return dict(mode=self.mode, metrics=list(self.metrics),
+        return dict(mode=self.mode, metrics=list(self.metrics), response=self.response,
                     values={name: list(vals) for name, vals in self.values})
 
 
@@ -233,13 +237,14 @@ class TuneConfig:
     steps: int = DEFAULT_TUNE_STEPS
     learning_rate: float = DEFAULT_LEARNING_RATE
     bounds: tuple[tuple[str, tuple[float, float]], ...] = ()
+    response: str = DEFAULT_RESPONSE
 
     def bounds_dict(self) -> dict[str, tuple[float, float]]:
         return dict(self.bounds)
 
     def to_dict(self) -> dict:
         return dict(objective=self.objective, parameters=list(self.parameters), steps=self.steps,
-                    learning_rate=self.learning_rate,
+                    learning_rate=self.learning_rate, response=self.response,
                     bounds={name: [lo, hi] for name, (lo, hi) in self.bounds})
 
 
@@ -617,6 +622,8 @@ def _read_sweep(reader: _Reader, table, base: Params) -> SweepConfig:
     reader.keys(s, table, SWEEP_KEYS)
     mode = reader.string(s, "mode", table["mode"], SWEEP_MODES, what="mode") if "mode" in table \
         else DEFAULT_SWEEP_MODE
+    response = reader.string(s, "response", table["response"], _metrics.RESPONSES, what="response") \
+        if "response" in table else DEFAULT_RESPONSE
     metrics = tuple(DEFAULT_SWEEP_METRICS)
     if "metrics" in table:
         metrics = reader.strings(s, "metrics", table["metrics"])
@@ -642,7 +649,7 @@ def _read_sweep(reader: _Reader, table, base: Params) -> SweepConfig:
             text = ", ".join(f"{k}: {n}" for k, n in lengths.items())
             reader.fail(s, "mode", "zip", f"needs arrays of equal length in [sweep.values], got {text}")
     values = tuple((field, tuple(converted)) for field, (_, _, converted, _) in entries.items())
-    return SweepConfig(values=values, mode=mode, metrics=metrics)
+    return SweepConfig(values=values, mode=mode, metrics=metrics, response=response)
 
 
 def _read_tune(reader: _Reader, table, params: Params) -> TuneConfig:
@@ -687,8 +694,10 @@ def _read_tune(reader: _Reader, table, params: Params) -> TuneConfig:
                             f"the starting value {field} = {start!r} {_FIELD_INFO[field]['unit']} "
                             "is outside the bounds")
             bounds.append((field, (low, high)))
+    response = reader.string(s, "response", table["response"], _metrics.RESPONSES, what="response") \
+        if "response" in table else DEFAULT_RESPONSE
     return TuneConfig(objective=objective, parameters=parameters, steps=steps, learning_rate=lr,
-                      bounds=tuple(bounds))
+                      bounds=tuple(bounds), response=response)
 
 
 def from_dict(data: Mapping, source: str = "<dict>") -> Config:

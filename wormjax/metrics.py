@@ -1,21 +1,28 @@
 """Scalar figures of a drive run, differentiable with respect to every leaf of Params.
 
-- :func:`peak_amplitude`: peak |y| after the settling time of a DOF's vibration about the
-  static equilibrium (channel ``vib.<dof>``) or of any other channel (``"F_n"``, ...),
-  exact (``smooth=None``) or smooth (``smooth="lse"``).
+- :func:`peak_amplitude`: peak |y| of a DOF's vibration about the static equilibrium
+  (channel ``vib.<dof>``) or of any other channel (``"F_n"``, ...), exact
+  (``smooth=None``) or smooth (``smooth="lse"``).
 - :func:`rms_amplitude`, :func:`mesh_force_extremes`: RMS of a channel, (min, max) of F_n.
 - :func:`metric`: the metric names of a configuration file (``"peak:theta_gx"``,
   ``"rms:x1"``, ``"efficiency"``, ``"back_driving_efficiency"``, ``"floquet_radius"``)
   and ``"min_mesh_force"``.
 
-Every function runs with ``history=False``: memory does not grow with the number of steps,
-and reverse mode stores about ``n_steps / chunk_steps + chunk_steps`` states (the
-checkpointed chunks of :func:`wormjax.newmark.integrate`; default chunk ~ sqrt(n_steps)).
+Every metric is taken from one of two responses (``response=``):
+
+- ``"steady"`` (default): the operating state, one mesh period of the periodic orbit of
+  the discretised drive (:func:`wormjax.steady_state`). Its gradients go through the
+  implicit function theorem. A Floquet-unstable drive has no operating state: its
+  metrics are NaN (read ``floquet_radius`` beside them).
+- ``"transient"``: a run of ``t_end`` from rest in static equilibrium, reduced after
+  ``settle_time`` (the paper's 2 s histories, :func:`wormjax.simulate`). It runs with
+  ``history=False``: memory does not grow with the number of steps, and reverse mode
+  stores about ``n_steps / chunk_steps + chunk_steps`` states.
 
 Smooth peak
 -----------
 ``smooth="lse"`` returns the power mean of order ``p = sharpness`` of |y| over the ``N``
-samples with ``t >= settle_time``::
+samples reduced (the period, or ``t >= settle_time``)::
 
     P_p = (1/N sum_i |y_i|^p)^(1/p) = exp((logsumexp_i(p log|y_i|) - log N) / p)
 
@@ -44,6 +51,7 @@ from wormjax import mesh as _mesh
 from wormjax import model as _model
 from wormjax import newmark as _newmark
 from wormjax import simulation as _simulation
+from wormjax import steady as _steady
 
 DEFAULT_SHARPNESS = 100.0
 SMOOTH_KINDS = (None, "lse", "pnorm")
@@ -73,12 +81,43 @@ def _check_smooth(smooth, sharpness):
     return None
 
 
-def run_stats(params, *, t_end=_defaults.T_END, dt=_defaults.DT, settle_time=None,
+RESPONSES = ("steady", "transient")
+
+
+def check_response(response, *, t_end=None, settle_time=None, chunk_steps=None) -> str:
+    """The response kind, checked; the run-length options belong to ``"transient"`` only."""
+    if response not in RESPONSES:
+        raise ValueError(f"response must be one of {RESPONSES}, got {response!r}")
+    if response == "steady":
+        for name, value in (("t_end", t_end), ("settle_time", settle_time), ("chunk_steps", chunk_steps)):
+            if value is not None:
+                raise ValueError(f"{name} applies to response='transient' (a run from rest); the steady "
+                                 f"state is one mesh period of the periodic orbit, got {name} = {value!r}")
+    return response
+
+
+def run_stats(params, *, response: str = "steady", t_end=None, dt=_defaults.DT, settle_time=None,
               formulation="consistent", power=None, chunk_steps=None, channels=None,
-              gamma=_defaults.GAMMA, beta=_defaults.BETA) -> _newmark.Stats:
-    """The running reductions (:class:`wormjax.newmark.Stats`) of the channels of a run from
-    rest in static equilibrium, without histories; ``power``: order of the smooth peak;
-    ``channels``: names to reduce (default every channel; fewer is cheaper per step)."""
+              steps_per_period=None, gamma=_defaults.GAMMA, beta=_defaults.BETA) -> _newmark.Stats:
+    """The reductions (:class:`wormjax.newmark.Stats`) of the drive's channels.
+
+    Args:
+        params: a :class:`wormjax.Params`.
+        response: ``"steady"`` (default): one period of the periodic steady state
+            (:func:`wormjax.steady_state`; NaN where the drive is Floquet-unstable);
+            ``"transient"``: a run of ``t_end`` from rest in static equilibrium, reduced
+            after ``settle_time`` (:func:`wormjax.simulate`).
+        dt: the step (s); for the steady state, the period is round(T / dt) steps.
+        power: order of the smooth peak, or None. channels: names to reduce (default every
+            channel; fewer is cheaper per step). steps_per_period: for the steady state,
+            the steps per period instead of dt (needed where the worm speed is traced).
+        t_end, settle_time, chunk_steps: of the transient run (s, s, steps).
+
+    Returns:
+        The :class:`wormjax.newmark.Stats`, without histories (memory independent of the
+        number of steps).
+    """
+    check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
     assembly = _model.assemble(params, formulation)
     static = _model.static_equilibrium(assembly)
     obs = _simulation.drive_observables(params, assembly, static)
@@ -87,6 +126,11 @@ def run_stats(params, *, t_end=_defaults.T_END, dt=_defaults.DT, settle_time=Non
         idx = [obs.names.index(k) for k in keys]
         obs = _newmark.observables(keys, obs.matrix[jnp.asarray(idx)], obs.ref[jnp.asarray(idx)],
                                    scaled=tuple(obs.scaled[i] for i in idx))
+    if response == "steady":
+        orbit = _steady.periodic_orbit(assembly.system, None if steps_per_period is not None else dt,
+                                       gamma=gamma, beta=beta, steps=steps_per_period)
+        return _steady.orbit_response(assembly.system, orbit, obs, power=power).stats
+    t_end = _defaults.T_END if t_end is None else t_end
     save = _newmark.Save(
         dofs=(0,), observables=obs, history=False, power=power,
         settle_time=_defaults.settle_time(t_end, settle_time),
@@ -100,48 +144,64 @@ def _stat(stats, name, kind):
     return getattr(stats, kind)[..., stats.names.index(channel_key(name))]
 
 
-def peak_amplitude(params, dof: str, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
-                   settle_time: float | None = None, formulation: str = "consistent", smooth=None,
-                   sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None):
-    """Peak |vibration| of ``dof`` about the static equilibrium after ``settle_time``
-    (or of a channel such as ``"F_n"``), a scalar differentiable in every leaf of params.
+def peak_amplitude(params, dof: str, *, response: str = "steady", dt: float = _defaults.DT,
+                   formulation: str = "consistent", smooth=None, sharpness: float = DEFAULT_SHARPNESS,
+                   steps_per_period: int | None = None, t_end: float | None = None,
+                   settle_time: float | None = None, chunk_steps: int | None = None):
+    """Peak |vibration| of ``dof`` about the static equilibrium (or of a channel such as
+    ``"F_n"``), a scalar differentiable in every leaf of params.
 
-    smooth: None for the exact max (its gradient is that of the sample attaining it);
-    ``"lse"`` for the power mean of order ``sharpness`` (see the module docstring), smooth
-    and <= the exact peak, converging to it as sharpness -> infinity.
+    Args:
+        params: a :class:`wormjax.Params`. dof: a DOF or channel name.
+        response: ``"steady"`` (default, the operating state: one period of the periodic
+            orbit, NaN for a Floquet-unstable drive) or ``"transient"`` (a run of t_end
+            from rest, peaks after settle_time; :func:`run_stats`).
+        smooth: None for the exact max (its gradient is that of the sample attaining it);
+            ``"lse"`` for the power mean of order ``sharpness`` (see the module
+            docstring), smooth and <= the exact peak, converging to it as sharpness grows.
+        dt, formulation, steps_per_period, t_end, settle_time, chunk_steps: see
+            :func:`run_stats`.
+
+    Returns:
+        The peak (unit of the channel).
 
     Example:
         >>> import jax, wormjax
         >>> p = wormjax.paper_preset()
-        >>> g = jax.grad(lambda q: peak_amplitude(q, "theta_gx", t_end=0.01, dt=1e-5,
-        ...                                       settle_time=0.0))(p)
+        >>> g = jax.grad(lambda q: peak_amplitude(q, "theta_gx", dt=2e-5))(p)
         >>> bool(jax.numpy.isfinite(g.mu))
         True
     """
     channel_key(dof)
     power = _check_smooth(smooth, sharpness)
-    stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
-                      power=power, chunk_steps=chunk_steps, channels=(dof,))
+    stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
+                      formulation=formulation, power=power, chunk_steps=chunk_steps, channels=(dof,),
+                      steps_per_period=steps_per_period)
     return _stat(stats, dof, "peak" if power is None else "smooth_peak")
 
 
-def rms_amplitude(params, dof: str, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
-                  settle_time: float | None = None, formulation: str = "consistent",
+def rms_amplitude(params, dof: str, *, response: str = "steady", dt: float = _defaults.DT,
+                  formulation: str = "consistent", steps_per_period: int | None = None,
+                  t_end: float | None = None, settle_time: float | None = None,
                   chunk_steps: int | None = None):
-    """RMS after ``settle_time`` of a DOF's vibration about equilibrium (or of a channel)."""
+    """RMS of a DOF's vibration about equilibrium (or of a channel); arguments as
+    :func:`peak_amplitude`."""
     channel_key(dof)
-    stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
-                      chunk_steps=chunk_steps, channels=(dof,))
+    stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
+                      formulation=formulation, chunk_steps=chunk_steps, channels=(dof,),
+                      steps_per_period=steps_per_period)
     return _stat(stats, dof, "rms")
 
 
-def mesh_force_extremes(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
-                        settle_time: float | None = None, formulation: str = "consistent",
+def mesh_force_extremes(params, *, response: str = "steady", dt: float = _defaults.DT,
+                        formulation: str = "consistent", steps_per_period: int | None = None,
+                        t_end: float | None = None, settle_time: float | None = None,
                         chunk_steps: int | None = None):
-    """(min, max) of the normal mesh load F_n (N) after ``settle_time``; min < 0 means the
-    flanks would separate."""
-    stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time, formulation=formulation,
-                      chunk_steps=chunk_steps, channels=("F_n",))
+    """(min, max) of the normal mesh load F_n (N); min < 0 means the flanks would separate.
+    Arguments as :func:`peak_amplitude`."""
+    stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
+                      formulation=formulation, chunk_steps=chunk_steps, channels=("F_n",),
+                      steps_per_period=steps_per_period)
     return _stat(stats, "F_n", "min"), _stat(stats, "F_n", "max")
 
 
@@ -174,25 +234,23 @@ def needs_run(name: str) -> bool:
     return kind in METRIC_KINDS or kind in EXTRA_METRICS
 
 
-def metric(params, name: str, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
-           settle_time: float | None = None, formulation: str = "consistent",
-           sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None,
-           steps_per_period: int | None = None):
-    """One metric by name (see :func:`parse`), a differentiable scalar.
+def metric(params, name: str, **kwargs):
+    """One metric by name (see :func:`parse`), a differentiable scalar; keyword arguments as
+    :func:`metrics`."""
+    return metrics(params, (name,), **kwargs)[0]
 
-    dt is the time step of the run and of the Floquet radius; ``steps_per_period`` is passed
-    to :func:`wormjax.floquet_radius` (needed where worm_speed is traced).
+
+def metrics(params, names, *, response: str = "steady", dt: float = _defaults.DT,
+            formulation: str = "consistent", sharpness: float = DEFAULT_SHARPNESS,
+            steps_per_period: int | None = None, t_end: float | None = None,
+            settle_time: float | None = None, chunk_steps: int | None = None) -> tuple:
+    """Several metrics from at most one response (shared by every run metric).
+
+    ``response``, ``dt``, ``steps_per_period``, ``t_end``, ``settle_time``,
+    ``chunk_steps``: as :func:`run_stats`; dt and steps_per_period also fix the Floquet
+    radius's step (:func:`wormjax.floquet_radius`).
     """
-    return metrics(params, (name,), t_end=t_end, dt=dt, settle_time=settle_time,
-                   formulation=formulation, sharpness=sharpness, chunk_steps=chunk_steps,
-                   steps_per_period=steps_per_period)[0]
-
-
-def metrics(params, names, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
-            settle_time: float | None = None, formulation: str = "consistent",
-            sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None,
-            steps_per_period: int | None = None) -> tuple:
-    """Several metrics from at most one time integration (shared by every run metric)."""
+    check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
     parsed = [parse(n) for n in names]
     stats = None
     if any(k in METRIC_KINDS or k in EXTRA_METRICS for k, _ in parsed):
@@ -200,9 +258,9 @@ def metrics(params, names, *, t_end: float = _defaults.T_END, dt: float = _defau
         power = _check_smooth("lse", sharpness) if smooth else None
         needed = [ch if k in METRIC_KINDS else "F_n" for k, ch in parsed
                   if k in METRIC_KINDS or k in EXTRA_METRICS]
-        stats = run_stats(params, t_end=t_end, dt=dt, settle_time=settle_time,
+        stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
                           formulation=formulation, power=power, chunk_steps=chunk_steps,
-                          channels=needed)
+                          channels=needed, steps_per_period=steps_per_period)
     out = []
     for kind, ch in parsed:
         if kind in METRIC_KINDS:

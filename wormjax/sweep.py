@@ -187,15 +187,9 @@ def _check_metrics(names, swept, metric_names) -> tuple:
     return metric_names
 
 
-def _steps_per_period(params, names, metric_names, dt):
-    """Steps per mesh period for floquet_radius, from the concrete base params."""
-    if not any(_metrics.parse(m)[0] == "floquet_radius" for m in metric_names):
-        return None
-    affects = [n for n in names if n in ("worm_speed", "worm_starts")]
-    if affects:
-        raise ValueError(
-            f"floquet_radius cannot be swept over {affects[0]!r}: it sets the mesh period and so "
-            f"the number of steps per period (a static length); sweep it in separate calls")
+def _steps_per_period(params, dt):
+    """Steps per mesh period, from the concrete base params: every point takes this many, so
+    a point with another worm speed has its own step T / steps (steady state, Floquet)."""
     from wormjax import model as _model
     period = 1.0 / float(_model.mesh_frequency(params))
     return max(1, int(round(period / dt)))
@@ -289,55 +283,56 @@ def _evaluate(vfn, params, names, points, *, batch_size, shard, progress, metric
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
 
-def _settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps):
-    return dict(t_end=float(t_end), dt=float(dt), settle_time=_defaults.settle_time(t_end, settle_time),
-                formulation=formulation, sharpness=float(sharpness),
-                chunk_steps=None if chunk_steps is None else int(chunk_steps))
-
-
-def _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp):
-    return (("t_end", float(t_end)), ("dt", float(dt)), ("settle_time", _defaults.settle_time(t_end, settle_time)),
-            ("formulation", str(formulation)), ("sharpness", float(sharpness)),
-            ("chunk_steps", None if chunk_steps is None else int(chunk_steps)),
-            ("steps_per_period", spp))
+def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp):
+    """The metric settings of a sweep as a hashable tuple (the compiled function's key)."""
+    _metrics.check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
+    items = (("response", response), ("dt", float(dt)), ("formulation", str(formulation)),
+             ("sharpness", float(sharpness)), ("steps_per_period", spp))
+    if response == "transient":
+        t_end = _defaults.T_END if t_end is None else float(t_end)
+        items += (("t_end", t_end), ("settle_time", _defaults.settle_time(t_end, settle_time)),
+                  ("chunk_steps", None if chunk_steps is None else int(chunk_steps)))
+    return items
 
 
 def _prepare(params, values, mode, metric_names, dt):
     names, points, shape = points_of(values, mode)
     metric_names = _check_metrics(names, points, metric_names)
     validate_points(params, names, points)
-    spp = _steps_per_period(params, names, metric_names, dt)
-    return names, points, shape, metric_names, spp
+    return names, points, shape, metric_names, _steps_per_period(params, dt)
 
 
 def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
-          t_end: float = _defaults.T_END, dt: float = _defaults.DT, settle_time: float | None = None,
-          formulation: str = "consistent", batch_size: int | None = None, shard: bool = True,
-          progress=None, sharpness: float = _metrics.DEFAULT_SHARPNESS,
-          chunk_steps: int | None = None) -> SweepResult:
+          response: str = "steady", dt: float = _defaults.DT, formulation: str = "consistent",
+          batch_size: int | None = None, shard: bool = True, progress=None,
+          sharpness: float = _metrics.DEFAULT_SHARPNESS, t_end: float | None = None,
+          settle_time: float | None = None, chunk_steps: int | None = None) -> SweepResult:
     """Evaluate ``metrics`` at every point of the sweep ``values`` (field -> list of SI values).
 
     mode: "grid" (outer product, first field slowest) or "zip" (i-th of every list).
     batch_size: points per vmapped call (default min(P, 64)); shard: spread each batch over
     ``jax.devices()``. progress: callable(fraction, points_done, total) after each batch.
-    t_end, dt, settle_time, formulation, sharpness, chunk_steps: as in
-    :func:`wormjax.metrics.metric`. Raises ValueError before computing for an unknown
+    response: ``"steady"`` (default: the operating state, NaN where a point is
+    Floquet-unstable) or ``"transient"`` (a run of t_end from rest). Every point takes the
+    base parameters' number of steps per mesh period, so worm speed and starts sweep too.
+    dt, formulation, sharpness, t_end, settle_time, chunk_steps: as in
+    :func:`wormjax.metrics.metrics`. Raises ValueError before computing for an unknown
     field, a bad value at any point, unequal zip lists, or an unknown metric.
     """
     names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, dt)
-    kw = _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
+    kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
     vfn = _compiled("metrics", metric_names, kw, ())
     out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress,
                     metric_names=metric_names)
     return SweepResult(names=names, points=points, metrics=dict(zip(metric_names, out)), mode=mode,
-                       shape=shape, settings=_settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps))
+                       shape=shape, settings=dict(kw))
 
 
 def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"), *,
-                    mode: str = "grid", t_end: float = _defaults.T_END, dt: float = _defaults.DT,
-                    settle_time: float | None = None, formulation: str = "consistent",
-                    batch_size: int | None = None, shard: bool = True, progress=None,
-                    sharpness: float = _metrics.DEFAULT_SHARPNESS,
+                    mode: str = "grid", response: str = "steady", dt: float = _defaults.DT,
+                    formulation: str = "consistent", batch_size: int | None = None,
+                    shard: bool = True, progress=None, sharpness: float = _metrics.DEFAULT_SHARPNESS,
+                    t_end: float | None = None, settle_time: float | None = None,
                     chunk_steps: int | None = None) -> SweepResult:
     """``jax.value_and_grad`` of one metric at every sweep point, vmapped (and sharded).
 
@@ -348,11 +343,10 @@ def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"),
     for f in wrt:
         if f not in _params.SCALAR_FIELDS:
             raise ValueError(f"wrt: {f!r} is not a scalar field of Params")
-    kw = _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
+    kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
     vfn = _compiled("grad", (metric,), kw, wrt)
     value, grads = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard,
                              metric_names=(metric,),
                              progress=progress)
     return SweepResult(names=names, points=points, metrics={metric: value}, mode=mode, shape=shape,
-                       gradients={metric: dict(zip(wrt, grads))},
-                       settings=_settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps))
+                       gradients={metric: dict(zip(wrt, grads))}, settings=dict(kw))

@@ -110,18 +110,21 @@ class TuneResult:
 
 def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJECTIVE, bounds=None,
          steps: int = DEFAULT_STEPS, learning_rate: float = DEFAULT_LEARNING_RATE,
-         t_end: float = _defaults.T_END, dt: float = _defaults.DT, settle_time: float | None = None,
-         formulation: str = "consistent",
+         response: str = "steady", dt: float = _defaults.DT, formulation: str = "consistent",
+         t_end: float | None = None, settle_time: float | None = None,
          margin: float | None = None, penalty_weight: float = DEFAULT_PENALTY_WEIGHT,
          sharpness: float = DEFAULT_SHARPNESS, progress=None) -> TuneResult:
     """Minimise the smooth peak of ``objective`` over ``parameters`` within ``bounds``.
 
+    response: ``"steady"`` (default: the operating state's smooth peak) or ``"transient"``
+    (a run of t_end from rest, peaks after settle_time); see
+    :func:`wormjax.metrics.peak_amplitude`.
     progress: callable(iteration, steps, record) after each evaluation.
 
     Example:
         >>> import wormjax
         >>> from wormjax.tune import tune
-        >>> r = tune(wormjax.paper_preset(), ["k_g"], steps=1, t_end=0.02, dt=2e-5, settle_time=0.005)
+        >>> r = tune(wormjax.paper_preset(), ["k_g"], steps=1, dt=2e-5)
         >>> len(r.path)
         2
     """
@@ -130,7 +133,12 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
     bounds = dict(default_bounds(params, parameters), **(bounds or {}))
     bounds = {k: tuple(map(float, bounds[k])) for k in parameters}
     check_bounds(params, bounds)
-    settle_time = _defaults.settle_time(t_end, settle_time)
+    _metrics.check_response(response, t_end=t_end, settle_time=settle_time)
+    run = dict(response=response, dt=dt, formulation=formulation)
+    if response == "transient":
+        t_end = _defaults.T_END if t_end is None else float(t_end)
+        settle_time = _defaults.settle_time(t_end, settle_time)
+        run.update(t_end=t_end, settle_time=settle_time)
     lo = jnp.array([bounds[k][0] for k in parameters])
     hi = jnp.array([bounds[k][1] for k in parameters])
     r_max = 1.0 - margin
@@ -141,8 +149,7 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
 
     def loss_fn(z):
         p, _ = unpack(z)
-        peak = _metrics.peak_amplitude(p, objective, t_end=t_end, dt=dt, settle_time=settle_time,
-                                       formulation=formulation, smooth="lse", sharpness=sharpness)
+        peak = _metrics.peak_amplitude(p, objective, smooth="lse", sharpness=sharpness, **run)
         radius = _simulation.floquet_radius(p, dt, formulation=formulation)
         excess = jax.nn.relu(radius - r_max) / margin
         return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)
@@ -168,8 +175,7 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
     feasible = [r for r in path if r["feasible"] and math.isfinite(r["loss"])]
     best = min(feasible, key=lambda r: r["loss"]) if feasible else path[0]
     best_params = params.replace(**{k: best[k] for k in parameters})
-    settings = dict(steps=steps, learning_rate=learning_rate, t_end=t_end, dt=dt, settle_time=settle_time,
-                    formulation=formulation, margin=margin, penalty_weight=penalty_weight, sharpness=sharpness,
+    settings = dict(steps=steps, learning_rate=learning_rate, **run, margin=margin, penalty_weight=penalty_weight, sharpness=sharpness,
                     reparametrisation="p = exp(log lo + (log hi - log lo) sigmoid(z)), Adam on z")
     return TuneResult(parameters=parameters, objective=objective, bounds=bounds, path=path, best=best,
                       params=best_params, settings=settings)

@@ -6,9 +6,10 @@
 - Kc = diag(k_x1, k_y1, k_z1, k_x2, k_y2, k_z2) (+) the rotational block (42): bearing
   tilting k_wx, k_wz, k_gy, k_gz and the shafts worm-motor k_wy, wheel-receiver k_gx.
 - Kt = -k_wg outer(b(mu), d), one tooth pair (see :mod:`wormjax.mesh`).
-- C = alpha M + beta (Kc + mean(f) Kt) + c_m (-outer(b(mu), d)), with the mesh damping
-  c_m = 2 zeta sqrt(mean(f) k_wg m_e) and m_e = 1 / (d^T M^-1 d) the mass the mesh
-  sees along its normal.
+- C = alpha M + beta (Kc + mean(f) Kt) + c_m (-outer(b(mu), d)) + C_modal, with the mesh
+  damping c_m = 2 zeta sqrt(mean(f) k_wg m_e), m_e = 1 / (d^T M^-1 d) the mass the mesh
+  sees along its normal, and C_modal the modal damping of every elastic mode of the
+  mean-stiffness drive (:func:`modal_damping`).
 - F: the motor torque on theta_M in the sense that presses the flank (F_n > 0: with the
   signs of (1)-(17) that is -theta_wy), the receiver torque on theta_R that balances it
   in the model's own quasi-static equilibrium.
@@ -32,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wormjax import linalg as _linalg
 from wormjax import mesh as _mesh
 from wormjax import params as _params
 from wormjax import statics as _statics
@@ -147,7 +149,8 @@ def assemble(params, formulation: str = "consistent") -> Assembly:
 
     mesh_mass = 1.0 / jnp.sum(d**2 / jnp.diag(M))
     c_mesh = 2.0 * p.mesh_damping_ratio * jnp.sqrt(level * k_wg * mesh_mass)
-    C = p.rayleigh_alpha * M + p.rayleigh_beta * K_mean - c_mesh * jnp.outer(b, d)
+    C = (p.rayleigh_alpha * M + p.rayleigh_beta * K_mean - c_mesh * jnp.outer(b, d)
+         + modal_damping(M, K_mean, r, l, p.modal_damping_ratio))
 
     motor = -p.motor_torque  # the sense that presses the flank, see module docstring
     receiver = -motor * l[_I_M] / l[_I_R]
@@ -163,6 +166,29 @@ def assemble(params, formulation: str = "consistent") -> Assembly:
         mean_fluctuation=level, receiver_torque=receiver, motor_torque=motor,
         rigid_mode=r, left_null=l, system=system, formulation=formulation,
     )
+
+
+def modal_damping(M, K, r, l, ratio):
+    """``2 zeta M sqrt(M^-1 K)`` on the elastic modes (Caughey's modal damping): every elastic
+    mode of ``M q'' + K q = 0`` gets the damping ratio ``zeta`` and the rigid rotation r none.
+
+    The square root is taken of ``M^-1 K + s R`` with ``R = r (M l)^T / ((M l) . r)`` (the
+    rigid eigenvalue 0 moved to s > 0, the others kept); the factor ``(I - R)`` then leaves
+    the rigid mode undamped exactly (C r = 0) and the elastic modes as they are.
+
+    Args:
+        M, K: (n, n) mass and mean stiffness. r, l: right and left null vectors of K.
+        ratio: zeta (dimensionless, >= 0).
+
+    Returns:
+        The (n, n) damping matrix (N s/m, N m s/rad).
+    """
+    X = _linalg.solve(M, K)
+    m = M.T @ l
+    R = jnp.outer(r, m) / (m @ r)
+    shift = jnp.trace(X) / X.shape[0]
+    root = _linalg.sqrtm(X + shift * R)
+    return 2.0 * ratio * M @ root @ (jnp.eye(X.shape[0]) - R)
 
 
 def mesh_frequency(params):

@@ -105,6 +105,9 @@ class Params:
     rayleigh_alpha: float = _field("1/s", "mass-proportional damping, C += alpha M", _NONNEGATIVE)
     rayleigh_beta: float = _field("s", "stiffness-proportional damping, C += beta K(mean f)", _NONNEGATIVE)
     mesh_damping_ratio: float = _field("-", "damping ratio of the mesh along its line of action", _NONNEGATIVE)
+    modal_damping_ratio: float = _field(
+        "-", "damping ratio added to every elastic mode of the mean-stiffness drive (rigid rotation free)",
+        _NONNEGATIVE)
     # --- mesh stiffness fluctuation f(t) -------------------------------------------------
     fluctuation: object = dataclasses.field(
         default=None, metadata=dict(unit="-", doc="shape of f(t), see wormjax.fluctuation", check="shape", length_power=0)

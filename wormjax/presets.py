@@ -52,6 +52,9 @@ MOTOR_INERTIA = 1.0e-3  # kg m^2
 DEFAULT_MU = 0.05
 DEFAULT_MESH_DAMPING_RATIO = 0.05
 DEFAULT_RAYLEIGH_BETA = 1.0e-6  # s
+# The paper names friction as the only damping; the presets add none per mode (docs/model.md
+# section 3 shows the operating state with modal damping).
+DEFAULT_MODAL_DAMPING_RATIO = 0.0
 
 # Table 2 of the paper, with the repeated labels read as in MODEL_NOTES note 3.
 TABLE_2 = dict(
@@ -113,6 +116,7 @@ def derived_values(*, module, worm_starts, wheel_teeth, worm_pitch_radius, wheel
         rayleigh_alpha=0.0,
         rayleigh_beta=DEFAULT_RAYLEIGH_BETA,
         mesh_damping_ratio=DEFAULT_MESH_DAMPING_RATIO,
+        modal_damping_ratio=DEFAULT_MODAL_DAMPING_RATIO,
         fluctuation=_fluctuation.Rectangular(contact_ratio=eps),
         worm_length=worm_length,
         wheel_width=wheel_width,

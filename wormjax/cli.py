@@ -493,6 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--t-end", type=float, help="simulated time (s)")
         p.add_argument("--dt", type=float, help="time step (s)")
         p.add_argument("--quiet", action="store_true", help="no progress bars")
+        p.add_argument("--devices", type=int, metavar="N", help="CPU devices to run on (default: one per core)")
 
     p = sub.add_parser("simulate", help="one run: time histories, peaks, spectra, Floquet radius")
     common(p, "results/simulate")
@@ -534,6 +535,12 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        from wormjax import devices  # before anything starts JAX's backend
+        devices.use_cpu_devices(args.devices, if_started="keep" if args.devices is None else "raise")
+    except (ValueError, RuntimeError) as err:
+        print(f"wormjax {args.command}: {'' if args.devices is None else '--devices: '}{err}", file=sys.stderr)
         return EXIT_USAGE
     try:
         with warnings.catch_warnings():

@@ -118,10 +118,10 @@ def test_save_writes_csv_npz_json(grid, tmp_path):
 
 
 SHARDED = textwrap.dedent("""
-    import os
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
     import jax, numpy as np, wormjax
     from wormjax import sweep as S
+    from wormjax.devices import use_cpu_devices
+    use_cpu_devices(2)
     assert len(jax.devices()) == 2, jax.devices()
     kw = dict(t_end=0.03, dt=1e-5, settle_time=0.005, metrics=("peak:y2", "efficiency"))
     values = {"mu": [0.03, 0.05, 0.07], "k_w": [0.8e8, 1.0e8]}  # 6 points -> batches of 4 padded
@@ -133,18 +133,22 @@ SHARDED = textwrap.dedent("""
         ulp = np.max(np.abs(x.view(np.int64) - y.view(np.int64)))
         print(m, "max ulp", ulp)
         assert ulp == 0, (m, x, y)
-    # more points than the CPU per-device cap: split into several sharded batches
+    # 40 Floquet radii in one batch, 20 per device (one point at a time on each: no batched
+    # LAPACK eigenvalue call that could deadlock the two devices)
     many = {"mu": list(np.linspace(0.02, 0.07, 40))}
-    short = dict(t_end=0.002, dt=1e-5, settle_time=0.0, metrics=("peak:theta_gx",))
-    a = S.sweep(p, many, shard=True, **short).metrics["peak:theta_gx"]
-    b = S.sweep(p, many, shard=False, **short).metrics["peak:theta_gx"]
-    assert np.array_equal(a, b), (a, b)
+    a = S.sweep(p, many, shard=True, metrics=("floquet_radius",), dt=1e-5).metrics["floquet_radius"]
+    b = S.sweep(p, many, shard=False, metrics=("floquet_radius",), dt=1e-5).metrics["floquet_radius"]
+    # one point at a time against vmapped: another compiled program, agreeing to rounding
+    print("floquet max relative difference", np.max(np.abs(a - b) / b))
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
+    assert len(set(a.tolist())) > 30
     print("OK")
 """)
 
 
 def test_sharded_over_two_devices_equals_unsharded():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("XLA_FLAGS", None)
     out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "OK" in out.stdout

@@ -6,11 +6,20 @@ of :class:`wormjax.Params` can be swept; every point is validated with ``Params.
 before anything is computed. Points are run in batches of ``batch_size`` with ``jax.vmap``;
 with ``shard=True`` each batch is padded to a multiple of ``len(jax.devices())`` and split
 over a device ``Mesh`` with ``jax.shard_map``: every device runs the vmapped program on its
-own slice, with no communication inside the time loop. On several CPU devices (e.g.
-``XLA_FLAGS=--xla_force_host_platform_device_count=2``, which puts both cores of a
-workstation to work) a sweep with the Floquet radius takes at most
-:data:`CPU_POINTS_PER_DEVICE` points per device per batch. :func:`sweep_gradients` does the same for ``jax.value_and_grad``
-of one metric.
+own slice, with no communication inside the time loop. On a CPU, JAX makes one device
+unless told otherwise: :func:`wormjax.devices.use_cpu_devices` (which the ``wormjax``
+command calls) makes one per core, so that a sweep puts every core to work. With several
+CPU devices in one process the Floquet radius is evaluated one point at a time on each
+device (the other metrics stay vmapped): jaxlib 0.10's batched LAPACK eigenvalue kernel can
+deadlock otherwise (benchmarks/lapack_deadlock.py).
+:func:`sweep_gradients` does the same for ``jax.value_and_grad`` of one metric.
+
+Several processes (one per machine, or per accelerator) started with
+``jax.distributed.initialize`` run one sweep together: every process calls :func:`sweep`
+with the same arguments, the mesh spans the devices of all of them, each process computes
+the slices of its own devices only, and the results are gathered so that every process
+returns the whole :class:`SweepResult`; :meth:`SweepResult.save` writes on process 0 only.
+See docs/distributed.md.
 
 Example:
     >>> import wormjax
@@ -40,7 +49,6 @@ from wormjax import simulation as _simulation
 MODES = ("grid", "zip")
 DEFAULT_METRICS = ("efficiency", "floquet_radius")
 DEFAULT_BATCH_SIZE = 64
-CPU_POINTS_PER_DEVICE = 16
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,10 +113,13 @@ class SweepResult:
 
     def save(self, folder) -> dict:
         """Write ``sweep.csv``, ``sweep.npz`` and ``sweep.json`` into ``folder`` (atomic
-        writes); returns the paths by kind."""
+        writes); returns the paths by kind. In a run of several processes
+        (``jax.distributed``) only process 0 writes; the others return the same paths."""
         folder = os.fspath(folder)
-        os.makedirs(folder, exist_ok=True)
         paths = {k: os.path.join(folder, f"sweep.{k}") for k in ("csv", "npz", "json")}
+        if jax.process_index() != 0:
+            return paths
+        os.makedirs(folder, exist_ok=True)
         _output.write_csv(paths["csv"], self.header, self.to_rows())
         arrays = {"points": self.points}
         arrays.update({f"metric:{k}": np.asarray(v) for k, v in self.metrics.items()})
@@ -226,24 +237,50 @@ def _batches(n_points, batch_size):
     return [(s, min(s + int(batch_size), n_points)) for s in range(0, n_points, int(batch_size))]
 
 
+def _is_floquet(name) -> bool:
+    return _metrics.parse(name)[0] == "floquet_radius"
+
+
 @functools.lru_cache(maxsize=64)
-def _compiled(kind, metric_names, kw_items, wrt):
+def _compiled(kind, metric_names, kw_items, wrt, serial_floquet=False):
     """The jitted, vmapped function of a sweep; cached so that repeated sweeps with the same
-    settings compile once (jit also caches per input structure, e.g. the swept names)."""
+    settings compile once (jit also caches per input structure, e.g. the swept names).
+
+    serial_floquet: evaluate the Floquet radius one point at a time (``lax.map``) and
+    everything else vmapped. For several CPU devices in one process: the radius ends in a
+    LAPACK eigenvalue call, and jaxlib 0.10 splits a batched one into chunks on XLA's
+    intra-op thread pool, blocking its own pool thread until they are done; two devices
+    doing so at once on two cores wait for ever (benchmarks/lapack_deadlock.py). A batch
+    of one is never split."""
     kw = dict(kw_items)
     if kind == "metrics":
-        def fn(p):
-            return _metrics.metrics(p, metric_names, **kw)
+        def fn(p, names=metric_names):
+            return tuple(_metrics.metrics(p, names, **kw))
     else:
         (metric,) = metric_names
 
-        def fn(p):
+        def fn(p, names=None):
             v, g = jax.value_and_grad(lambda q: _metrics.metric(q, metric, **kw))(p)
             return v, tuple(getattr(g, f) for f in wrt)
 
-    def vmapped(batch, names):
+    def over_points(f, batch, names, serial):
+        if serial:
+            columns = tuple(getattr(batch, n) for n in names)
+            return jax.lax.map(lambda c: f(dataclasses.replace(batch, **dict(zip(names, c)))), columns)
         in_axes = dataclasses.replace(jax.tree_util.tree_map(lambda _: None, batch), **{n: 0 for n in names})
-        return jax.vmap(fn, in_axes=(in_axes,))(batch)
+        return jax.vmap(f, in_axes=(in_axes,))(batch)
+
+    def vmapped(batch, names):
+        if not serial_floquet or not any(_is_floquet(m) for m in metric_names):
+            return over_points(fn, batch, names, False)
+        if kind != "metrics":
+            return over_points(fn, batch, names, True)
+        slow = tuple(m for m in metric_names if _is_floquet(m))
+        rest = tuple(m for m in metric_names if not _is_floquet(m))
+        got = dict(zip(slow, over_points(functools.partial(fn, names=slow), batch, names, True)))
+        if rest:
+            got.update(zip(rest, over_points(functools.partial(fn, names=rest), batch, names, False)))
+        return tuple(got[m] for m in metric_names)
 
     @functools.partial(jax.jit, static_argnames=("names", "mesh"))
     def run(batch, names, mesh=None):
@@ -260,30 +297,60 @@ def _compiled(kind, metric_names, kw_items, wrt):
     return run
 
 
+def _serial_floquet(shard) -> bool:
+    """True where this process runs several CPU devices at once (see :func:`_compiled`)."""
+    local = jax.local_devices()
+    return bool(shard) and len(local) > 1 and local[0].platform == "cpu"
+
+
 _BATCH = jax.sharding.PartitionSpec("batch")
 _REPLICATED = jax.sharding.PartitionSpec()
 
 
-def _evaluate(vfn, params, names, points, *, batch_size, shard, progress, metric_names=()):
+def _global_batch(params, names, block, mesh):
+    """The batch as arrays over a mesh of several processes' devices: the swept leaves split
+    along the batch, the others replicated; each process supplies only its own devices'
+    parts (every process holds the same points)."""
+    rows = jax.sharding.NamedSharding(mesh, _BATCH)
+    whole = jax.sharding.NamedSharding(mesh, _REPLICATED)
+
+    def replicated(leaf):
+        value = np.asarray(leaf)
+        return jax.make_array_from_callback(value.shape, whole, lambda index: value[index])
+
+    def split(column):
+        return jax.make_array_from_callback(column.shape, rows, lambda index: column[index])
+
+    base = jax.tree_util.tree_map(replicated, params)
+    return dataclasses.replace(base, **{n: split(np.ascontiguousarray(block[:, j], dtype=np.float64))
+                                        for j, n in enumerate(names)})
+
+
+def _gather(tree):
+    """Whole numpy arrays of results sharded over several processes' devices."""
+    from jax.experimental import multihost_utils
+
+    return jax.tree_util.tree_map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+
+
+def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
     """Run the cached vmapped function over points; numpy leaves (P,)."""
-    devices = jax.devices() if shard else jax.devices()[:1]
-    multiple = len(devices) if shard else 1
+    devices = jax.devices() if shard else jax.local_devices()[:1]
+    multiple = len(devices)
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",)) if multiple > 1 else None
+    processes = mesh is not None and jax.process_count() > 1
     spans = _batches(points.shape[0], batch_size)
-    if mesh is not None and devices[0].platform == "cpu" and any(
-            _metrics.parse(m)[0] == "floquet_radius" for m in metric_names):
-        # The Floquet radius needs a LAPACK eigenvalue kernel; jaxlib spreads a large batch
-        # of it over the thread pool that also runs the devices, and two devices doing so
-        # at once can wait on each other for ever (seen with jax 0.10.2 on 2 cores).
-        cap = CPU_POINTS_PER_DEVICE * multiple
-        spans = [(a, min(a + cap, e)) for s, e in spans for a in range(s, e, cap)]
     outs = []
     for i, (s, e) in enumerate(spans):
         block, b = _pad(points[s:e], multiple)
-        changes = {n: jnp.asarray(block[:, j], dtype=jnp.float64) for j, n in enumerate(names)}
-        batch = dataclasses.replace(params, **changes)
+        if processes:
+            batch = _global_batch(params, names, block, mesh)
+        else:
+            batch = dataclasses.replace(params, **{n: jnp.asarray(block[:, j], dtype=jnp.float64)
+                                                   for j, n in enumerate(names)})
         res = vfn(batch, names=names, mesh=mesh)
-        outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:b], res))
+        res = _gather(res) if processes else jax.tree_util.tree_map(np.asarray, res)
+        outs.append(jax.tree_util.tree_map(lambda x: x[:b], res))
         if progress is not None:
             progress((i + 1) / len(spans), e, points.shape[0])
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
@@ -319,16 +386,16 @@ def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
 
     mode: "grid" (outer product, first field slowest) or "zip" (i-th of every list).
     batch_size: points per vmapped call (default min(P, 64)); shard: spread each batch over
-    ``jax.devices()``. progress: callable(fraction, points_done, total) after each batch.
+    ``jax.devices()`` (all processes' devices under ``jax.distributed``; shard=False runs
+    every point on this process's first device). progress: callable(fraction, points_done, total) after each batch.
     t_end, dt, settle_time, formulation, sharpness, chunk_steps: as in
     :func:`wormjax.metrics.metric`. Raises ValueError before computing for an unknown
     field, a bad value at any point, unequal zip lists, or an unknown metric.
     """
     names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, dt)
     kw = _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
-    vfn = _compiled("metrics", metric_names, kw, ())
-    out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress,
-                    metric_names=metric_names)
+    vfn = _compiled("metrics", metric_names, kw, (), _serial_floquet(shard))
+    out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress)
     return SweepResult(names=names, points=points, metrics=dict(zip(metric_names, out)), mode=mode,
                        shape=shape, settings=_settings(t_end, dt, settle_time, formulation, sharpness, chunk_steps))
 
@@ -349,9 +416,8 @@ def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"),
         if f not in _params.SCALAR_FIELDS:
             raise ValueError(f"wrt: {f!r} is not a scalar field of Params")
     kw = _kw_items(t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp)
-    vfn = _compiled("grad", (metric,), kw, wrt)
+    vfn = _compiled("grad", (metric,), kw, wrt, _serial_floquet(shard))
     value, grads = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard,
-                             metric_names=(metric,),
                              progress=progress)
     return SweepResult(names=names, points=points, metrics={metric: value}, mode=mode, shape=shape,
                        gradients={metric: dict(zip(wrt, grads))},

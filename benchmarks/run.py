@@ -5,7 +5,8 @@
 
 Prints a table, writes every figure with the machine, CPU count, jax version and date to
 ``benchmarks/results/latest.json`` (atomic write) and draws
-``benchmarks/results/latest.png``. Cases (paper preset): one trajectory against numpy,
+``benchmarks/results/latest.png``; ``--quick`` writes to ``benchmarks/results/quick/``
+instead (git-ignored) and refuses to write over the committed full-suite results. Cases (paper preset): one trajectory against numpy,
 numba, ROSS, solve_ivp and diffrax (bench_alternatives); cost growth with the horizon,
 sweeps over B parameter sets, gradient cost and the 64-point sweep against batched numpy
 (bench_scaling, and bench_sweep where present); the estimate of the limit (bench_limit);
@@ -35,6 +36,7 @@ import wormjax.output  # noqa: E402
 from benchmarks import bench_alternatives, bench_limit, bench_scaling  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
+QUICK_RESULTS = ROOT / "benchmarks" / "results" / "quick"   # git-ignored scratch: --quick never touches latest.*
 TARGETS = dict(trajectory_vs_numpy=50.0, sweep64_vs_numpy=50.0, gradient_over_forward=4.0,
                grad_2M_peak_gb=2.0)
 
@@ -206,10 +208,17 @@ def figure(res: dict, path):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="wormjax benchmark suite")
     parser.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
-    parser.add_argument("--out", default=str(RESULTS), help="results folder")
+    parser.add_argument("--out", default=None,
+                        help=f"results folder (default {RESULTS.relative_to(ROOT)}; with --quick "
+                             f"{QUICK_RESULTS.relative_to(ROOT)}, so that a quick run never overwrites the committed results)")
     parser.add_argument("--from-json", help="redraw the table, targets and figure of a saved run")
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore")
+    if args.out is None:
+        args.out = str(QUICK_RESULTS if args.quick else RESULTS)
+    if args.quick and pathlib.Path(args.out).resolve() == RESULTS.resolve():
+        parser.error(f"--quick --out {args.out}: a quick run would overwrite the committed full-suite results; "
+                     f"choose another folder")
     if args.from_json:
         import json
         res = json.loads(pathlib.Path(args.from_json).read_text())

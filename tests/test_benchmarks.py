@@ -84,3 +84,13 @@ def test_table_and_targets_from_a_result():
     assert by_name["peak memory of the 2M-step gradient"]["met"] is True
     text = suite.table(res)
     assert "Targets" in text and "did not finish" in text
+
+
+def test_quick_run_never_writes_over_the_committed_results(monkeypatch, capsys):
+    written = []
+    monkeypatch.setattr(suite.bench_alternatives, "run", lambda quick: written.append("ran"))
+    with pytest.raises(SystemExit) as exc:
+        suite.main(["--quick", "--out", str(suite.RESULTS)])
+    assert exc.value.code == 2 and not written
+    assert "overwrite the committed" in capsys.readouterr().err
+    assert suite.QUICK_RESULTS != suite.RESULTS and suite.QUICK_RESULTS.is_relative_to(suite.RESULTS.parent)

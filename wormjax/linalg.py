@@ -1,12 +1,19 @@
 """Small dense solves written in JAX itself.
 
 The drive's matrices are 14 x 14 (15 x 15 bordered). ``jnp.linalg.solve`` sends them to
-LAPACK on the CPU, and jaxlib's batched LU kernel spreads a large batch over the same
-thread pool that runs independent operations concurrently: two such calls at once can
-wait on each other for ever (seen with jax 0.10.2 on 2 cores when a vmapped sweep of 64
-parameter sets assembles its operators). Gauss-Jordan elimination with partial pivoting
-as a ``fori_loop`` needs no custom call, vmaps and differentiates like any JAX code, and
-costs nothing next to a time integration.
+LAPACK on the CPU. jaxlib 0.10's batched LAPACK kernels split a large batch into chunks on
+XLA's intra-op thread pool and block their own thread until the chunks are done, while
+XLA runs independent operations of a program on threads of that same pool: when as many
+batched calls start at once as the pool has threads (the independent solves of a vmapped
+sweep's set-up, on one device or two), no thread is left for the chunks and the program
+waits for ever. ``python benchmarks/lapack_deadlock.py`` reproduces it with jax 0.10.2 on
+2 cores and tries XLA's switches: ``--xla_cpu_multi_thread_eigen=false``, asynchronous
+dispatch off and single-threaded BLAS do not help; one thread per process (taskset) and
+``--xla_cpu_enable_concurrency_optimized_scheduler=false`` avoided it in that script, as
+does a batch of one (``lax.map``), none of them a guarantee for every program. Gauss-Jordan
+elimination with partial pivoting as a ``fori_loop`` needs no custom call, vmaps and
+differentiates like any JAX code, and costs nothing next to a time integration. A
+singular matrix gives non-finite values (a zero pivot), never a plausible answer.
 """
 
 from __future__ import annotations

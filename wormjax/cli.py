@@ -759,6 +759,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--force", action="store_true",
                        help=f"run even above the resource limits ({_bytes(MEMORY_LIMIT)} of histories, "
                             f"{TIME_LIMIT:g} s expected) or with a step that resolves no mode")
+        p.add_argument("--devices", type=int, metavar="N", help="CPU devices to run on (default: one per core)")
 
     p = sub.add_parser("simulate", help="one run: time histories, peaks, spectra, Floquet radius")
     common(p, "results/simulate")
@@ -838,6 +839,12 @@ def main(argv=None) -> int:
         if getattr(args, "func", None) is None:
             parser.print_help(sys.stderr)
             return EXIT_USAGE
+        from wormjax import devices  # before anything starts JAX's backend
+
+        try:
+            devices.use_cpu_devices(args.devices, if_started="keep" if args.devices is None else "raise")
+        except (ValueError, RuntimeError) as err:
+            raise UsageError(f"{'' if args.devices is None else '--devices: '}{err}") from None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return int(args.func(args) or 0)

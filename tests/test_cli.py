@@ -10,9 +10,11 @@ import tomllib
 import numpy as np
 import pytest
 
+import wormjax
 from wormjax import cli, config
 
 SHORT = ["--t-end", "0.05", "--dt", "1e-5", "--quiet"]
+STEADY = ["--dt", "2e-5", "--quiet"]   # the operating state: one mesh period of 2000 steps
 
 
 def run(args, capsys):
@@ -84,15 +86,42 @@ def test_modes(tmp_path, capsys):
     assert "Resonant speeds" in out
 
 
+def test_history_envelope_reaches_the_reported_peaks(tmp_path, capsys):
+    # item 5: a history sampled every 1e-4 s stayed 8-11 % below the table's peaks
+    out = tmp_path / "e"
+    rc, _, err = run(["simulate", "--t-end", "0.1", "--quiet", "--out", str(out)], capsys)
+    assert rc == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    z = np.load(out / "history.npz")
+    after = z["t"] >= summary["settle_time"]
+    names = list(z["dof_names"])
+    for dof in ("theta_gy", "y1", "x1"):
+        i = names.index(dof)
+        reached = max(np.abs(z["vibration_min"][after, i]).max(), np.abs(z["vibration_max"][after, i]).max())
+        assert reached >= summary["peak_amplitude"][dof] * (1 - 1e-12), dof
+        assert reached <= summary["peak_amplitude"][dof] * 1.01, dof
+    assert "every 20 steps" in (out / "table.txt").read_text()
+
+
 def test_sweep_set(tmp_path, capsys):
-    rc, out, err = run(["sweep", *SHORT, "--set", "mu=0.05,0.06", "--set", "k_g=3.5e7,5e7",
+    rc, out, err = run(["sweep", *STEADY, "--set", "mu=0.05,0.06", "--set", "k_g=3.5e7,5e7",
                         "--metrics", "peak:theta_gx,efficiency", "--out", str(tmp_path / "s")], capsys)
     assert rc == 0, err
     rows = list(csv.DictReader(open(tmp_path / "s" / "sweep.csv")))
     assert len(rows) == 4
     assert set(rows[0]) == {"mu", "k_g", "peak:theta_gx", "efficiency", "floquet_radius"}
     assert float(rows[0]["efficiency"]) > float(rows[2]["efficiency"])  # more friction, less efficient
+    # the default response is the operating state: each peak is that point's steady state
+    point = wormjax.paper_preset().replace(mu=float(rows[1]["mu"]), k_g=float(rows[1]["k_g"]))
+    expected = float(wormjax.steady_state(point, dt=2e-5).peak("theta_gx"))
+    assert float(rows[1]["peak:theta_gx"]) == pytest.approx(expected, rel=1e-9)
     assert (tmp_path / "s" / "sweep.png").exists()
+
+
+def test_steady_sweep_refuses_a_run_length(tmp_path, capsys):
+    rc, _, err = run(["sweep", *SHORT, "--set", "mu=0.05", "--out", str(tmp_path / "s")], capsys)
+    assert rc == 2 and "--t-end 0.05: applies to --response transient" in err
+    assert not (tmp_path / "s").exists()
 
 
 def test_sweep_from_config_zip(tmp_path, capsys):
@@ -105,7 +134,7 @@ def test_sweep_from_config_zip(tmp_path, capsys):
 
 
 def test_tune_few_steps(tmp_path, capsys, figures):
-    rc, out, err = run(["tune", *SHORT, "--steps", "2", "--out", str(tmp_path / "t")], capsys)
+    rc, out, err = run(["tune", *STEADY, "--steps", "2", "--out", str(tmp_path / "t")], capsys)
     assert rc == 0, err
     summary = json.loads((tmp_path / "t" / "summary.json").read_text())
     assert len(summary["path"]) == 3
@@ -392,7 +421,7 @@ def _radius_panel(fig):
 
 def test_sweep_figure_units_stability_line_and_warning(tmp_path, capsys, figures):
     # item 10: no units, no line at radius 1, no wheel or t_end; a warning about peaks it never computed
-    rc, out, err = run(["sweep", *SHORT, "--set", "mu=0.05,0.08", "--wheel", "cast_iron", "--formulation", "paper",
+    rc, out, err = run(["sweep", *STEADY, "--set", "mu=0.05,0.08", "--wheel", "cast_iron", "--formulation", "paper",
                         "--metrics", "efficiency", "--out", str(tmp_path / "s")], capsys)
     assert rc == 0, err
     fig = figures["sweep.png"]
@@ -401,7 +430,7 @@ def test_sweep_figure_units_stability_line_and_warning(tmp_path, capsys, figures
     assert radius.get_yscale() == "linear"
     assert any(list(line.get_ydata()) == [1.0, 1.0] for line in radius.get_lines())
     title = fig.texts[0].get_text()
-    assert "cast_iron" in title and "operating state" in title and "dt = 1e-05 s" in title
+    assert "cast_iron" in title and "operating state" in title and "dt = 2e-05 s" in title
     assert "peak amplitudes are not meaningful" not in out
 
 

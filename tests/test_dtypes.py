@@ -65,9 +65,6 @@ def test_a_float32_system_array_is_refused_by_name(field):
         stability.radius(bad, 0.01)
 
 
-@pytest.mark.xfail(strict=True, reason="defect: a float32 Params leaf makes assemble cast the "
-                   "other (weakly typed) entries down to float32, and simulate then refuses the "
-                   "system with 'system.M must be float64'")
 def test_a_float32_parameter_is_widened():
     p = wormjax.paper_preset()
     a = wormjax.assemble(p.replace(I_M=jnp.float32(p.I_M), k_w=np.float32(p.k_w)))

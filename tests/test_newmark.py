@@ -450,3 +450,23 @@ def test_paper_preset_runs_and_stays_finite():
     out = integrate(a.system, t_end=0.04, dt=1e-5, save=Save(history=False))
     assert int(out.first_nonfinite) == -1
     assert np.all(np.isfinite(np.asarray(out.stats.peak)))
+
+
+def test_envelope_holds_the_extremes_between_samples():
+    """Save(envelope=True): each decimated sample carries the min and max of its bin of the
+    full history, so the decimated history reaches the reductions' peaks."""
+    sysm = random_system(n=4, seed=5)
+    kw = dict(t_end=2.0, dt=1e-3, q0=np.zeros(4), v0=np.ones(4), check_dt=False)
+    obs = observables(["sum"], np.ones((1, 4)))
+    full = integrate(sysm, save=Save(observables=obs), **kw)
+    every = 25
+    dec = integrate(sysm, save=Save(observables=obs, every=every, envelope=True), **kw)
+    channels = np.concatenate([np.asarray(full.q), np.asarray(full.y)], axis=1)
+    bins = channels[1:].reshape(-1, every, channels.shape[1])
+    low, high = (np.asarray(x) for x in dec.envelope)
+    np.testing.assert_array_equal(low[1:], bins.min(axis=1))
+    np.testing.assert_array_equal(high[1:], bins.max(axis=1))
+    np.testing.assert_array_equal(low[0], channels[0])
+    peak = np.maximum(np.abs(low), np.abs(high)).max(axis=0)
+    np.testing.assert_allclose(peak, np.asarray(dec.stats.peak), rtol=1e-15)
+    assert np.all(np.abs(np.asarray(dec.q)).max(axis=0) <= peak[:4])

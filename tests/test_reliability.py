@@ -19,7 +19,7 @@ import pytest
 from wormjax import cli
 
 COMMANDS = ("simulate", "modes", "sweep", "tune", "check")
-EXTRA = {"sweep": ["--set", "mu=0.05,0.06"], "tune": ["--steps", "1"]}
+EXTRA = {"sweep": ["--set", "mu=0.05,0.06", "--response", "transient"], "tune": ["--steps", "1", "--response", "transient"]}
 INTEGRATING = ("simulate", "sweep", "tune")  # the commands a horizon applies to
 ROOT = Path(__file__).resolve().parent.parent
 

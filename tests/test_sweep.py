@@ -159,7 +159,8 @@ SHARDED = textwrap.dedent("""
     b = S.sweep(p, many, shard=False, metrics=("floquet_radius",), dt=1e-5).metrics["floquet_radius"]
     # one point at a time against vmapped: another compiled program, agreeing to rounding
     print("floquet max relative difference", np.max(np.abs(a - b) / b))
-    np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
+    # (the period map is a product of matrix powers: its round-off differs between programs)
+    np.testing.assert_allclose(a, b, rtol=1e-11, atol=0)
     assert len(set(a.tolist())) > 30
     print("OK")
 """)

@@ -1,4 +1,4 @@
-"""The ``wormjax`` command: simulate, modes, sweep, tune, check.
+"""The ``wormjax`` command: simulate, modes, sweep, tune, response, check.
 
 Every subcommand reads an optional TOML configuration (``--config``; without one the
 built-in ``paper`` preset), applies the command-line overrides to it, and checks the whole
@@ -19,13 +19,15 @@ Examples:
     wormjax simulate --print-config > my.toml
     wormjax modes --out results/modes
     wormjax sweep --set mu=0.05,0.06,0.07 --metrics peak:theta_gx,floquet_radius
-    wormjax tune --steps 5 --t-end 0.2
+    wormjax tune --steps 5
+    wormjax response --speed 300:3000:271
     wormjax check --wheel cast_iron
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -245,7 +247,7 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
     per_sample = 8 * (1 + len(sim.dofs) + len(channel_names()))
     memory = HISTORY_COPIES * samples * per_sample
     file_bytes = samples * 8 * (1 + 2 * len(sim.dofs) + 2)  # t, q, vibration, F_n, transmission error
-    if command == "sweep":
+    if command in ("sweep", "response"):
         run_time = steps * points * SWEEP_STEP_COST
     elif command == "tune":
         run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * STEP_COST
@@ -253,7 +255,7 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
         run_time = steps * STEP_COST
     return dict(steps=steps, points=points, history_samples=samples, history_memory_bytes=memory,
                 history_file_bytes=file_bytes, expected_seconds=START_COST + run_time,
-                step_cost_s=SWEEP_STEP_COST if command == "sweep" else STEP_COST,
+                step_cost_s=SWEEP_STEP_COST if command in ("sweep", "response") else STEP_COST,
                 memory_limit_bytes=MEMORY_LIMIT, time_limit_s=TIME_LIMIT)
 
 
@@ -314,7 +316,7 @@ def run_simulation(cfg, *, progress=None, every: int | None = None, history: boo
     response = simulation.simulate(
         cfg.params, t_end=sim.t_end, dt=sim.dt, formulation=cfg.formulation, settle_time=sim.settle,
         dofs=sim.dofs, every=_every(sim) if every is None else every, gamma=sim.gamma, beta=sim.beta,
-        progress=progress, history=history)
+        progress=progress, history=history, envelope=history)
     summary = response.summary()
     summary["load"] = model.load_report(cfg.params, cfg.formulation)
     summary["mesh_frequency"] = float(model.mesh_frequency(cfg.params))
@@ -367,6 +369,9 @@ def cmd_simulate(args) -> int:
     folder.write_json(SUMMARY_JSON, summary)
     folder.write_text(CONFIG_TOML, _config.dumps_toml(_config.resolve(cfg), header=_header(cfg)))
     text = summary_text(summary)
+    if history:
+        text += (f"\nhistory.npz: every {every} steps ({every * cfg.simulation.dt:g} s), with the min and max "
+                 f"over each sample's {every} steps (vibration_min/max, F_n_min/max) reaching the peaks above")
     folder.write_text(TABLE_TXT, text + "\n")
     if not history:
         _say(args, text)
@@ -375,12 +380,17 @@ def cmd_simulate(args) -> int:
     names = list(response.dof_names)
     t = np.asarray(response.t)
     vib = np.stack([np.asarray(response.channel(d)) for d in names], axis=1)
+    envelope = {d: [np.asarray(x) for x in response.channel_envelope(d)] for d in names + ["F_n"]}
     folder.write_npz(HISTORY_NPZ, t=t, q=np.asarray(response.q), vibration=vib, dof_names=np.array(names),
-                     F_n=np.asarray(response.channel("F_n")),
+                     vibration_min=np.stack([envelope[d][0] for d in names], axis=1),
+                     vibration_max=np.stack([envelope[d][1] for d in names], axis=1),
+                     F_n=np.asarray(response.channel("F_n")), F_n_min=envelope["F_n"][0],
+                     F_n_max=envelope["F_n"][1], every=np.array(every),
                      transmission_error=np.asarray(response.channel("transmission_error")))
     shown = [d for d in ("theta_wy", "theta_gx", "theta_gy", "y1") if d in names] or names[:4]
     series = {d: vib[:, names.index(d)] for d in shown}
     fig = plots.time_histories(t, series, settle_time=cfg.simulation.settle,
+                               envelopes={d: envelope[d] for d in shown} if every > 1 else None,
                                title=f"{cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh: "
                                      "vibration about equilibrium")
     folder.write_figure("time_histories.png", fig)
@@ -401,7 +411,7 @@ def cmd_simulate(args) -> int:
 
 def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     """Modal analysis, Floquet radius and resonant speeds of a configuration (plain data)."""
-    from wormjax import modal, model, simulation
+    from wormjax import modal, model, simulation, speed
     from wormjax.params import RPM
 
     m = modal.modes(cfg.params, cfg.formulation)
@@ -409,12 +419,8 @@ def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     rpm0 = float(cfg.params.worm_speed) / RPM
     per_rpm = f_mesh / rpm0
     mean = m.states["mean"]
-    numbers = mode_numbers(mean)
-    elastic = [(numbers[i], float(f)) for i, f in enumerate(mean.frequencies)
-               if i not in mean.rigid and np.isfinite(f)]
-    natural = [f for _, f in elastic]
-    resonances = [dict(mode=n, frequency=f, harmonic=k, resonant_rpm=f / (k * per_rpm))
-                  for n, f in elastic for k in range(1, harmonics + 1)]
+    natural = sorted(float(f) for i, f in enumerate(mean.frequencies) if i not in mean.rigid and np.isfinite(f))
+    resonances = speed.resonances(cfg.params, harmonics=harmonics, formulation=cfg.formulation)
     radius = float(simulation.floquet_radius(cfg.params, cfg.simulation.dt, formulation=cfg.formulation))
     return dict(modes=m, natural=natural, mesh_frequency=f_mesh, operating_rpm=rpm0, per_rpm=per_rpm,
                 rpm=np.linspace(rpm_range[0] * rpm0, rpm_range[1] * rpm0, 200), resonances=resonances,
@@ -508,6 +514,13 @@ def response_options(cfg, response: str) -> dict:
     return dict(response="transient", t_end=sim.t_end, dt=sim.dt, settle_time=sim.settle)
 
 
+def check_response_flags(args, response: str) -> None:
+    """--t-end sets the length of a run from rest: refused for the steady state."""
+    if response == "steady" and getattr(args, "t_end", None) is not None:
+        raise UsageError(f"--t-end {args.t_end:g}: applies to --response transient (a run from rest); "
+                         "the steady state is one mesh period of the periodic orbit")
+
+
 def response_text(cfg, response: str) -> str:
     sim = cfg.simulation
     if response == "steady":
@@ -532,6 +545,7 @@ def cmd_sweep(args) -> int:
     cfg = build_config(args, sweep=sweep_table or None)
     if cfg.sweep is None:
         raise UsageError("nothing to sweep: give [sweep] in the configuration or --set NAME=V1,V2,...")
+    check_response_flags(args, cfg.sweep.response)
     est = check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size,
                           response=cfg.sweep.response)
     folder = _folder(args, "results/sweep")
@@ -626,6 +640,7 @@ def cmd_tune(args) -> int:
         raise _config.ConfigError(f"config error: {err}") from None
     if tc.steps < 1:
         raise UsageError(f"--steps {tc.steps}: must be >= 1")
+    check_response_flags(args, tc.response)
     est = check_resources(args, cfg, "tune", history=False, iterations=tc.steps, response=tc.response)
     folder = _folder(args, "results/tune")
     progress = _progress(args, f"tune ({tc.steps} steps)")
@@ -654,6 +669,80 @@ def cmd_tune(args) -> int:
             {"": "best", **{k: result.best[v] for k, v in shown.items()}}]
     text = summary_table(rows, title=f"tuning: smooth peak (soft maximum) of {tc.objective} over "
                                      f"{', '.join(tc.parameters)}")
+    folder.write_text(TABLE_TXT, text + "\n")
+    _say(args, text)
+    _finish(args, folder, cfg, estimate=est)
+    return 0
+
+
+# --- response -----------------------------------------------------------------------------
+
+
+def parse_speeds(text: str) -> list[float]:
+    """``"300:3000:271"`` (first:last:count, rpm) or ``"1200,1500"`` -> worm speeds (rpm)."""
+    try:
+        if ":" in text:
+            first, last, count = text.split(":")
+            count = int(count)
+            speeds = np.linspace(float(first), float(last), count).tolist() if count >= 1 else []
+        else:
+            speeds = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"--speed {text}: must be FIRST:LAST:COUNT (rpm, e.g. 300:3000:271) or a "
+                         "comma-separated list of speeds") from None
+    if not speeds or not all(math.isfinite(x) and x > 0.0 for x in speeds):
+        raise UsageError(f"--speed {text}: must give at least one finite speed > 0 (rpm)")
+    return speeds
+
+
+def cmd_response(args) -> int:
+    from wormjax import plots, speed
+    from wormjax.output import summary_table
+    from wormjax.params import RPM
+
+    speeds = parse_speeds(args.speed)
+    channels = [c.strip() for c in (args.channels or ",".join(speed.DEFAULT_CHANNELS)).split(",") if c.strip()]
+    from wormjax import metrics as _metrics
+
+    for c in channels:
+        try:
+            _metrics.channel_key(c)
+        except KeyError as err:
+            raise UsageError(f"--channels {args.channels}: {err.args[0]}") from None
+    cfg = build_config(args)
+    check_response_flags(args, "steady")
+    slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
+    est = check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
+    folder = _folder(args, "results/response")
+    result = speed.speed_response(cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt,
+                                  formulation=cfg.formulation,
+                                  progress=_progress(args, f"speed response ({len(speeds)} speeds)"))
+    rows = result.rows()
+    header = list(rows[0])
+    folder.write_csv("speed_response.csv", header, [[row[h] for h in header] for row in rows])
+    folder.write_csv("resonances.csv", ["mode", "frequency_Hz", "harmonic", "resonant_rpm"],
+                     [[r["mode"], r["frequency"], r["harmonic"], r["resonant_rpm"]] for r in result.resonances])
+    unstable = [float(x) for x in result.rpm[result.unstable]]
+    folder.write_json(SUMMARY_JSON, dict(
+        settings=result.settings, static_mesh_force=result.static_mesh_force, rows=rows,
+        unstable_speeds_rpm=unstable, resonances=result.resonances,
+        dynamic_factor_max=float(np.nanmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor))
+        else None))
+    fig = plots.speed_response(result, title=f"speed response: {cfg.preset} preset, {cfg.wheel} wheel, "
+                                             f"{cfg.formulation} mesh, operating state, dt <= "
+                                             f"{cfg.simulation.dt:g} s")
+    folder.write_figure("speed_response.png", fig)
+    plots.close(fig)
+    worst = int(np.nanargmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor)) else None
+    lines = [f"speed response over {len(speeds)} speeds, {result.rpm.min():g} to {result.rpm.max():g} rpm; "
+             f"static mesh load {result.static_mesh_force:.4g} N"]
+    if worst is not None:
+        lines.append(f"largest dynamic factor K_v = {result.dynamic_factor[worst]:.3g} at "
+                     f"{result.rpm[worst]:.4g} rpm")
+    lines.append(f"{len(unstable)} of {len(speeds)} speeds are Floquet-unstable (no operating state)")
+    near = [dict(mode=r["mode"], harmonic=r["harmonic"], rpm=r["resonant_rpm"], frequency_Hz=r["frequency"])
+            for r in result.resonances]
+    text = "\n".join(lines) + ("\n\n" + summary_table(near, title="Resonances in the range") if near else "")
     folder.write_text(TABLE_TXT, text + "\n")
     _say(args, text)
     _finish(args, folder, cfg, estimate=est)
@@ -795,6 +884,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="steady (default): minimise the operating state's peak; transient: of --t-end from rest")
     p.set_defaults(func=cmd_tune)
 
+    p = sub.add_parser("response", help="speed response: steady peaks, dynamic factor, Floquet radius "
+                                        "against worm speed")
+    common(p, "results/response")
+    p.add_argument("--speed", default="300:3000:271",
+                   help="worm speeds, FIRST:LAST:COUNT or a comma-separated list (rpm; default 300:3000:271)")
+    p.add_argument("--channels", help="comma-separated DOFs or channels whose steady peaks are kept "
+                                      "(default theta_gy,theta_wy,theta_gx)")
+    p.set_defaults(func=cmd_response)
+
     p = sub.add_parser("check", help="geometry check, parameter table with units, load report")
     common(p, None)
     p.set_defaults(func=cmd_check)
@@ -802,7 +900,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _command_of(argv) -> str:
-    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "check")), "")
+    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "response", "check")), "")
 
 
 def _interrupted(args, command: str) -> int:

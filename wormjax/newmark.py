@@ -208,6 +208,7 @@ class _Plan:
     fit_chunk: bool = False   # the chunk length may move to divide a segment exactly
     power: float | None = None
     custom_vjp: bool = True
+    envelope: bool = False
 
     @property
     def keep_v(self) -> bool:
@@ -268,7 +269,7 @@ def _check_save(save, n, n_steps, dt):
                 f"{jnp.shape(obs.matrix)} and {jnp.shape(obs.ref)}")
     power = None if save.power is None else _checks.number("save.power", save.power)
     return dict(every=every, k_first=k_first, k_last=k_last, k_settle=_step_index(settle, dt, "ceil"),
-                power=power)
+                power=power, envelope=bool(save.envelope) and bool(save.history))
 
 
 def _make_plan(system, *, t_end, dt, gamma, beta, save, load, progress, chunk_steps, unroll,
@@ -535,13 +536,17 @@ def _chunk(run: _Run, length: int, keep: bool):
         Z = Z if (keep_full or plan.keep_v) else Z[:, :n]
         q = Z[:, :n]
         mask = start + 1 + jnp.arange(length) >= plan.k_settle
-        red = _response.reduction_update(red, _channels(run, q, f_next), mask, plan.power)
+        channels = _channels(run, q, f_next)
+        red = _response.reduction_update(red, channels, mask, plan.power)
         bad = _nonfinite(bad, Z, start)
         rec = None
         if keep:
             pick = slice(plan.every - 1, None, plan.every)
             v = Z[pick, n: 2 * n] if plan.keep_v else None
             rec = _sample(run, q[pick], v, f_next[pick], None if g is None else g[1:][pick])
+            if plan.envelope:
+                bins = channels.reshape(-1, plan.every, channels.shape[-1])
+                rec["low"], rec["high"] = jnp.min(bins, axis=1), jnp.max(bins, axis=1)
         return (z, red, bad), rec
 
     return jax.checkpoint(chunk, prevent_cse=False)
@@ -618,7 +623,10 @@ def _run_impl(system, op, q0, v0, obs, load, plan: _Plan) -> Response:
     if plan.history:
         carry, _ = _segment(run, carry, 0, plan.k_first, False)
         zk = carry[0]
-        records.append(_sample(run, zk[None, :n], zk[None, n:], f_special[1:2], g_at(1)))
+        first = _sample(run, zk[None, :n], zk[None, n:], f_special[1:2], g_at(1))
+        if plan.envelope:   # the first sample stands for itself
+            first["low"] = first["high"] = _channels(run, zk[None, :n], f_special[1:2])
+        records.append(first)
         carry, recs = _segment(run, carry, plan.k_first, plan.k_last, True)
         records += recs
         carry, _ = _segment(run, carry, plan.k_last, n_steps, False)
@@ -637,9 +645,10 @@ def _run_impl(system, op, q0, v0, obs, load, plan: _Plan) -> Response:
     if plan.history:
         hist = {k: jnp.concatenate([r[k] for r in records], axis=0) for k in records[0]}
         t = jnp.arange(plan.k_first, plan.k_last + 1, plan.every) * dt
+    envelope = (hist["low"], hist["high"]) if plan.envelope else None
     return Response(
         t=t, q=hist.get("q"), v=hist.get("v"), a=hist.get("a"), y=hist.get("y"),
-        stats=stats, final=State(q=q_end, v=v_end, a=a_end), first_nonfinite=bad,
+        stats=stats, final=State(q=q_end, v=v_end, a=a_end), first_nonfinite=bad, envelope=envelope,
         dof_names=kept_names, observable_names=obs_names, dt=dt, n_steps=n_steps,
     )
 

@@ -21,6 +21,7 @@ import dataclasses
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from wormjax import fluctuation as _fluctuation
@@ -124,7 +125,7 @@ class Params:
         for key in changes:
             if key not in names:
                 raise ValueError(f"Params has no field {key!r}; fields: {', '.join(sorted(names))}")
-        new = dataclasses.replace(self, **changes)
+        new = dataclasses.replace(self, **{k: _widened(v) for k, v in changes.items()})
         validate(new)
         return new
 
@@ -135,6 +136,14 @@ class Params:
             value = getattr(self, f.name)
             out[f.name] = _fluctuation.to_config(value) if f.name == "fluctuation" else float(value)
         return out
+
+
+def _widened(value):
+    """A float16/float32 value as float64 (wormjax computes in float64, never casts down)."""
+    dtype = getattr(value, "dtype", None)
+    if dtype is not None and jnp.issubdtype(dtype, jnp.floating) and jnp.finfo(dtype).bits < 64:
+        return jnp.asarray(value, dtype=jnp.float64)
+    return value
 
 
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(Params))

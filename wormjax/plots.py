@@ -22,18 +22,24 @@ def _unit(name: str) -> str:
     return CHANNEL_UNITS.get(name, CHANNEL_UNITS.get(VIBRATION_PREFIX + name, ""))
 
 
-def time_histories(t, series: dict, *, title: str | None = None, settle_time: float | None = None):
+def time_histories(t, series: dict, *, title: str | None = None, settle_time: float | None = None,
+                   envelopes: dict | None = None):
     """One panel per entry of ``series`` (name -> (k,) history), against t (s); a dotted
-    line, named in the legend, marks ``settle_time`` (peaks are taken after it)."""
+    line, named in the legend, marks ``settle_time`` (peaks are taken after it).
+    ``envelopes`` (name -> (min, max) histories): shaded, the extremes between samples."""
     names = list(series)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.9 * len(names) + 0.6), sharex=True, squeeze=False)
     for ax, name in zip(axes[:, 0], names):
+        if envelopes and name in envelopes:
+            low, high = envelopes[name]
+            ax.fill_between(np.asarray(t), np.asarray(low), np.asarray(high), color="C0", alpha=0.3, lw=0,
+                            label="min-max between samples")
         ax.plot(np.asarray(t), np.asarray(series[name]), lw=0.6)
         ax.set_ylabel(f"{name}\n[{_unit(name)}]", fontsize=8)
         ax.grid(alpha=0.3)
         if settle_time:
             ax.axvline(settle_time, color="0.5", ls=":", lw=0.8, label=settle_label(settle_time))
-    if settle_time:
+    if settle_time or envelopes:
         axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("t [s]")
     if title:
@@ -215,3 +221,43 @@ def tuning_path(path, names, *, objective: str = "smooth peak amplitude", units=
 
 def close(fig) -> None:
     plt.close(fig)
+
+
+def speed_response(response, *, title: str | None = None):
+    """Steady peaks (log axis), dynamic factor and Floquet radius against worm speed (rpm) of
+    a :class:`wormjax.speed.SpeedResponse`: unstable bands shaded (no operating state),
+    resonances (mode, harmonic) as dotted lines."""
+    rpm = np.asarray(response.rpm, dtype=float)
+    names = list(response.peaks)
+    fig, axes = plt.subplots(len(names) + 2, 1, figsize=(8, 1.9 * (len(names) + 2) + 0.8), sharex=True,
+                             squeeze=False)
+    axes = axes[:, 0]
+    for ax, name in zip(axes, names):
+        ax.semilogy(rpm, response.peaks[name], "-", lw=1.0)
+        ax.set_ylabel(f"peak {name} [{_unit(name) or '-'}]", fontsize=8)
+    axes[-2].plot(rpm, response.dynamic_factor, "-", lw=1.0, color="C1")
+    axes[-2].set_ylabel("K_v = max F_n / F_static [-]", fontsize=8)
+    axes[-1].plot(rpm, response.floquet_radius, "-", lw=1.0, color="C2")
+    axes[-1].axhline(1.0, color="C3", ls="--", lw=0.8, label="radius 1: stability limit")
+    axes[-1].ticklabel_format(axis="y", style="plain", useOffset=False)
+    axes[-1].set_ylabel("Floquet radius [-]", fontsize=8)
+    unstable = np.asarray(response.unstable)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], unstable.astype(int), [0]])))
+    # each unstable speed stands for the interval half-way to its neighbours
+    mids = np.concatenate([[rpm[0]], 0.5 * (rpm[1:] + rpm[:-1]), [rpm[-1]]])
+    for ax in axes:
+        for i, (start, stop) in enumerate(zip(edges[::2], edges[1::2])):
+            ax.axvspan(mids[start], mids[stop], color="C3", alpha=0.15, lw=0,
+                       label="unstable: no operating state" if (i == 0 and ax is axes[-1]) else None)
+        for res in response.resonances:
+            ax.axvline(res["resonant_rpm"], color="0.5", ls=":", lw=0.7)
+        ax.grid(alpha=0.3)
+    for res in response.resonances:
+        axes[0].text(res["resonant_rpm"], 1.0, f"{res['mode']}/{res['harmonic']}x", fontsize=6, rotation=90,
+                     va="top", transform=axes[0].get_xaxis_transform())
+    axes[-1].legend(fontsize=7)
+    axes[-1].set_xlabel("worm speed [rpm]")
+    if title:
+        fig.suptitle(title + "  (dotted: resonance mode/harmonic)", fontsize=9)
+    fig.tight_layout()
+    return fig

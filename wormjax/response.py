@@ -124,6 +124,9 @@ class Save:
     velocities, accelerations: also keep v and a histories of the kept DOFs.
     settle_time: reductions use the samples with t >= settle_time (s), to skip transients.
     power: None, or an order p > 0 of the power mean also reduced (``Stats.smooth_peak``).
+    envelope: with ``every > 1``, also keep the min and max of every channel over the
+        ``every`` steps each history sample stands for (``Response.envelope``), so that a
+        decimated history still reaches the peaks the reductions report.
 
     Reductions (always computed, per channel): peak |y|, max y, min y, RMS and mean; with
     ``power`` also the power mean ``(mean |y|^p)^(1/p)`` over the same samples, a smooth
@@ -145,6 +148,7 @@ class Save:
     accelerations: bool = False
     settle_time: float = 0.0
     power: float | None = None
+    envelope: bool = False
 
 
 register(Save, ["observables"])
@@ -199,6 +203,9 @@ class Response:
     y: (k, m) histories of the observables. stats: :class:`Stats` per channel.
     final: :class:`State` at the last step (all DOFs). first_nonfinite: index of the first
     step with a non-finite displacement (or velocity where kept), -1 if none.
+    envelope: (min, max), each (k, n_kept + m): per history sample, the extremes of every
+    channel (kept DOFs, then observables) over the steps since the previous sample
+    (``Save(envelope=True)``), else None.
     dof_names, observable_names: column names (static). dt (s), n_steps (static).
     """
 
@@ -210,6 +217,7 @@ class Response:
     stats: Stats
     final: State
     first_nonfinite: jax.Array
+    envelope: tuple | None = None
     dof_names: tuple = ()
     observable_names: tuple = ()
     dt: float = 0.0
@@ -236,7 +244,7 @@ class Response:
         return self.stats.of(name)["peak"]
 
 
-register(Response, ["t", "q", "v", "a", "y", "stats", "final", "first_nonfinite"])
+register(Response, ["t", "q", "v", "a", "y", "stats", "final", "first_nonfinite", "envelope"])
 
 
 def _index_of(names, name, what):

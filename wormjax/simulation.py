@@ -33,17 +33,18 @@ import warnings
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from wormjax import checks as _checks
 from wormjax import defaults as _defaults
 from wormjax import mesh as _mesh
-from wormjax import params as _params
-from wormjax import step as _step
 from wormjax import model as _model
 from wormjax import newmark as _newmark
+from wormjax import params as _params
 from wormjax import stability as _stability
 from wormjax import statics as _statics
 from wormjax import steady as _steady
+from wormjax import step as _step
 
 
 VIBRATION_PREFIX = "vib."
@@ -104,6 +105,8 @@ class DriveResponse:
     floquet: :class:`wormjax.stability.FloquetReport` (None under tracing or when off).
     warnings: what the run found worth saying (time step, stability, contact loss).
     closure: for a steady state, how well one period closes the orbit (relative), else None.
+    envelope: (min, max) of every kept DOF and channel over the steps each history sample
+    stands for (``simulate(envelope=True)``), else None; read with :meth:`channel_envelope`.
     """
 
     t: jax.Array | None
@@ -116,6 +119,7 @@ class DriveResponse:
     final: _newmark.State
     first_nonfinite: jax.Array
     closure: jax.Array | None = None
+    envelope: tuple | None = None
     dof_names: tuple = ()
     channel_names: tuple = ()
     formulation: str = "consistent"
@@ -151,6 +155,14 @@ class DriveResponse:
             raise ValueError("no history was kept (history=False)")
         return self.y[..., self.channel_names.index(key)]
 
+    def channel_envelope(self, name: str):
+        """(min, max) histories of a channel over the steps each sample stands for."""
+        key = VIBRATION_PREFIX + name if name in _mesh.DOF_NAMES else name
+        if self.envelope is None:
+            raise ValueError("no envelope was kept (simulate(envelope=True) with every > 1)")
+        i = len(self.dof_names) + self.channel_names.index(key)
+        return self.envelope[0][..., i], self.envelope[1][..., i]
+
     def summary(self) -> dict:
         """Plain-Python summary: peaks of every DOF and channel, extremes of the mesh load."""
         out = {
@@ -173,7 +185,8 @@ class DriveResponse:
 
 jax.tree_util.register_dataclass(
     DriveResponse,
-    data_fields=["t", "q", "v", "a", "y", "channels", "static", "final", "first_nonfinite", "closure"],
+    data_fields=["t", "q", "v", "a", "y", "channels", "static", "final", "first_nonfinite", "closure",
+                 "envelope"],
     meta_fields=["dof_names", "channel_names", "formulation", "dt", "n_steps", "settle_time",
                  "floquet", "warnings"],
 )
@@ -183,6 +196,7 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
              formulation: str = "consistent", settle_time: float | None = None,
              dofs=None, every: int = 1, t_start: float = 0.0, t_stop: float | None = None,
              history: bool = True, velocities: bool = False, accelerations: bool = False,
+             envelope: bool = False,
              gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA, q0=None, v0=None,
              floquet: bool = True, progress=None, chunk_steps: int | None = None) -> DriveResponse:
     """Simulate the drive from rest in static equilibrium (or from q0, v0).
@@ -191,7 +205,9 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
     None: ``min(0.5 s, t_end / 4)`` (:func:`wormjax.defaults.settle_time`).
     dofs: DOF names whose histories are kept (default all); every: keep every k-th step;
     t_start, t_stop: history window (s); history=False keeps only the reductions (memory
-    independent of the number of steps). gamma, beta: Newmark parameters.
+    independent of the number of steps). envelope: with every > 1, also keep each sample's
+    min and max over the steps it stands for (:meth:`DriveResponse.channel_envelope`).
+    gamma, beta: Newmark parameters.
     q0, v0: initial state (default: the static equilibrium at f(0), at rest).
     floquet: compute and report the Floquet radius of the discretised system.
     progress: callable(fraction, steps_done, total) called between chunks.
@@ -208,7 +224,7 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
     save = _newmark.Save(
         dofs=dofs, observables=drive_observables(params, assembly, static), history=history,
         every=every, t_start=t_start, t_stop=t_stop, velocities=velocities,
-        accelerations=accelerations, settle_time=settle_time,
+        accelerations=accelerations, settle_time=settle_time, envelope=envelope,
     )
     concrete = not _checks.is_traced(params, q0, v0)
     with warnings.catch_warnings(record=True) as caught:
@@ -226,7 +242,7 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
             found.append(f"Floquet: {report.message}; peak amplitudes of this run are not meaningful")
     response = DriveResponse(
         t=out.t, q=out.q, v=out.v, a=out.a, y=out.y, channels=out.stats, static=static,
-        final=out.final, first_nonfinite=out.first_nonfinite, dof_names=out.dof_names,
+        final=out.final, first_nonfinite=out.first_nonfinite, envelope=out.envelope, dof_names=out.dof_names,
         channel_names=out.observable_names, formulation=formulation, dt=out.dt,
         n_steps=out.n_steps, settle_time=float(settle_time), floquet=report,
     )
@@ -292,7 +308,9 @@ def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | No
                                                 gamma=gamma, beta=beta)
     report = None
     if concrete:
-        report = _stability.report_of(orbit.multipliers, period=1.0 / float(_model.mesh_frequency(params)),
+        lam = np.linalg.eigvals(np.asarray(orbit.elastic))
+        report = _stability.report_of(lam[np.argsort(-np.abs(lam))],
+                                      period=1.0 / float(_model.mesh_frequency(params)),
                                       steps=steps, dt=float(dt_used))
         if not report.stable:
             found.append(f"Floquet: {report.message}; the drive has no operating state, its steady "

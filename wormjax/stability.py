@@ -45,8 +45,8 @@ from wormjax import period as _period
 from wormjax import statics as _statics
 from wormjax import step as _step
 
-__all__ = ["FloquetReport", "Monodromy", "elastic_multipliers", "monodromy", "multipliers", "radius",
-           "report", "report_of"]
+__all__ = ["FloquetReport", "Monodromy", "elastic_map", "elastic_multipliers", "monodromy", "multipliers",
+           "power_radius", "radius", "report", "report_of"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,24 +112,46 @@ def _scaled_monodromy(system, dt, gamma, beta, steps):
     return Psi * scale[:, None] / scale[None, :]
 
 
-def elastic_multipliers(system, Psi):
-    """The multipliers of a period map Psi (2n, 2n) with the rigid pair deflated, sorted by
-    decreasing modulus (Psi may be given in any diagonal scaling of (q, v))."""
+def elastic_map(system, Psi):
+    """The period map Psi (2n, 2n) restricted to the elastic vibration: ``Q^T Pi Psi Q``
+    with the rigid pair deflated (module docstring), (2n - 2, 2n - 2); Psi itself without a
+    rigid-body mode. Psi may be given in any diagonal scaling of (q, v)."""
     n = system.M.shape[0]
     modes = _statics.rigid_mode(system)
     if modes is None:
-        lam = jnp.linalg.eigvals(Psi)
-    else:
-        r, l = modes
-        zeros = jnp.zeros(n)
-        U = jnp.stack([jnp.concatenate([r, zeros]), jnp.concatenate([zeros, r])], axis=1)
-        W = jnp.stack([jnp.concatenate([l, zeros]), jnp.concatenate([zeros, l])], axis=1) / (l @ r)
-        Pi = jnp.eye(2 * n) - U @ W.T
-        Qh = _statics.complement_basis(l, system.rigid_pivot)
-        Q = jax.scipy.linalg.block_diag(Qh, Qh)   # basis of range(Pi) = {l.x = l.y = 0}
-        lam = jnp.linalg.eigvals(Q.T @ Pi @ Psi @ Q)
-    order = jnp.argsort(-jnp.abs(lam))
-    return lam[order]
+        return Psi
+    r, l = modes
+    zeros = jnp.zeros(n)
+    U = jnp.stack([jnp.concatenate([r, zeros]), jnp.concatenate([zeros, r])], axis=1)
+    W = jnp.stack([jnp.concatenate([l, zeros]), jnp.concatenate([zeros, l])], axis=1) / (l @ r)
+    Pi = jnp.eye(2 * n) - U @ W.T
+    Qh = _statics.complement_basis(l, system.rigid_pivot)
+    Q = jax.scipy.linalg.block_diag(Qh, Qh)   # basis of range(Pi) = {l.x = l.y = 0}
+    return Q.T @ Pi @ Psi @ Q
+
+
+def elastic_multipliers(system, Psi):
+    """The multipliers of a period map Psi (2n, 2n) with the rigid pair deflated, sorted by
+    decreasing modulus (Psi may be given in any diagonal scaling of (q, v))."""
+    lam = jnp.linalg.eigvals(elastic_map(system, Psi))
+    return lam[jnp.argsort(-jnp.abs(lam))]
+
+
+def power_radius(A, *, squarings: int = 40):
+    """The spectral radius of A by Gelfand's formula, ``||A^N||^(1/N)`` with N = 2^squarings
+    (repeated squaring, normalised at each step): matrix products only, no eigenvalue
+    routine, so it vmaps on any number of devices. Its error is about log(cond) / N
+    (1e-11 for N = 2^40). Use it for values: its derivative is not the radius's where the
+    dominant multipliers are a complex pair (the phase of A^N enters the norm)."""
+    def body(i, carry):
+        B, log_norm = carry
+        B2 = B @ B
+        size = jnp.linalg.norm(B2)
+        return B2 / size, log_norm + jnp.log(size) / 2.0 ** (i + 1)
+
+    size = jnp.linalg.norm(A)
+    _, log_norm = jax.lax.fori_loop(0, squarings, body, (A / size, jnp.log(size)))
+    return jnp.exp(log_norm)
 
 
 @functools.partial(jax.jit, static_argnames=("gamma", "beta", "steps"))

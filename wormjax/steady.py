@@ -57,15 +57,16 @@ class PeriodicOrbit:
 
     z0: (2n,) the state (q, v) at t = 0 (m, rad; m/s, rad/s). drift: (2,) the rigid
     rotation (times r) and rigid velocity it gains per period (zeros without a
-    rigid-body mode). multipliers: the elastic Floquet multipliers (complex, sorted by
-    modulus); radius: the largest modulus (> 1: no operating state, the orbit is
-    unstable). dt: the step (s), ``T / steps``; steps: steps per period (static).
-    op: the step operator of dt.
+    rigid-body mode). elastic: the period map on the elastic vibration in (q, dt v)
+    (:func:`wormjax.stability.elastic_map`; its eigenvalues are the Floquet multipliers);
+    radius: their largest modulus (> 1: no operating state, the orbit is unstable), by
+    :func:`wormjax.stability.power_radius` (no eigenvalue routine inside vmap). dt: the
+    step (s), ``T / steps``; steps: steps per period (static). op: the step operator of dt.
     """
 
     z0: jax.Array
     drift: jax.Array
-    multipliers: jax.Array
+    elastic: jax.Array
     radius: jax.Array
     dt: jax.Array
     op: _step.StepOperator
@@ -73,7 +74,7 @@ class PeriodicOrbit:
 
 
 jax.tree_util.register_dataclass(
-    PeriodicOrbit, data_fields=["z0", "drift", "multipliers", "radius", "dt", "op"], meta_fields=["steps"])
+    PeriodicOrbit, data_fields=["z0", "drift", "elastic", "radius", "dt", "op"], meta_fields=["steps"])
 
 
 @jax.custom_vjp
@@ -118,9 +119,9 @@ def _orbit(system, dt, gamma, beta, steps):
         U = jnp.stack([jnp.concatenate([r, zero_v]), jnp.concatenate([zero_v, dt * r])], axis=1)
         x = _fixed_point_solve(jnp.concatenate([(eye - Phi_s) @ Q, U], axis=1), c_s)
         z0_s, drift = Q @ x[: 2 * n - 2], x[2 * n - 2:]
-    multipliers = _stability.elastic_multipliers(system, Phi_s)
-    return PeriodicOrbit(z0=z0_s / scale, drift=drift, multipliers=multipliers,
-                         radius=jnp.max(jnp.abs(multipliers)), dt=dt, op=op, steps=steps)
+    elastic = jax.lax.stop_gradient(_stability.elastic_map(system, Phi_s))
+    return PeriodicOrbit(z0=z0_s / scale, drift=drift, elastic=elastic,
+                         radius=_stability.power_radius(elastic), dt=dt, op=op, steps=steps)
 
 
 def periodic_orbit(system, dt=None, *, gamma=0.5, beta=0.25, steps=None) -> PeriodicOrbit:

@@ -29,7 +29,7 @@ def _natural_frequencies(params):
     a = wormjax.assemble(params)
     M, _, Kc, Kt, _ = numpy_reference.arrays(a.system)
     lam = np.linalg.eigvals(np.linalg.solve(M, Kc + float(a.mean_fluctuation) * Kt)).real
-    return np.sort(np.sqrt(lam[lam > 1e-6 * lam.max()])) / (2 * np.pi)
+    return np.sort(np.sqrt(lam[lam > 1.0])) / (2 * np.pi)   # the rigid rotation's eigenvalue is ~0
 
 
 def test_speed_response_reads_the_operating_state_at_each_speed(paper):

@@ -18,26 +18,14 @@ singular matrix gives non-finite values (a zero pivot), never a plausible answer
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
 
-@jax.jit
-def solve(A, B):
-    """Solve A X = B for square A (n, n) and B (n,) or (n, k), by Gauss-Jordan elimination
-    with partial pivoting.
-
-    Example:
-        >>> import jax.numpy as jnp
-        >>> from wormjax.linalg import solve
-        >>> solve(jnp.array([[0.0, 2.0], [4.0, 0.0]]), jnp.array([2.0, 8.0])).tolist()
-        [2.0, 1.0]
-    """
-    A = jnp.asarray(A)
-    B = jnp.asarray(B)
-    vector = B.ndim == 1  # shapes are static under jit
-    if vector:
-        B = B[:, None]
+def _eliminate(A, B):
+    """Gauss-Jordan elimination with partial pivoting of [A | B], B (n, k): returns X."""
     n = A.shape[0]
     rows = jnp.arange(n)
 
@@ -50,10 +38,36 @@ def solve(A, B):
         return (T - factors[:, None] * pivot_row[None, :]).at[j].set(pivot_row)
 
     T = jax.lax.fori_loop(0, n, eliminate, jnp.concatenate([A, B], axis=1))
-    X = T[:, n:]
+    return T[:, n:]
+
+
+@jax.jit
+def solve(A, B):
+    """Solve A X = B for square A (n, n) and B (n,) or (n, k), by Gauss-Jordan elimination
+    with partial pivoting.
+
+    Differentiated implicitly (``jax.lax.custom_linear_solve``): forward and reverse mode
+    solve with A or A^T again instead of going through the elimination steps.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from wormjax.linalg import solve
+        >>> solve(jnp.array([[0.0, 2.0], [4.0, 0.0]]), jnp.array([2.0, 8.0])).tolist()
+        [2.0, 1.0]
+    """
+    A = jnp.asarray(A)
+    B = jnp.asarray(B)
+    vector = B.ndim == 1  # shapes are static under jit
+    if vector:
+        B = B[:, None]
+    X = jax.lax.custom_linear_solve(
+        lambda X: A @ X, B,
+        solve=lambda _, rhs: _eliminate(jax.lax.stop_gradient(A), rhs),
+        transpose_solve=lambda _, rhs: _eliminate(jax.lax.stop_gradient(A).T, rhs))
     return X[:, 0] if vector else X
 
 
+@functools.partial(jax.jit, static_argnames=("iterations",))
 def sqrtm(A, *, iterations: int = 20):
     """Principal square root of a matrix with no eigenvalue on the closed negative real
     axis, by the Denman-Beavers iteration with norm scaling (a fixed number of steps, so it

@@ -192,6 +192,14 @@ jax.tree_util.register_dataclass(
 )
 
 
+@functools.partial(jax.jit, static_argnames=("formulation",))
+def _drive_parts(params, *, formulation):
+    """The assembled drive, its static equilibrium and its channels, in one compiled call."""
+    assembly = _model.assemble(params, formulation)
+    static = _model.static_equilibrium(assembly)
+    return assembly, static, drive_observables(params, assembly, static)
+
+
 def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT,
              formulation: str = "consistent", settle_time: float | None = None,
              dofs=None, every: int = 1, t_start: float = 0.0, t_stop: float | None = None,
@@ -219,10 +227,11 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
         ((5001, 14), True)
     """
     settle_time = _defaults.settle_time(t_end, settle_time)
-    assembly = _model.assemble(params, formulation)
-    static = _model.static_equilibrium(assembly)
+    _model.check_formulation(formulation)
+    _params.validate(params)
+    assembly, static, observables = _drive_parts(params, formulation=formulation)
     save = _newmark.Save(
-        dofs=dofs, observables=drive_observables(params, assembly, static), history=history,
+        dofs=dofs, observables=observables, history=history,
         every=every, t_start=t_start, t_stop=t_stop, velocities=velocities,
         accelerations=accelerations, settle_time=settle_time, envelope=envelope,
     )

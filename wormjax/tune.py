@@ -34,6 +34,8 @@ import optax
 
 from wormjax import metrics as _metrics
 from wormjax import defaults as _defaults
+from wormjax import model as _model
+from wormjax import step as _step
 from wormjax import simulation as _simulation
 
 DEFAULT_OBJECTIVE = "theta_gy"
@@ -135,6 +137,8 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
     check_bounds(params, bounds)
     _metrics.check_response(response, t_end=t_end, settle_time=settle_time)
     run = dict(response=response, dt=dt, formulation=formulation)
+    if response == "steady":   # fixed before the loss is traced (the mesh frequency may be tuned)
+        run["steps_per_period"] = _step.steps_per_period(_model.mesh_frequency(params), dt)[0]
     if response == "transient":
         t_end = _defaults.T_END if t_end is None else float(t_end)
         settle_time = _defaults.settle_time(t_end, settle_time)
@@ -150,7 +154,8 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
     def loss_fn(z):
         p, _ = unpack(z)
         peak = _metrics.peak_amplitude(p, objective, smooth="lse", sharpness=sharpness, **run)
-        radius = _simulation.floquet_radius(p, dt, formulation=formulation)
+        radius = _simulation.floquet_radius(p, dt, formulation=formulation,
+                                            steps_per_period=run.get("steps_per_period"))
         excess = jax.nn.relu(radius - r_max) / margin
         return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)
 

@@ -1,4 +1,5 @@
-"""Reproduce the paper's Figs 5-9 and check its claims (a)-(c) (docs/model.md).
+"""Reproduce the paper's Figs 5-9 and check its claims (a)-(c) (docs/model.md), from rest
+as the paper does and in the drive's operating state.
 
     python studies/paper_reproduction.py --out docs/figures            # full 2 s horizon
     python studies/paper_reproduction.py --smoke --out /tmp/paper      # short horizon, CI
@@ -27,14 +28,18 @@ import numpy as np
 import wormjax
 from wormjax import output, plots
 
+# startup: (t_end, settle_time) of the runs from rest compared with the operating state
 FULL = dict(t_end=2.0, dt=5e-6, settle_time=0.5, mus=(0.05, 0.055, 0.06, 0.065, 0.07, 0.075, 0.08),
-            claim_mus=(0.05, 0.06, 0.07, 0.08))
-SMOKE = dict(t_end=0.05, dt=1e-5, settle_time=0.0125, mus=(0.05, 0.065, 0.08), claim_mus=(0.05, 0.08))
+            claim_mus=(0.05, 0.06, 0.07, 0.08), startup=((2.0, 0.5), (20.0, 19.5), (100.0, 99.5)))
+SMOKE = dict(t_end=0.05, dt=1e-5, settle_time=0.0125, mus=(0.05, 0.065, 0.08), claim_mus=(0.05, 0.08),
+             startup=((0.05, 0.0125), (0.1, 0.0875), (0.2, 0.1875)))
 WHEELS = ("bronze", "cast_iron")
 VARIANTS = (("consistent", True), ("consistent", False), ("paper", True), ("paper", False))
 HISTORY_SAMPLE = 1e-4  # s
 OWN_OUTPUTS = ("report.md", "claims.json", "fig5_6_worm.png", "fig7_bearing_theta_gy.png", "fig8_9_friction.png",
-               "manifest.json")
+               "fig8_9_friction_steady.png", "operating_period.png", "manifest.json")
+RESPONSES = ("transient", "steady")
+PEAK_DOFS = ("theta_wy", "theta_gx", "theta_gy")
 
 
 def undamped(params):
@@ -56,11 +61,30 @@ def run(params, s, formulation="consistent", history=False):
 
 def peaks(params, s, formulation="consistent"):
     r = run(params, s, formulation)
-    return {d: float(r.peak(d)) for d in ("theta_wy", "theta_gx", "theta_gy")}, float(r.floquet.radius)
+    return {d: float(r.peak(d)) for d in PEAK_DOFS}, float(r.floquet.radius)
+
+
+def steady(params, s, formulation="consistent"):
+    """The operating state (one mesh period of the periodic orbit) at the study's step."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return wormjax.steady_state(params, dt=s["dt"], formulation=formulation)
+
+
+def steady_peaks(params, s, formulation="consistent"):
+    """Peaks of the operating state (NaN where the set is Floquet-unstable) and its radius."""
+    r = steady(params, s, formulation)
+    return {d: float(r.peak(d)) for d in PEAK_DOFS}, float(r.floquet.radius)
+
+
+MEASURES = {"transient": peaks, "steady": steady_peaks}
 
 
 def fmt(x, radius=None):
-    text = f"{x:.4g}" if np.isfinite(x) else "overflow"
+    if np.isfinite(x):
+        text = f"{x:.4g}"
+    else:
+        text = "NaN" if np.isnan(x) else "overflow"
     return text if radius is None else f"{text} (r={radius:.7g})"
 
 
@@ -70,16 +94,18 @@ def deviation(values):
     return float(np.max(v) / v[-1])
 
 
-def claims_for(formulation, damped, s, log):
-    """Numbers and verdicts of claims (a)-(c) for one variant of the model."""
+def claims_for(formulation, damped, s, log, response="transient"):
+    """Numbers and verdicts of claims (a)-(c) for one variant of the model, from the runs
+    from rest (``response="transient"``) or the operating state (``"steady"``)."""
     mus = s["claim_mus"]
+    measure = MEASURES[response]
     data = {}
     for wheel in WHEELS:
         rows = []
         for mu in mus:
-            pk, radius = peaks(case(wheel, mu, damped), s, formulation)
+            pk, radius = measure(case(wheel, mu, damped), s, formulation)
             rows.append(dict(mu=mu, radius=radius, **pk))
-            log(f"  {formulation:10s} damped={damped!s:5s} {wheel:9s} mu={mu:.4g}: theta_gx {pk['theta_gx']:.4g} "
+            log(f"  {response:9s} {formulation:10s} damped={damped!s:5s} {wheel:9s} mu={mu:.4g}: theta_gx {pk['theta_gx']:.4g} "
                 f"theta_gy {pk['theta_gy']:.4g} r={radius:.7g}")
         data[wheel] = rows
     b, c = data["bronze"], data["cast_iron"]
@@ -109,8 +135,14 @@ def claims_for(formulation, damped, s, log):
                     stable=bool(all(r["radius"] < 1 for r in b + c)),
                     radii="bronze " + ", ".join(f"{r['radius']:.7g}" for r in b)
                           + "; cast iron " + ", ".join(f"{r['radius']:.7g}" for r in c)))
+    finite = lambda rows, dofs: bool(all(np.isfinite(r[d]) for r in rows for d in dofs))
+    out[0]["defined"] = finite([b[0], c[0]], ("theta_gy",))
+    out[1]["defined"] = finite(b, ("theta_wy", "theta_gx"))
+    out[2]["defined"] = finite(c, ("theta_wy", "theta_gx"))
+    out[3]["defined"] = finite(b + c, ("theta_gx",))
     for row in out:
         row.setdefault("radii", f"bronze {b[0]['radius']:.7g}, cast iron {c[0]['radius']:.7g}")
+        row["response"] = response
     return out, data
 
 
@@ -189,12 +221,71 @@ def _study(args, folder) -> int:
     plots.close(fig)
     dev = {w: deviation([row["theta_gx"] for row in sweep[w]]) for w in WHEELS}
 
-    # Claims (a)-(c) under both formulations, with and without damping
-    claims = []
-    for formulation, damped in VARIANTS:
-        rows, _ = claims_for(formulation, damped, s, log)
-        for row in rows:
-            claims.append(dict(formulation=formulation, damping="default" if damped else "off", **row))
+    # The same friction sweep in the operating state (periodic orbit; NaN where unstable)
+    sweep_steady = {wheel: [] for wheel in WHEELS}
+    for wheel in WHEELS:
+        for mu in s["mus"]:
+            rs = steady(case(wheel, mu), s)
+            fn_min, fn_max = (float(x) for x in rs.extremes("F_n"))
+            sweep_steady[wheel].append(dict(mu=mu, radius=float(rs.floquet.radius), F_n_min=fn_min, F_n_max=fn_max,
+                                            **{d: float(rs.peak(d)) for d in PEAK_DOFS}))
+    curves = {f"peak {d} [rad]": {w: [row[d] for row in sweep_steady[w]] for w in WHEELS}
+              for d in ("theta_wy", "theta_gx")}
+    curves["Floquet radius [-]"] = {w: [row["radius"] for row in sweep_steady[w]] for w in WHEELS}
+    fig = plots.sweep_curves(s["mus"], curves, xlabel="friction coefficient mu [-]",
+                             stability={w: [row["radius"] for row in sweep_steady[w]] for w in WHEELS},
+                             title="Figs 8-9 in the operating state: peaks over one mesh period of the periodic "
+                                   "orbit (none where unstable)", logy=True)
+    folder.write_figure("fig8_9_friction_steady.png", fig)
+    plots.close(fig)
+    dev_steady = {w: deviation([row["theta_gx"] for row in sweep_steady[w]]) for w in WHEELS}
+    log(f"figs 8-9 operating state done ({time.monotonic() - t0:.0f} s)")
+
+    # One mesh period of the operating state, bronze vs cast iron (the counterpart of Fig 7)
+    period = {wheel: steady(wormjax.paper_preset(wheel=wheel), s) for wheel in WHEELS}
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6.4), sharex=True)
+    for ax, name, unit in zip(axes, ("theta_wy", "theta_gy", "F_n"), ("rad", "rad", "N")):
+        for wheel, rs in period.items():
+            ax.plot(np.asarray(rs.t) * 1e3, np.asarray(rs.channel(name)), lw=0.8,
+                    label=f"{wheel} (r={rs.floquet.radius:.7g})")
+        ax.set_ylabel(f"{name} [{unit}]", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[-1].set_xlabel("t within the mesh period [ms]")
+    fig.suptitle("Operating state: one mesh period of the periodic orbit (paper preset, mu = "
+                 f"{float(base.mu)}, dt = {s['dt']} s)", fontsize=9)
+    fig.tight_layout()
+    folder.write_figure("operating_period.png", fig)
+    plots.close(fig)
+    operating = {wheel: dict(radius=float(rs.floquet.radius), closure=float(rs.closure),
+                             F_n_min=float(rs.extremes("F_n")[0]), F_n_max=float(rs.extremes("F_n")[1]),
+                             **{d: float(rs.peak(d)) for d in PEAK_DOFS}) for wheel, rs in period.items()}
+
+    # Start-up against operating state, paper preset: runs from rest of growing length
+    startup = []
+    for t_end, settle in s["startup"]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rr = wormjax.simulate(base, t_end=t_end, dt=s["dt"], settle_time=settle, history=False)
+        startup.append(dict(run=f"{t_end:g} s from rest, peaks over t >= {settle:g} s", t_end=t_end,
+                            settle_time=settle, theta_wy=float(rr.peak("theta_wy")),
+                            theta_gy=float(rr.peak("theta_gy")), F_n_min=float(rr.extremes("F_n")[0]),
+                            F_n_max=float(rr.extremes("F_n")[1]), radius=float(rr.floquet.radius)))
+        log(f"start-up run of {t_end:g} s done ({time.monotonic() - t0:.0f} s)")
+    ob = operating["bronze"]
+    startup.append(dict(run="periodic orbit (steady_state)", t_end=None, settle_time=None, theta_wy=ob["theta_wy"],
+                        theta_gy=ob["theta_gy"], F_n_min=ob["F_n_min"], F_n_max=ob["F_n_max"], radius=ob["radius"]))
+
+    # Claims (a)-(c) under both formulations, with and without damping, from rest and in operation
+    claims, claims_steady = [], []
+    for response, target in (("transient", claims), ("steady", claims_steady)):
+        for formulation, damped in VARIANTS:
+            rows, _ = claims_for(formulation, damped, s, log, response=response)
+            for row in rows:
+                target.append(dict(formulation=formulation, damping="default" if damped else "off", **row))
+    f_torsion = float(wormjax.modes(base).states["mean"].frequencies[1])
+    period_s = period["bronze"].n_steps * period["bronze"].dt
+    tau = -period_s / np.log(ob["radius"])
     elapsed = time.monotonic() - t0
 
     mode = "smoke (short horizon: numbers are not the study's)" if args.smoke else "full"
@@ -202,18 +293,48 @@ def _study(args, folder) -> int:
         "# Paper reproduction: Figs 5-9 and claims (a)-(c)", "",
         f"Command: `python studies/paper_reproduction.py{' --smoke' if args.smoke else ''} --out {args.out}` "
         f"({mode}; {elapsed:.0f} s).", "",
+        "Two questions, two responses. **Start-up** (the paper's figures): a run of "
+        f"{s['t_end']:g} s from rest in the static equilibrium, peaks after {s['settle_time']:g} s. It carries the "
+        f"start-up transient, which at the paper preset decays slowly: the slowest elastic decay, -T / ln r "
+        f"with T = {period_s:g} s the mesh period, has the time constant {tau:.3g} s (the first torsional mode, "
+        f"{f_torsion:.3g} Hz at the mean mesh stiffness). "
+        "**Operating state**: the periodic steady state of the same discretised drive under its constant load, "
+        "one mesh period of the orbit the time stepping converges to (`wormjax.steady_state`, the default "
+        "design metric of sweeps, sensitivities and tuning). A Floquet-unstable set (r > 1) has no operating "
+        "state: its values are NaN, beside its radius. `fig5_6_worm.png`, `fig7_bearing_theta_gy.png` and "
+        "`fig8_9_friction.png` answer the start-up question; `fig8_9_friction_steady.png` and "
+        "`operating_period.png` the operating one.", "",
         f"Settings: t_end = {s['t_end']} s, dt = {s['dt']} s, peaks after settle_time = {s['settle_time']} s, "
         "vibration about the static equilibrium (rigid rotation removed). `r` is the Floquet radius of the "
         "discretised system over one mesh period; r > 1 means parametrically unstable and the peak is then "
         "only the size an exponential growth reached within the horizon. Damping 'default' is the preset's "
         "(Rayleigh beta 1e-6 s, mesh damping ratio 0.05); 'off' sets rayleigh_beta = mesh_damping_ratio = 0.", "",
-        "## Figures", "",
-        "- `fig5_6_worm.png`: worm displacements x1, y1, z1 and rotation theta_wy (bronze, mu = 0.05); "
+        "## Start-up and operating state", "",
+        f"Paper preset (bronze, mu = {float(base.mu)}, default damping), dt = {s['dt']} s, runs with "
+        "history=False; peaks of the vibration about the static equilibrium, F_n the normal mesh load "
+        "(F_n < 0 would mean the flanks separate).", "",
+        "| run | peak theta_wy [rad] | peak theta_gy [rad] | F_n min [N] | F_n max [N] | / orbit (theta_wy, theta_gy) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in startup:
+        lines.append(f"| {row['run']} | {row['theta_wy']:.4g} | {row['theta_gy']:.4g} | {row['F_n_min']:.4g} | "
+                     f"{row['F_n_max']:.4g} | {row['theta_wy'] / ob['theta_wy']:.3f}, "
+                     f"{row['theta_gy'] / ob['theta_gy']:.3f} |")
+    lines += ["", f"Floquet radius {ob['radius']:.7g}; closure of the orbit over one period {ob['closure']:.2g} "
+              "(relative).", "",
+              "## Figures", "",
+        "- `fig5_6_worm.png` (start-up): worm displacements x1, y1, z1 and rotation theta_wy (bronze, mu = 0.05); "
         + ", ".join(f"peak {d} = {v:.4g}" for d, v in worm_peaks.items()) + f"; r = {r.floquet.radius:.6g}.",
-        f"- `fig7_bearing_theta_gy.png`: theta_gy, bronze peak {peaks7['bronze']:.4g} rad (r = {radii7['bronze']:.6g}), "
-        f"cast iron {peaks7['cast_iron']:.4g} rad (r = {radii7['cast_iron']:.6g}).",
-        "- `fig8_9_friction.png`: peak theta_wy and theta_gx against mu for both wheels; hollow markers are "
-        "Floquet-unstable points.", "",
+        f"- `fig7_bearing_theta_gy.png` (start-up): theta_gy, bronze peak {peaks7['bronze']:.4g} rad "
+        f"(r = {radii7['bronze']:.6g}), cast iron {peaks7['cast_iron']:.4g} rad (r = {radii7['cast_iron']:.6g}).",
+        f"- `operating_period.png` (operating state): one mesh period of theta_wy, theta_gy and F_n; theta_gy "
+        f"bronze {operating['bronze']['theta_gy']:.4g} rad, cast iron {operating['cast_iron']['theta_gy']:.4g} rad; "
+        f"F_n from {operating['bronze']['F_n_min']:.4g} to {operating['bronze']['F_n_max']:.4g} N (bronze), "
+        f"{operating['cast_iron']['F_n_min']:.4g} to {operating['cast_iron']['F_n_max']:.4g} N (cast iron).",
+        "- `fig8_9_friction.png` (start-up): peak theta_wy and theta_gx against mu for both wheels; hollow "
+        "markers are Floquet-unstable points.",
+        "- `fig8_9_friction_steady.png` (operating state): the same against mu; unstable points have no "
+        "operating state and no value (hollow markers on the radius panel).", "",
         "| wheel | mu | peak theta_wy [rad] | peak theta_gx [rad] | peak theta_gy [rad] | Floquet radius |",
         "|---|---|---|---|---|---|",
     ]
@@ -223,20 +344,44 @@ def _study(args, folder) -> int:
                          f"{fmt(row['theta_gy'])} | {row['radius']:.6g} |")
     lines += ["", "Deviation max(theta_gx(mu)) / theta_gx(mu = 0.08) over the sweep: "
               + ", ".join(f"{w} {v:.4g}" for w, v in dev.items()) + ".", "",
+              "Operating state over the same sweep:", "",
+              "| wheel | mu | peak theta_wy [rad] | peak theta_gx [rad] | peak theta_gy [rad] | F_n min [N] | "
+              "F_n max [N] | Floquet radius |",
+              "|---|---|---|---|---|---|---|---|"]
+    for wheel in WHEELS:
+        for row in sweep_steady[wheel]:
+            lines.append(f"| {wheel} | {row['mu']:.4g} | {fmt(row['theta_wy'])} | {fmt(row['theta_gx'])} | "
+                         f"{fmt(row['theta_gy'])} | {fmt(row['F_n_min'])} | {fmt(row['F_n_max'])} | "
+                         f"{row['radius']:.6g} |")
+    lines += ["", "Deviation max(theta_gx(mu)) / theta_gx(mu = 0.08), operating state: "
+              + ", ".join(f"{w} {fmt(v)}" for w, v in dev_steady.items()) + ".", "",
               "## Claims of the paper", "",
               f"Claims over mu in {list(s['claim_mus'])}. 'holds' compares the numbers as they come out; "
               "'all stable' says whether every parameter set involved has r < 1 (if not, the comparison is not "
               "meaningful).", "",
+              f"### As the paper: {s['t_end']:g} s from rest, peaks after {s['settle_time']:g} s", "",
               "| formulation | damping | claim | what | bronze | cast iron | holds | all stable | Floquet radii |",
               "|---|---|---|---|---|---|---|---|---|"]
     for c in claims:
         lines.append(f"| {c['formulation']} | {c['damping']} | ({c['claim']}) | {c['what']} | {c['bronze']} | "
                      f"{c['cast_iron']} | {'yes' if c['holds'] else 'no'} | {'yes' if c['stable'] else 'no'} | "
                      f"{c['radii']} |")
+    lines += ["", "### In the operating state: one period of the periodic orbit", "",
+              "Same parameter sets; an unstable set has no operating state (NaN beside its radius), and a claim "
+              "that needs one has no verdict ('n/a').", "",
+              "| formulation | damping | claim | what | bronze | cast iron | holds | all stable | Floquet radii |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for c in claims_steady:
+        verdict = ("yes" if c["holds"] else "no") if c["defined"] else "n/a"
+        lines.append(f"| {c['formulation']} | {c['damping']} | ({c['claim']}) | {c['what']} | {c['bronze']} | "
+                     f"{c['cast_iron']} | {verdict} | {'yes' if c['stable'] else 'no'} | {c['radii']} |")
     folder.write_json("claims.json", dict(settings={k: list(v) if isinstance(v, tuple) else v for k, v in s.items()},
-                                          claims=claims, friction_sweep=sweep, deviation=dev,
+                                          claims=claims, claims_steady=claims_steady, friction_sweep=sweep,
+                                          friction_sweep_steady=sweep_steady, deviation=dev,
+                                          deviation_steady=dev_steady, startup=startup, operating=operating,
                                           fig7=dict(peaks=peaks7, radii=radii7), worm_peaks=worm_peaks,
-                                          floquet_radius_preset=float(r.floquet.radius)))
+                                          floquet_radius_preset=float(r.floquet.radius),
+                                          first_torsional_mode_hz=f_torsion, slowest_decay_time_constant_s=tau))
     folder.write_text("report.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -131,8 +131,11 @@ def _study(args, folder) -> int:
              f"mu = {float(base.mu)}), dt = {s['dt']} s, Floquet radius {radius:.7g}. Normalised sensitivities "
              "d log(peak) / d log(p), ranked by the size of the autodiff value. Finite differences: central, "
              f"relative step {FD_STEP:g}; 'FD spread' is |FD(step {FD_STEP:g}) - FD(step {FD_CHECK_STEP:g})| in "
-             "the same units, an estimate of the finite differences' own error (truncation, round-off, and "
-             "the sample attaining the maximum changing between the two runs).", "",
+             "the same units: an estimate of the finite differences' own error (truncation, round-off, and "
+             "the sample attaining the maximum changing between the two runs), on the high side since the "
+             "smaller step has ten times the round-off. Where an autodiff value differs from its finite "
+             "difference by about the spread or less, the two agree to within what the finite difference "
+             "can resolve.", "",
              "Two responses, two questions: the **operating state** (the periodic orbit, one mesh period; the "
              "design metric) and the **start-up** (a run from rest, as the paper's figures). At the paper preset "
              f"the start-up transient decays with the time constant -T / ln r = {tau:.3g} s (T = {period:g} s the "

@@ -1,6 +1,7 @@
 """Each study's --smoke mode runs and writes its report and figures."""
 
 import json
+import math
 import os
 import runpy
 import sys
@@ -9,6 +10,11 @@ from pathlib import Path
 import pytest
 
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
+
+
+def number(x):
+    """A float from claims.json, where non-finite floats are the strings "NaN", "Infinity"."""
+    return float(x)
 
 
 def run_study(name, args, monkeypatch):
@@ -29,18 +35,49 @@ def test_paper_reproduction_smoke(tmp_path, monkeypatch, capsys):
     assert all("r=" in c["bronze"] or c["claim"] != "a" for c in claims)  # radius beside every (a) number
     report = (out / "report.md").read_text()
     assert "Floquet radius" in report and "| (c) |" in report
+    data = json.loads((out / "claims.json").read_text())
+    # the operating state: finite for every stable set, NaN (radius beside it) for every unstable one
+    rows = [row for wheel in data["friction_sweep_steady"].values() for row in wheel]
+    assert any(row["radius"] > 1 for row in rows) and any(row["radius"] < 1 for row in rows)
+    for row in rows:
+        values = [number(row[d]) for d in ("theta_wy", "theta_gx", "theta_gy", "F_n_min", "F_n_max")]
+        if row["radius"] < 1:
+            assert all(math.isfinite(v) and v != 0 for v in values[:3]), row
+        else:
+            assert all(math.isnan(v) for v in values), row
+    steady = data["claims_steady"]
+    assert {(c["formulation"], c["damping"]) for c in steady} == variants
+    for c in steady:
+        if c["claim"] == "a":
+            text = c["bronze"] + c["cast_iron"]
+            assert ("NaN" in text) == (not c["defined"]), c
+    # the start-up runs from rest against the orbit; the orbit's own row and its closure
+    startup = data["startup"]
+    assert [r["t_end"] for r in startup[:-1]] == [t for t, _ in data["settings"]["startup"]]
+    orbit = startup[-1]
+    assert orbit["theta_gy"] == pytest.approx(data["operating"]["bronze"]["theta_gy"])
+    assert data["operating"]["bronze"]["closure"] < 1e-8
+    assert orbit["F_n_min"] > 0  # in operation the flanks stay loaded at the preset
+    assert "periodic orbit (steady_state)" in report and "### In the operating state" in report
+    assert {"fig8_9_friction_steady.png", "operating_period.png"} <= names
 
 
 def test_sensitivity_smoke(tmp_path, monkeypatch, capsys):
     out = tmp_path / "sens"
     assert run_study("sensitivity.py", ["--smoke", "--out", str(out)], monkeypatch) == 0
     data = json.loads((out / "sensitivity.json").read_text())
-    ad, fd = data["autodiff"], data["finite_difference"]
-    for i in range(len(ad)):
-        for j, name in enumerate(data["parameters"]):
-            if abs(fd[i][j]) > 1e-2:  # the leading sensitivities agree with finite differences
-                assert ad[i][j] == pytest.approx(fd[i][j], rel=2e-2), (i, name)
-    assert (out / "sensitivity_theta_gx.png").exists()
+    assert set(data) >= {"steady", "transient"}
+    # the leading sensitivities agree with finite differences: the operating state's tightly
+    # (implicit-function gradients of a smooth fixed point), the start-up's to 2 %
+    for response, rel in (("steady", 1e-4), ("transient", 2e-2)):
+        ad, fd = data[response]["autodiff"], data[response]["finite_difference"]
+        for i in range(len(ad)):
+            for j, name in enumerate(data["parameters"]):
+                if abs(fd[i][j]) > 1e-2:
+                    assert ad[i][j] == pytest.approx(fd[i][j], rel=rel), (response, i, name)
+    # the operating state and the start-up are different responses
+    assert data["steady"]["peaks"] != pytest.approx(data["transient"]["peaks"], rel=1e-2)
+    assert (out / "sensitivity_theta_gx.png").exists() and (out / "sensitivity_transient_theta_gx.png").exists()
 
 
 def test_design_tuning_smoke(tmp_path, monkeypatch, capsys):
@@ -48,8 +85,15 @@ def test_design_tuning_smoke(tmp_path, monkeypatch, capsys):
     assert run_study("design_tuning.py", ["--smoke", "--out", str(out)], monkeypatch) == 0
     data = json.loads((out / "tuning.json").read_text())
     assert len(data["path"]) == 3
+    assert data["settings"]["response"] == "steady"
     assert data["check"]["optimum"]["floquet_radius"] < 1.0
-    assert data["check"]["optimum"]["peak"] > 0
+    assert 0 < data["check"]["optimum"]["peak"] < data["check"]["start"]["peak"]
+    # the long simulation from rest reaches the orbit the tuning optimised
+    check = data["check"]["long_run"]
+    assert check["agrees"] and check["periods"] >= check["periods_needed"]
+    assert check["remaining_transient"] <= 1e-3
+    for name, row in check["rows"].items():
+        assert row["long_run"] == pytest.approx(row["orbit"], rel=1e-2), name
     assert {"report.md", "path.csv", "path.png", "before_after.png"} <= set(os.listdir(out))
 
 

@@ -168,7 +168,7 @@ def _study(args, folder) -> int:
               "## Check of the optimum by a long simulation", "",
               f"The optimum simulated from rest (history=False) for {check['periods']} mesh periods "
               f"({check['t_end']:.4g} s, {check['seconds']:.0f} s of computing), peaks over the last period "
-              f"(t >= {check['settle_time']:.4g} s). With its Floquet radius r = {check['floquet_radius']:.7g} "
+              f"(t >= {check['settle_time']:.6g} s). With its Floquet radius r = {check['floquet_radius']:.7g} "
               f"the start-up transient left is about r^n = {check['remaining_transient']:.2g} of its initial "
               f"size (n chosen as the smallest with r^n <= {DECAY:g}"
               + ("" if check["periods_needed"] is None or check["periods"] >= check["periods_needed"]

@@ -234,8 +234,7 @@ def _study(args, folder) -> int:
     curves["Floquet radius [-]"] = {w: [row["radius"] for row in sweep_steady[w]] for w in WHEELS}
     fig = plots.sweep_curves(s["mus"], curves, xlabel="friction coefficient mu [-]",
                              stability={w: [row["radius"] for row in sweep_steady[w]] for w in WHEELS},
-                             title="Figs 8-9 in the operating state: peaks over one mesh period of the periodic "
-                                   "orbit (none where unstable)", logy=True)
+                             title="Figs 8-9, operating state: peaks over one period of the orbit", logy=True)
     folder.write_figure("fig8_9_friction_steady.png", fig)
     plots.close(fig)
     dev_steady = {w: deviation([row["theta_gx"] for row in sweep_steady[w]]) for w in WHEELS}

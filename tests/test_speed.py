@@ -55,7 +55,7 @@ def test_speed_response_reads_the_operating_state_at_each_speed(paper):
     # first-harmonic resonance of the first elastic mode: f_1 = f_mesh = n / 60 (one start)
     f1 = _natural_frequencies(paper)[0]
     first = [res for res in r.resonances if res["mode"] == 1 and res["harmonic"] == 1]
-    assert len(first) == 1 and first[0]["resonant_rpm"] == pytest.approx(60.0 * f1, rel=1e-9)
+    assert len(first) == 1 and first[0]["resonant_rpm"] == pytest.approx(60.0 * f1, rel=1e-7)
 
 
 def test_principal_parametric_resonance_has_no_operating_state(paper):

@@ -168,13 +168,26 @@ def assemble(params, formulation: str = "consistent") -> Assembly:
     )
 
 
+def _modal_shape(M, K, r, l):
+    """``2 M sqrt(M^-1 K)`` on the elastic modes: the modal damping matrix per unit ratio."""
+    X = _linalg.solve(M, K)
+    m = M.T @ l
+    R = jnp.outer(r, m) / (m @ r)
+    shift = jnp.trace(X) / X.shape[0]
+    root = _linalg.sqrtm(X + shift * R)
+    return 2.0 * M @ root @ (jnp.eye(X.shape[0]) - R)
+
+
+@jax.custom_jvp
 def modal_damping(M, K, r, l, ratio):
     """``2 zeta M sqrt(M^-1 K)`` on the elastic modes (Caughey's modal damping): every elastic
     mode of ``M q'' + K q = 0`` gets the damping ratio ``zeta`` and the rigid rotation r none.
 
     The square root is taken of ``M^-1 K + s R`` with ``R = r (M l)^T / ((M l) . r)`` (the
     rigid eigenvalue 0 moved to s > 0, the others kept); the factor ``(I - R)`` then leaves
-    the rigid mode undamped exactly (C r = 0) and the elastic modes as they are.
+    the rigid mode undamped exactly (C r = 0) and the elastic modes as they are. At
+    ``zeta = 0`` the square root is skipped (a branch of its own unless zeta is vmapped);
+    derivatives, including d/d zeta at 0, always take it.
 
     Args:
         M, K: (n, n) mass and mean stiffness. r, l: right and left null vectors of K.
@@ -183,12 +196,15 @@ def modal_damping(M, K, r, l, ratio):
     Returns:
         The (n, n) damping matrix (N s/m, N m s/rad).
     """
-    X = _linalg.solve(M, K)
-    m = M.T @ l
-    R = jnp.outer(r, m) / (m @ r)
-    shift = jnp.trace(X) / X.shape[0]
-    root = _linalg.sqrtm(X + shift * R)
-    return 2.0 * ratio * M @ root @ (jnp.eye(X.shape[0]) - R)
+    return jax.lax.cond(ratio == 0.0, lambda: jnp.zeros_like(M), lambda: ratio * _modal_shape(M, K, r, l))
+
+
+@modal_damping.defjvp
+def _modal_damping_jvp(primals, tangents):
+    M, K, r, l, ratio = primals
+    dM, dK, dr, dl, dratio = tangents
+    shape, dshape = jax.jvp(_modal_shape, (M, K, r, l), (dM, dK, dr, dl))
+    return ratio * shape, dratio * shape + ratio * dshape
 
 
 def mesh_frequency(params):

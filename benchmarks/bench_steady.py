@@ -10,9 +10,10 @@ ratios side by side in this process):
 1. ``wormjax.steady_state`` against one default 2 s ``simulate(history=False)`` (target:
    at most 0.2 of it).
 2. A sweep of 10 mu x 10 k_w x 100 k_g = 10,000 designs of the steady peak of theta_gy
-   (target: at most 20 s on the machine's cores, wall time with compilation), beside the
-   same designs' 2 s transients, timed on 64 of them and scaled to 10,000 (stated as such:
-   running them all would take tens of minutes).
+   (target: at most 20 s on the machine's cores, wall time with compilation), in a fresh
+   process with one CPU device per core (as the ``wormjax`` command runs), beside the
+   same designs' 2 s transients, timed on 64 of them on one device and scaled to 10,000
+   (stated as such: running them all would take tens of minutes).
 3. ``jax.value_and_grad`` of the steady peak over its forward cost (target: at most 3x).
 4. ``simulate(p, t_end=0.5, dt=1e-5)`` with its defaults (Floquet report, history) against
    a plain numpy Newmark loop over the same steps (target: at least 50x).
@@ -57,17 +58,39 @@ def _grid(quick):
     return {"mu": list(mus), "k_w": list(k_w), "k_g": list(k_g)}
 
 
-def _steady_sweep(p, values):
-    start = time.perf_counter()
-    r = sweep.sweep(p, values, metrics=("peak:theta_gy",), dt=DT)
-    first = time.perf_counter() - start
-    start = time.perf_counter()
-    sweep.sweep(p, values, metrics=("peak:theta_gy",), dt=DT)
-    again = time.perf_counter() - start
-    peaks = np.asarray(r.metrics["peak:theta_gy"])
-    return dict(designs=r.size, wall_s=first, run_s=again, compile_s=first - again,
-                designs_per_s=r.size / again, nan_designs=int(np.sum(~np.isfinite(peaks))),
-                devices=len(jax.devices()), steps_per_period=r.settings["steps_per_period"])
+_SWEEP_SCRIPT = """
+import json, sys, time, warnings
+from wormjax.devices import use_cpu_devices
+devices = use_cpu_devices()          # every core, as the wormjax command does
+import numpy as np, wormjax
+from wormjax import sweep
+warnings.simplefilter("ignore")
+values = json.loads(sys.argv[1])
+p = wormjax.paper_preset()
+start = time.perf_counter()
+r = sweep.sweep(p, values, metrics=("peak:theta_gy",), dt=float(sys.argv[2]))
+first = time.perf_counter() - start
+start = time.perf_counter()
+sweep.sweep(p, values, metrics=("peak:theta_gy",), dt=float(sys.argv[2]))
+again = time.perf_counter() - start
+peaks = np.asarray(r.metrics["peak:theta_gy"])
+print(json.dumps(dict(designs=r.size, wall_s=first, run_s=again, compile_s=first - again,
+                      designs_per_s=r.size / again, nan_designs=int(np.sum(~np.isfinite(peaks))),
+                      devices=devices, steps_per_period=r.settings["steps_per_period"])))
+"""
+
+
+def _steady_sweep(values):
+    """The sweep in a fresh process that uses every core (the CPU device count is fixed at
+    start-up)."""
+    import json
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", _SWEEP_SCRIPT, json.dumps(values), repr(DT)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=1800)
+    if out.returncode != 0:
+        return dict(error=out.stderr[-2000:])
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _transient_sweep(p, values, designs):
@@ -111,7 +134,7 @@ def run(quick: bool = False) -> dict:
     repeats = 3 if quick else 5
     values = _grid(quick)
     out = dict(steady_vs_simulate=_steady_vs_simulate(p, repeats))
-    out["steady_sweep"] = _steady_sweep(p, values)
+    out["steady_sweep"] = _steady_sweep(values)
     out["transient_sweep"] = _transient_sweep(p, values, out["steady_sweep"]["designs"])
     out["steady_gradient"] = _gradient(p, repeats)
     out["default_simulate"] = _default_simulate(p, repeats)

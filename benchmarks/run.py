@@ -6,7 +6,8 @@
 Prints a table, writes every figure with the machine, CPU count, jax version and date to
 ``benchmarks/results/latest.json`` (atomic write) and draws
 ``benchmarks/results/latest.png``; ``--quick`` writes to ``benchmarks/results/quick/``
-instead (git-ignored) and refuses to write over the committed full-suite results. Cases (paper preset): one trajectory against numpy,
+instead (git-ignored) and refuses to write over the committed full-suite results. Cases (paper preset): the operating state, a 10,000-design steady sweep, its
+gradient and the default simulate call (bench_steady); one trajectory against numpy,
 numba, ROSS, solve_ivp and diffrax (bench_alternatives); cost growth with the horizon,
 sweeps over B parameter sets, gradient cost and the 64-point sweep against batched numpy
 (bench_scaling, and bench_sweep where present); the estimate of the limit (bench_limit);
@@ -33,7 +34,7 @@ import jax  # noqa: E402
 
 import wormjax  # noqa: E402,F401
 import wormjax.output  # noqa: E402
-from benchmarks import bench_alternatives, bench_limit, bench_scaling  # noqa: E402
+from benchmarks import bench_alternatives, bench_limit, bench_scaling, bench_steady  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 QUICK_RESULTS = ROOT / "benchmarks" / "results" / "quick"   # git-ignored scratch: --quick never touches latest.*
@@ -93,6 +94,13 @@ def targets(res: dict) -> list[dict]:
     rows_h = res.get("scaling", {}).get("horizon", {}).get("rows", [])
     g2m = [r for r in rows_h if r.get("mode") == "grad" and r.get("n_steps") == 2_000_000 and "peak_rss_mb" in r]
     add("peak memory of the 2M-step gradient", g2m[0]["peak_rss_mb"] / 1024 if g2m else None, 2.0, "<=", " GB")
+    st = res.get("steady", {}) or {}
+    add("steady_state / simulate(history=False) 2 s", (st.get("steady_vs_simulate") or {}).get("ratio"), 0.2, "<=")
+    sweep10k = st.get("steady_sweep") or {}
+    if sweep10k.get("designs", 0) >= 10_000:
+        add(f"steady sweep of {sweep10k['designs']} designs, wall s", sweep10k.get("wall_s"), 20.0, "<=", " s")
+    add("steady peak gradient / forward", (st.get("steady_gradient") or {}).get("ratio"), 3.0, "<=")
+    add("simulate(t_end=0.5, dt=1e-5) vs numpy loop", (st.get("default_simulate") or {}).get("ratio"), 50.0, ">=")
     mem = sw.get("gradient_memory") or {}
     if "peak_rss_MB" in mem:
         add(f"peak memory, {mem['steps']}-step gradient (bench_sweep)", mem["peak_rss_MB"] / 1024, 2.0, "<=", " GB")
@@ -161,6 +169,11 @@ def table(res: dict) -> str:
                      f"(wormjax at {100 * lim['fraction_of_bare_chain']:.0f} % of it)"
                      + (f"; best sweep at {100 * lim['sweep_fraction_of_peak']:.1f} % of peak"
                         if "sweep_fraction_of_peak" in lim else ""))
+    st = res.get("steady")
+    if st and "error" not in st:
+        lines.append("")
+        lines.append("Operating state and the default call (bench_steady)")
+        lines.extend("  " + line for line in bench_steady.report(st).splitlines())
     lines.append("")
     lines.append("Targets")
     for t in res.get("targets", []):
@@ -242,6 +255,7 @@ def main(argv=None) -> int:
         res["bench_sweep"] = _optional("bench_sweep", args.quick)
     else:
         res["bench_trajectory"] = res["bench_sweep"] = dict(skipped="not run in --quick (time budget)")
+    res["steady"] = bench_steady.run(args.quick)
     res["targets"] = targets(res)
     res["wall_s"] = time.perf_counter() - start
     text = table(res)

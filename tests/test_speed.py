@@ -72,7 +72,7 @@ def test_principal_parametric_resonance_has_no_operating_state(paper):
 
 def test_response_command_writes_the_curves(tmp_path, capsys):
     out = tmp_path / "resp"
-    rc = cli.main(["response", "--speed", "1300:1500:3", "--dt", str(DT), "--channels", "theta_gy",
+    rc = cli.main(["response", "--speed", "1300:1500:3", "--dt", "2e-5", "--channels", "theta_gy",
                    "--quiet", "--out", str(out)])
     _, err = capsys.readouterr()
     assert rc == 0, err

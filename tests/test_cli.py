@@ -281,7 +281,7 @@ def test_unwritable_out_is_refused_before_the_run(tmp_path, capsys, monkeypatch,
         monkeypatch.setattr(module, name, reached)
     (tmp_path / "file").write_text("x")
     for out in ("/proc/x", str(tmp_path / "file" / "x")):
-        extra = ["--set", "mu=0.05"] if command == "sweep" else []
+        extra = ["--set", "mu=0.05", "--response", "transient"] if command == "sweep" else []
         rc, _, err = run([command, *SHORT, *extra, "--out", out], capsys)
         assert rc == 2 and f"--out {out}" in err and len(err.strip().splitlines()) == 1, err
 
@@ -295,7 +295,8 @@ def test_huge_horizon_refused_and_estimate_matches_the_file(tmp_path, capsys):
     assert not (tmp_path / "a").exists()
     est = cli.estimate(cli.build_config(cli.build_parser().parse_args(["simulate", "--t-end", "300"])), "simulate",
                        every=20)
-    assert est["history_file_bytes"] == pytest.approx(744e6, rel=0.01)  # the size the issue measured
+    # the issue measured 744 MB for the 31 columns of then; the envelope adds 30 (min and max)
+    assert est["history_file_bytes"] == pytest.approx(744e6 * 61 / 31, rel=0.01)
     assert est["steps"] == 60_000_000
     # the estimate of a run that does go ahead is said first and matches what it writes
     rc, _, err = run(["simulate", "--t-end", "0.05", "--dt", "1e-5", "--out", str(tmp_path / "b")], capsys)

@@ -14,7 +14,7 @@ import pytest
 import wormjax
 from wormjax import sweep as S
 
-KW = dict(t_end=0.004, dt=1e-5, settle_time=0.001)
+KW = dict(response="transient", t_end=0.004, dt=1e-5, settle_time=0.001)
 # fast: metrics without a time integration (compile in seconds), 5 points: a batch of 4 and
 # one of 1 padded to the 2 devices
 FAST_VALUES = {"mu": [0.02, 0.03, 0.045, 0.06, 0.075]}

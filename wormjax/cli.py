@@ -29,6 +29,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
+import re
 import sys
 import time
 import warnings
@@ -246,7 +248,8 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
     samples = steps // every + 1 if history and command == "simulate" else 0
     per_sample = 8 * (1 + len(sim.dofs) + len(channel_names()))
     memory = HISTORY_COPIES * samples * per_sample
-    file_bytes = samples * 8 * (1 + 2 * len(sim.dofs) + 2)  # t, q, vibration, F_n, transmission error
+    # t, q, vibration with its min and max, F_n with its min and max, transmission error
+    file_bytes = samples * 8 * (1 + 4 * len(sim.dofs) + 4)
     if command in ("sweep", "response"):
         run_time = steps * points * SWEEP_STEP_COST
     elif command == "tune":
@@ -801,7 +804,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 VALUE_OPTIONS = ("--t-end", "--dt", "--every", "--param", "--set", "--steps", "--learning-rate", "--margin",
-                 "--harmonics")
+                 "--harmonics", "--speed", "--devices")
 
 
 def _attach_negative_values(argv):
@@ -811,15 +814,11 @@ def _attach_negative_values(argv):
     argv = list(argv)
     while i < len(argv):
         token = argv[i]
-        if token in VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-"):
-            try:
-                float(argv[i + 1])
-            except ValueError:
-                pass
-            else:
-                out.append(f"{token}={argv[i + 1]}")
-                i += 2
-                continue
+        # a value that starts like a negative number (also a list, "-5,10", or a range)
+        if token in VALUE_OPTIONS and i + 1 < len(argv) and re.fullmatch(r"-\.?[0-9][0-9eE+\-.,:]*", argv[i + 1]):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
         out.append(token)
         i += 1
     return out
@@ -963,5 +962,20 @@ def main(argv=None) -> int:
         return _interrupted(args, command)
 
 
+def run() -> None:
+    """The ``wormjax`` executable: :func:`main` on ``sys.argv``, then exit with its status.
+
+    After an interrupt the process leaves at once (``os._exit``, streams flushed): XLA's
+    threads may still be running the interrupted computation, and tearing the interpreter
+    down under them can crash the process instead of ending it with status 130.
+    """
+    status = main()
+    if status == EXIT_INTERRUPTED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

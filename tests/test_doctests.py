@@ -19,6 +19,8 @@ SLOW = {
     "wormjax.newmark.integrate",
     "wormjax.simulation.floquet_radius",
     "wormjax.simulation.simulate",
+    "wormjax.simulation.steady_state",
+    "wormjax.speed",
     "wormjax.tune.tune",
 }
 

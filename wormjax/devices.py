@@ -14,10 +14,10 @@ beforehand is fine. Afterwards the count is fixed for the life of the process, a
 :func:`use_cpu_devices` raises a RuntimeError that says so (unless the count asked for is
 the one already in use).
 
-Example:
+Example (at the top of a script; not run as a doctest, whose process has started JAX):
     >>> import wormjax
     >>> from wormjax.devices import use_cpu_devices
-    >>> use_cpu_devices(1)   # doctest: +SKIP  (the doctest process has started JAX already)
+    >>> use_cpu_devices(1)   # doctest: +SKIP
     1
 """
 
@@ -80,7 +80,7 @@ def use_cpu_devices(n: int | None = None, *, if_started: str = "raise") -> int:
 
     Example:
         >>> from wormjax.devices import use_cpu_devices
-        >>> use_cpu_devices()     # doctest: +SKIP  (first thing in a script or notebook)
+        >>> use_cpu_devices()     # doctest: +SKIP
         2
     """
     if if_started not in IF_STARTED:

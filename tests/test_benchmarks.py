@@ -16,6 +16,9 @@ from benchmarks import run as suite  # noqa: E402
 
 import numpy_reference  # noqa: E402
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def drive():

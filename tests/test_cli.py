@@ -13,6 +13,9 @@ import pytest
 import wormjax
 from wormjax import cli, config
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 SHORT = ["--t-end", "0.05", "--dt", "1e-5", "--quiet"]
 STEADY = ["--dt", "2e-5", "--quiet"]   # the operating state: one mesh period of 2000 steps
 

@@ -11,6 +11,9 @@ import pytest
 from wormjax import cli
 from wormjax import devices as D
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 
 def _python(code, **env):
     full = dict(os.environ, JAX_PLATFORMS="cpu")

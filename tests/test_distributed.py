@@ -14,6 +14,9 @@ import pytest
 import wormjax
 from wormjax import sweep as S
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 KW = dict(response="transient", t_end=0.004, dt=1e-5, settle_time=0.001)
 # fast: metrics without a time integration (compile in seconds), 5 points: a batch of 4 and
 # one of 1 padded to the 2 devices

@@ -10,6 +10,9 @@ from wormjax import mesh, newmark
 
 import numpy_reference
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 # Short horizon at dt = 1e-5 (3000 steps): long enough for the vibration to build up.
 RUN = dict(t_end=0.03, dt=1e-5, settle_time=0.005)
 KW = dict(response="transient", **RUN)

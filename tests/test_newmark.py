@@ -111,6 +111,7 @@ def test_forced_damped_sdof_steady_state():
 # ----------------------------------------------------------------------------- accuracy
 
 
+@pytest.mark.slow
 def test_second_order_convergence_14_dof():
     sysm = random_system(mesh_frequency=3.0)   # Harmonic f: smooth
     v0 = np.random.default_rng(3).standard_normal(14) * 0.05
@@ -211,6 +212,7 @@ def test_rank_one_solve_matches_dense_solve(gamma, beta):
     close(out.channel("Fn"), ref["y"][:, 0], "channel Fn")
 
 
+@pytest.mark.slow
 def test_history_window_and_decimation():
     sysm = random_system(seed=4)
     kw = dict(t_end=1.0, dt=1e-3, v0=np.ones(14) * 0.1)
@@ -302,6 +304,7 @@ def _stack(systems):
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *systems)
 
 
+@pytest.mark.slow
 def test_vmap_over_systems_equals_loop():
     systems = [random_system(n=5, seed=s, f=fluctuation.Harmonic(1.3 + 0.2 * s, jnp.array([0.2 + 0.1 * s]),
                                                                  jnp.array([0.1])))

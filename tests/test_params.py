@@ -33,6 +33,7 @@ def test_mesh_frequency_is_25_hz_for_table_2():
     assert float(wormjax.model.mesh_frequency(p)) == pytest.approx(25.0, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_every_leaf_is_a_float_reachable_by_grad_and_vmap():
     p = wormjax.paper_preset()
     leaves = jax.tree_util.tree_leaves(p)

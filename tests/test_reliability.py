@@ -18,6 +18,9 @@ import pytest
 
 from wormjax import cli
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 COMMANDS = ("simulate", "modes", "sweep", "tune", "check")
 EXTRA = {"sweep": ["--set", "mu=0.05,0.06", "--response", "transient"], "tune": ["--steps", "1", "--response", "transient"]}
 INTEGRATING = ("simulate", "sweep", "tune")  # the commands a horizon applies to

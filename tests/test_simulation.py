@@ -14,6 +14,9 @@ from wormjax.defaults import DT as DEFAULT_DT
 
 import numpy_reference
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def paper():

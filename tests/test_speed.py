@@ -17,6 +17,9 @@ import wormjax
 from wormjax import cli, speed
 from wormjax.params import RPM
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 DT = 4e-5
 
 

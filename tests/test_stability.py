@@ -164,6 +164,7 @@ def test_gradient_of_radius_matches_finite_differences():
         assert abs(fd) > 1e-4
 
 
+@pytest.mark.slow
 def test_gradient_with_rigid_mode_is_finite_and_matches():
     base = rigid_chain(alpha=0.0)
     dt = 1.0 / 40.0 / 200

@@ -98,6 +98,7 @@ def rigid_chain_system(alpha=0.0):
     return dataclasses.replace(base, F=jnp.asarray(F))
 
 
+@pytest.mark.slow
 def test_long_time_stepping_converges_to_the_orbit():
     sysm = rigid_chain_system()
     steps = 200
@@ -134,7 +135,7 @@ def mathieu_periodic_solution(t, *, w0, zeta, eps, fm, F, harmonics=40):
     return np.real(np.exp(1j * np.outer(t, ks * W)) @ coeff)
 
 
-@pytest.mark.parametrize("fm", [0.7, 3.1])
+@pytest.mark.parametrize("fm", [0.7, pytest.param(3.1, marks=pytest.mark.slow)])
 def test_mathieu_orbit_converges_to_the_harmonic_series_at_second_order(fm):
     w0, zeta, eps, F = 2.0 * np.pi, 0.05, 0.4, 3.0
     f = fluctuation.Harmonic(0.0, jnp.array([1.0]), jnp.array([0.0]))   # K = w0^2 (1 + eps cos)
@@ -155,6 +156,7 @@ def test_mathieu_orbit_converges_to_the_harmonic_series_at_second_order(fm):
 # The orbit solve is ill-conditioned (a multiplier at 0.999: 1 - Phi is near singular), so
 # the differences' round-off grows as the step shrinks; each step is where truncation and
 # round-off of the difference are both below the tolerance.
+@pytest.mark.slow
 @pytest.mark.parametrize("name, rel_step", [("mu", 1e-4), ("k_w", 1e-5), ("k_g", 1e-5), ("rayleigh_beta", 1e-4),
                                             ("worm_speed", 1e-6), ("I_wy", 1e-3)])
 def test_gradient_of_the_steady_peak_matches_finite_differences(paper, name, rel_step):
@@ -170,6 +172,7 @@ def test_gradient_of_the_steady_peak_matches_finite_differences(paper, name, rel
     assert float(g) == pytest.approx(float(fd), rel=1e-4)
 
 
+@pytest.mark.slow
 def test_vmap_over_parameter_sets_equals_a_loop(paper):
     mus = jnp.array([0.04, 0.055, 0.065])
 

@@ -100,6 +100,7 @@ def _final_state(sysm, adjoint, q0, v0, scale):
     return jnp.concatenate([out.final.q, out.final.v])
 
 
+@pytest.mark.slow
 def test_checkpoint_reverse_pass_equals_autodiff_of_the_plain_scan():
     sysm = small_system(load=False)
     rng = np.random.default_rng(2)
@@ -118,6 +119,7 @@ def test_checkpoint_reverse_pass_equals_autodiff_of_the_plain_scan():
     np.testing.assert_allclose(custom[2], fd, rtol=1e-6, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_forward_mode_needs_the_direct_adjoint():
     sysm = small_system(load=False)
     q0, v0 = jnp.ones(5), jnp.zeros(5)

@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 STUDIES = Path(__file__).resolve().parent.parent / "studies"
 
 

@@ -15,6 +15,9 @@ import wormjax
 from wormjax import metrics as M
 from wormjax import sweep as S
 
+# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
+pytestmark = pytest.mark.slow
+
 KW = dict(response="transient", t_end=0.03, dt=1e-5, settle_time=0.005)  # y2 vibrates after ~0.015 s
 VALUES = {"mu": [0.03, 0.07], "k_g": [0.3e8, 0.4e8]}
 NAMES = ("peak:y2", "rms:theta_gx", "efficiency", "min_mesh_force")

@@ -98,7 +98,8 @@ def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx
 def _throughput(params, quick):
     t_end, dt, settle = (0.02, 1e-5, 0.005) if quick else (0.1, 1e-5, 0.02)
     values = {"mu": list(MU), "k_g": list(K_G)}
-    kw = dict(metrics=("peak:theta_gx",), t_end=t_end, dt=dt, settle_time=settle, batch_size=64)
+    kw = dict(metrics=("peak:theta_gx",), response="transient", t_end=t_end, dt=dt, settle_time=settle,
+              batch_size=64)
     t0 = time.perf_counter()
     first = _sweep.sweep(params, values, **kw)
     t_first = time.perf_counter() - t0
@@ -126,7 +127,7 @@ def _grad_cost(params, quick):
     import jax
 
     t_end, dt, settle = (0.05, 1e-5, 0.01) if quick else (0.5, 5e-6, 0.1)
-    kw = dict(t_end=t_end, dt=dt, settle_time=settle)
+    kw = dict(response="transient", t_end=t_end, dt=dt, settle_time=settle)
     fwd = jax.jit(lambda p: _metrics.peak_amplitude(p, "theta_gx", **kw))
     vag = jax.jit(jax.value_and_grad(lambda p: _metrics.peak_amplitude(p, "theta_gx", **kw)))
     out = {"steps": int(round(t_end / dt)), "t_end": t_end, "dt": dt}
@@ -149,7 +150,8 @@ MEMORY_SCRIPT = textwrap.dedent("""
     import sys, time, jax, wormjax
     t_end, dt = float(sys.argv[1]), float(sys.argv[2])
     p = wormjax.paper_preset()
-    f = jax.jit(jax.value_and_grad(lambda q: wormjax.peak_amplitude(q, "theta_gx", t_end=t_end, dt=dt,
+    f = jax.jit(jax.value_and_grad(lambda q: wormjax.peak_amplitude(q, "theta_gx", response="transient",
+                                                                     t_end=t_end, dt=dt,
                                                                      settle_time=min(0.5, t_end / 4))))
     t0 = time.perf_counter()
     v, g = f(p)

@@ -479,10 +479,12 @@ def _steps_bwd(unroll, residuals, cotangents):
     op, z0, xs, Z = residuals
     ct_end, ct_Z = cotangents
 
+    rows = _step.transposed(op)                  # once for the whole chunk
+
     def back(z_bar, x):
         ct_out, x_k = x
         g = z_bar + ct_out                       # cotangent of the step's result
-        return _step.transpose(op, g, x_k), g
+        return _step.transpose(op, g, x_k, rows), g
 
     # The loop emits g alone (fewer writes per step); the rest follows vectorised.
     z0_bar, G = jax.lax.scan(back, ct_end, (ct_Z, xs), reverse=True, unroll=unroll)

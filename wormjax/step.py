@@ -59,6 +59,7 @@ __all__ = [
     "sherman_morrison_weight",
     "steps_per_period",
     "transpose",
+    "transposed",
 ]
 
 
@@ -246,12 +247,22 @@ def linearise(op: StepOperator, x: StepInputs):
     return S_k, b_k
 
 
-def transpose(op: StepOperator, g, x: StepInputs):
-    """``S_k^T g`` for the step's linear part S_k, at the cost of one step (the reverse pass)."""
+def transposed(op: StepOperator) -> jax.Array:
+    """The rows ``[mesh_next; mesh_now; L^T]`` (2n + 2, 2n) that :func:`transpose` applies in
+    one product; build it once for a sequence of reverse steps."""
     m = op.size
-    c_bar = -x.weight_next * (op.mesh_next @ g)
-    p_bar = -x.f_now * (op.mesh_now @ g + op.c_mesh * c_bar)
-    return g @ op.transition[:m] + c_bar * op.transition[m] + p_bar * op.transition[m + 1]
+    return jnp.concatenate([op.mesh_next[None], op.mesh_now[None], op.transition[:m].T])
+
+
+def transpose(op: StepOperator, g, x: StepInputs, rows=None):
+    """``S_k^T g`` for the step's linear part S_k, at the cost of one step (the reverse pass).
+    ``rows``: :func:`transposed` of op, where it is precomputed."""
+    m = op.size
+    rows = transposed(op) if rows is None else rows
+    w = rows @ g
+    c_bar = -x.weight_next * w[0]
+    p_bar = -x.f_now * (w[1] + op.c_mesh * c_bar)
+    return w[2:] + c_bar * op.transition[m] + p_bar * op.transition[m + 1]
 
 
 def compose(op: StepOperator, xs: StepInputs):

@@ -192,6 +192,18 @@ jax.tree_util.register_dataclass(
 )
 
 
+def _with_warnings(response: DriveResponse, found: list, where: str) -> DriveResponse:
+    """The response with its warnings (a flank separation added where F_n < 0), each also
+    issued as a Python warning."""
+    fn_min = float(response.extremes("F_n")[0])
+    if fn_min < 0.0:
+        found = found + [f"the normal mesh load falls to {fn_min:.4g} N < 0{where}: the flanks would "
+                         f"separate, which this linear model does not represent"]
+    for message in found:
+        warnings.warn(message, stacklevel=3)
+    return dataclasses.replace(response, warnings=tuple(found))
+
+
 @functools.partial(jax.jit, static_argnames=("formulation",))
 def _drive_parts(params, *, formulation):
     """The assembled drive, its static equilibrium and its channels, in one compiled call."""
@@ -255,15 +267,7 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
         channel_names=out.observable_names, formulation=formulation, dt=out.dt,
         n_steps=out.n_steps, settle_time=float(settle_time), floquet=report,
     )
-    if concrete:
-        fn_min = float(response.extremes("F_n")[0])
-        if fn_min < 0.0:
-            found.append(f"the normal mesh load falls to {fn_min:.4g} N < 0: the flanks would separate, "
-                         f"which this linear model does not represent")
-        response = dataclasses.replace(response, warnings=tuple(found))
-        for message in found:
-            warnings.warn(message, stacklevel=2)
-    return response
+    return _with_warnings(response, found, "") if concrete else response
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "formulation", "gamma", "beta"))
@@ -330,15 +334,7 @@ def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | No
         dof_names=out.dof_names, channel_names=out.observable_names, formulation=formulation,
         dt=float(dt_used) if concrete else 0.0, n_steps=steps, settle_time=0.0, floquet=report,
     )
-    if concrete:
-        fn_min = float(response.extremes("F_n")[0])
-        if fn_min < 0.0:
-            found.append(f"the normal mesh load falls to {fn_min:.4g} N < 0 in the operating state: "
-                         f"the flanks would separate, which this linear model does not represent")
-        response = dataclasses.replace(response, warnings=tuple(found))
-        for message in found:
-            warnings.warn(message, stacklevel=2)
-    return response
+    return _with_warnings(response, found, " in the operating state") if concrete else response
 
 
 def floquet_radius(params, dt: float = _defaults.DT, *, formulation: str = "consistent",

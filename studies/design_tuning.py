@@ -87,12 +87,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int)
     ap.add_argument("--learning-rate", type=float, default=tune.DEFAULT_LEARNING_RATE)
     args = ap.parse_args(argv)
-    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite, option="--out")
-    with folder:
-        status = _study(args, folder)
-        folder.commit(command=["python", f"studies/design_tuning.py", *(sys.argv[1:] if argv is None else argv)],
-                      wormjax_version=wormjax.__version__)
-    return status
+    return output.run_in_results_folder(_study, args, argv, "studies/design_tuning.py")
 
 
 def _study(args, folder) -> int:

@@ -155,12 +155,7 @@ def main(argv=None) -> int:
     ap.add_argument("--overwrite", action="store_true", help="replace a folder that holds other files too")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite, replaces=OWN_OUTPUTS, option="--out")
-    with folder:
-        status = _study(args, folder)
-        folder.commit(command=["python", f"studies/paper_reproduction.py", *(sys.argv[1:] if argv is None else argv)],
-                      wormjax_version=wormjax.__version__)
-    return status
+    return output.run_in_results_folder(_study, args, argv, "studies/paper_reproduction.py", replaces=OWN_OUTPUTS)
 
 
 def _study(args, folder) -> int:

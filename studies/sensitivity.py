@@ -54,12 +54,7 @@ def main(argv=None) -> int:
                     help="only the operating state (skip the runs from rest and their gradients)")
     ap.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
-    folder = output.prepare_results_folder(args.out, overwrite=args.overwrite, option="--out")
-    with folder:
-        status = _study(args, folder)
-        folder.commit(command=["python", f"studies/sensitivity.py", *(sys.argv[1:] if argv is None else argv)],
-                      wormjax_version=wormjax.__version__)
-    return status
+    return output.run_in_results_folder(_study, args, argv, "studies/sensitivity.py")
 
 
 def peak_function(base, names, s, response):

@@ -594,3 +594,25 @@ def summary_table(rows, columns=None, *, precision: int = 6, title: str | None =
     for row in cells:
         out.append(line([t for t, _ in row], [is_num for _, is_num in row]))
     return "\n".join(out)
+
+
+def run_in_results_folder(study, args, argv, script: str, *, replaces=()) -> int:
+    """Run ``study(args, folder)`` in the checked results folder ``args.out`` of a study
+    script and commit the folder with the script's command line; returns the study's status.
+
+    Args:
+        study: callable(args, folder) -> int. args: parsed arguments with ``out`` and
+            ``overwrite``. argv: the argument list given to the script's main (None: sys.argv).
+        script: the script's path in the repository, for the manifest.
+        replaces: file names of the study's own outputs that may be replaced.
+    """
+    import sys
+
+    import wormjax
+
+    folder = prepare_results_folder(args.out, overwrite=args.overwrite, replaces=replaces, option="--out")
+    with folder:
+        status = study(args, folder)
+        folder.commit(command=["python", script, *(sys.argv[1:] if argv is None else argv)],
+                      wormjax_version=wormjax.__version__)
+    return status

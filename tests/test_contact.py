@@ -43,13 +43,15 @@ def _run(sys_, dt, n_steps, q0, v0, load=None):
     return np.asarray(out.q), np.asarray(out.v)
 
 
-def test_backlash_step_equals_dense_reference():
+@pytest.mark.parametrize("law", ["one_sided", "backlash"])
+def test_step_with_a_load_equals_dense_reference(law):
     """The rank-one step with its two pieces per flank is the dense Newmark loop of the same
-    law: both flanks are hit (a rectangular f and a harmonic load), and every step agrees."""
+    law: the flanks separate (with backlash both are hit) under a rectangular f and a
+    harmonic load, and every step agrees."""
     case = _two_dof_case()
     dt, n_steps = 0.01, 3000
     f = fluctuation.Rectangular(contact_ratio=1.6)
-    sys_ = _contact_system(case["M"], case["C0"], case["Kc"], case["u"], case["w"], case["F"], law="backlash",
+    sys_ = _contact_system(case["M"], case["C0"], case["Kc"], case["u"], case["w"], case["F"], law=law,
                            eta=case["eta"], u_b=case["u_b"], w_b=case["w_b"], clearance=case["clearance"],
                            f=f, mesh_frequency=0.37)
     load = newmark.Load(direction=jnp.array([1.0, 0.0]), shape=newmark.Cosine(frequency=0.21, amplitude=1.2))
@@ -59,11 +61,11 @@ def test_backlash_step_equals_dense_reference():
     f_levels = np.asarray(jax.vmap(f)(t * 0.37))
     g_levels = 1.2 * np.cos(2 * np.pi * 0.21 * t)
     out = ref.newmark_contact_dense(case["M"], case["C0"], case["Kc"], case["u"], case["w"], case["F"],
-                                    law="backlash", f_levels=f_levels, dt=dt, q0=q0, v0=v0, eta=case["eta"],
+                                    law=law, f_levels=f_levels, dt=dt, q0=q0, v0=v0, eta=case["eta"],
                                     u_b=case["u_b"], w_b=case["w_b"], clearance=case["clearance"],
                                     load_dir=np.array([1.0, 0.0]), g_levels=g_levels)
     pieces = set(np.unique(out["piece"]).tolist())
-    assert {ref.FREE, ref.DRIVE, ref.BACK} <= pieces       # every piece is visited
+    assert ({ref.FREE, ref.DRIVE, ref.BACK} if law == "backlash" else {ref.FREE, ref.DRIVE}) <= pieces
     scale = np.max(np.abs(out["q"]))
     np.testing.assert_allclose(q, out["q"], rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(v, out["v"], rtol=0, atol=1e-9 * np.max(np.abs(out["v"])))

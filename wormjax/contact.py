@@ -28,7 +28,8 @@ The laws (:data:`LAWS`):
 
 Each law is a function of the state (q, v), so the accelerations the step needs follow
 from the equation of motion at t_n as for the linear mesh. One implicit Newmark step with
-a law (:func:`step_loads`): the new state is the free solution (no mesh load at t_n+1)
+a law (:func:`step_loads`; what depends on f(t_n+1) alone, :func:`step_coefficients`, is
+computed ahead of the loop): the new state is the free solution (no mesh load at t_n+1)
 minus the responses to the new loads, so each flank's new compression is ``delta = c - F s``
 (c the free solution's, F the step's flexibility) and its rate ``delta' = c' - a1 F s``
 (a1 = gamma / (beta dt)). For one flank the load solves ``s = max(0, f delta + eta delta')``,
@@ -54,7 +55,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-__all__ = ["LAWS", "Contact", "check_law", "law_loads", "step_loads"]
+__all__ = ["LAWS", "Contact", "check_law", "law_loads", "step_coefficients", "step_loads"]
 
 LAWS = ("linear", "one_sided", "backlash")
 
@@ -114,44 +115,57 @@ def law_loads(contact: Contact, f, delta, rate, back_delta, back_rate):
     return s, _flank_load(f, contact.damping, back_delta, back_rate)
 
 
-def _one_flank(f, eta, a1, flex, c, c_rate):
-    """The load of a flank alone in one step: the piece of the module docstring that holds."""
-    return jnp.maximum(0.0, f * c + eta * c_rate) / (1.0 + (f + eta * a1) * flex)
+def step_coefficients(contact: Contact, f, flexibility, a1):
+    """What the step's loads at t_n+1 need of f(t_n+1), ahead of the loop (vectorised in f).
+
+    With ``lam = f + eta a1`` (a flank's law per unit compression of the step, its rate
+    moving by ``a1`` times it), a flank alone carries ``max(0, push) / (1 + lam F_ii)`` and
+    moves the other flank's push by ``-lam F_oi`` per unit load; both together solve
+    ``(I + lam F) s = push``.
+
+    Args:
+        contact: the law. f: f(t_n+1) (...,).
+        flexibility: (2, 2) ``[[w.P, w.P_b], [w_b.P, w_b.P_b]]`` with P, P_b the new state's
+            displacement response to a unit load of each flank.
+        a1: gamma / (beta dt).
+
+    Returns:
+        One flank: (...,) the load per unit push. Two flanks: (..., 8) the gains of the
+        drive and back flank alone, ``lam F_10`` and ``lam F_01`` (the other flank's push per
+        unit load of each), and ``(I + lam F)^-1`` by rows.
+    """
+    lam = f + contact.damping * a1
+    if not contact.has_back_flank:
+        return 1.0 / (1.0 + lam * flexibility[0, 0])
+    a, b = 1.0 + lam * flexibility[0, 0], lam * flexibility[0, 1]
+    e, d = lam * flexibility[1, 0], 1.0 + lam * flexibility[1, 1]
+    det = a * d - b * e       # Cramer's rule: no LAPACK under vmap
+    return jnp.stack([1.0 / a, 1.0 / d, e, b, d / det, -b / det, -e / det, a / det], axis=-1)
 
 
-def step_loads(contact: Contact, f, flexibility, a1, free_state):
+def step_loads(contact: Contact, coefficients, push):
     """The mesh loads at t_n+1 of one implicit Newmark step.
 
     Args:
-        contact: the law. f: f(t_n+1).
-        flexibility: (2, 2) ``[[w.P, w.P_b], [w_b.P, w_b.P_b]]`` with P, P_b the new state's
-            displacement response to a unit load of each flank.
-        a1: gamma / (beta dt): the new rate moves by ``a1`` times the new compression.
-        free_state: (4,) the free solution's (delta, delta', delta_b, delta_b') (compressions,
-            with the clearance already taken off delta_b).
+        contact: the law. coefficients: :func:`step_coefficients` of this step.
+        push: (k,) each flank's law at the free solution (no mesh load at t_n+1),
+            ``f c + eta c'`` with c the compression (clearance taken off the back flank's)
+            and c' its rate.
 
     Returns:
-        (s, s_b) at t_n+1.
+        (s, s_b) at t_n+1: the drive flank's solution where the back flank stays unloaded
+        at it, else the back flank's where the drive flank stays unloaded at it, else both.
     """
-    eta = contact.damping
-    c, c_rate = free_state[0::2], free_state[1::2]          # (drive, back) of each
     if not contact.has_back_flank:
-        s = _one_flank(f, eta, a1, flexibility[0, 0], c[0], c_rate[0])
+        s = jnp.maximum(0.0, push[0]) * coefficients
         return s, jnp.zeros_like(s)
-    # Both flanks at once, as vectors (drive, back): fewer operations in the step's chain.
-    lam = f + eta * a1
-    push = f * c + eta * c_rate
-    alone = jnp.maximum(0.0, push) / (1.0 + lam * jnp.diagonal(flexibility))
-    cross = jnp.stack([flexibility[1, 0], flexibility[0, 1]])   # the other flank per unit load
-    # The other flank's law at each flank's solution: (back at drive's, drive at back's).
-    other = _flank_load(f, eta, c[::-1] - cross * alone, c_rate[::-1] - a1 * cross * alone)
-    # (I + lam F) [s, s_b] = push by Cramer's rule (no LAPACK in vmap).
-    a, b = 1.0 + lam * flexibility[0, 0], lam * flexibility[0, 1]
-    e, d = lam * flexibility[1, 0], 1.0 + lam * flexibility[1, 1]
-    det = a * d - b * e
-    both = jnp.stack([d * push[0] - b * push[1], a * push[1] - e * push[0]]) / det
-    drive_only = other[0] <= 0.0
-    back_only = ~drive_only & (other[1] <= 0.0)
-    s = jnp.where(drive_only, alone[0], jnp.where(back_only, 0.0, both[0]))
-    s_b = jnp.where(drive_only, 0.0, jnp.where(back_only, alone[1], both[1]))
+    k = coefficients
+    alone, alone_b = jnp.maximum(0.0, push[0]) * k[0], jnp.maximum(0.0, push[1]) * k[1]
+    back_at_drive = push[1] - k[2] * alone          # the back flank's law at the drive's solution
+    drive_at_back = push[0] - k[3] * alone_b
+    both, both_b = k[4] * push[0] + k[5] * push[1], k[6] * push[0] + k[7] * push[1]
+    drive_only = back_at_drive <= 0.0
+    back_only = ~drive_only & (drive_at_back <= 0.0)
+    s = jnp.where(drive_only, alone, jnp.where(back_only, 0.0, both))
+    s_b = jnp.where(drive_only, 0.0, jnp.where(back_only, alone_b, both_b))
     return s, s_b

@@ -58,6 +58,7 @@ __all__ = [
     "Stats",
     "check_time_step",
     "combine_stats",
+    "default_unroll",
     "integrate",
     "observables",
     "steps",
@@ -324,6 +325,7 @@ def _make_plan(system, *, t_end, dt, gamma, beta, save, load, progress, chunk_st
         chunk = int(chunk_steps)
     if progress is not None and not callable(progress):
         raise TypeError(f"progress must be callable(fraction, steps_done, total_steps), got {progress!r}")
+    unroll = default_unroll(getattr(system, "contact", None) is not None) if unroll is None else unroll
     if not _checks.is_integer(unroll) or unroll < 1:
         raise ValueError(f"unroll must be an integer >= 1, got {unroll!r}")
     if not isinstance(adjoint, ADJOINTS):
@@ -353,7 +355,7 @@ def integrate(
     load: Load | None = None,
     progress: Callable | None = None,
     chunk_steps: int | None = None,
-    unroll: int = 2,
+    unroll: int | None = None,
     check_dt: bool = True,
     adjoint=CheckpointAdjoint(),
     start_step: int = 0,
@@ -379,7 +381,8 @@ def integrate(
             Reported for calls outside jit/vmap/grad; ignored inside them.
         chunk_steps: steps per checkpointed chunk (default ~sqrt(n_steps)); memory of
             reverse mode is about ``n_steps / chunk_steps + chunk_steps`` states.
-        unroll: unrolling of the inner step loop (a speed knob; results are identical).
+        unroll: unrolling of the inner step loop (a speed knob; results are identical);
+            None: 2 for a linear mesh, 1 with a contact law.
         check_dt: issue the :func:`check_time_step` warnings.
         adjoint: :class:`CheckpointAdjoint` (default, reverse mode) or
             :class:`DirectAdjoint` (forward mode and hessians too).
@@ -506,6 +509,12 @@ def _sample(run: _Run, q, v, f, g):
     return rec
 
 
+def default_unroll(contact_law: bool) -> int:
+    """The inner loop's unrolling: 2 for a linear mesh, 1 with a contact law (unrolled, XLA
+    recomputes the law's chain of the first state to store it: 2.5x the step's cost)."""
+    return 1 if contact_law else 2
+
+
 def _steps_forward(unroll, op, z0, xs):
     def one(z, x):
         z_next = _step.apply(op, z, x)
@@ -546,7 +555,8 @@ def _steps_bwd(unroll, residuals, cotangents):
 _steps.defvjp(_steps_fwd, _steps_bwd)
 
 
-def steps(op: _step.StepOperator, z0, xs: _step.StepInputs, *, adjoint=CheckpointAdjoint(), unroll: int = 2):
+def steps(op: _step.StepOperator, z0, xs: _step.StepInputs, *, adjoint=CheckpointAdjoint(),
+          unroll: int | None = None):
     """The states after each of a sequence of steps, differentiated as ``adjoint`` says.
 
     Args:
@@ -554,13 +564,14 @@ def steps(op: _step.StepOperator, z0, xs: _step.StepInputs, *, adjoint=Checkpoin
         xs: the steps' :class:`wormjax.step.StepInputs` (leaves (k,)); dt may be traced.
         adjoint: :class:`CheckpointAdjoint` (hand-written reverse pass; a time-dependent
             load falls back to autodiff) or :class:`DirectAdjoint`.
-        unroll: unrolling of the loop (speed only).
+        unroll: unrolling of the loop (speed only; None: :func:`default_unroll`).
 
     Returns:
         (z_k, Z): the last state and the (k, 2n) states z_1 .. z_k.
     """
     if not isinstance(adjoint, ADJOINTS):
         raise TypeError(f"adjoint must be wormjax.newmark.CheckpointAdjoint() or DirectAdjoint(), got {adjoint!r}")
+    unroll = default_unroll(isinstance(op, _step.ContactOperator)) if unroll is None else unroll
     # The hand-written reverse pass is that of the linear step; a contact law's is autodiff.
     if isinstance(adjoint, CheckpointAdjoint) and xs.g_now is None and isinstance(op, _step.StepOperator):
         return _steps(unroll, op, z0, xs)

@@ -112,9 +112,11 @@ jax.tree_util.register_dataclass(
 class StepInputs:
     """Per-step inputs of a sequence of k steps (a pytree; each leaf (k,)).
 
-    f_now: f at t_n; weight_next: Sherman-Morrison weight of f at t_n+1 (a linear mesh),
-    or a one-flank contact law's load per unit push at t_n+1 (None with two flanks). g_now, g_next: the time-dependent load's g at t_n and t_n+1, or None without
-    one. f_next: f at t_n+1 for a step with a contact law (which finds its own loads), or None.
+    f_now: f at t_n. weight_next: what the new mesh load needs of f at t_n+1: the
+    Sherman-Morrison weight (a linear mesh), or
+    :func:`wormjax.contact.step_coefficients` (a contact law; (k, 8) with two flanks).
+    g_now, g_next: the time-dependent load's g at t_n and t_n+1, or None without one.
+    f_next: f at t_n+1 for a step with a contact law (which finds its own loads), or None.
     """
 
     f_now: jax.Array
@@ -135,15 +137,16 @@ class ContactOperator:
     base: the :class:`StepOperator` of the system without the mesh (its C without the mesh
     damper) whose ``mesh_now``/``mesh_next`` carry the drive flank's load.
     transition: (2n + 4k, 2n) for k flanks (1 one-sided, 2 with backlash): rows L (of base),
-    the probe rows and the probe rows times L: one product gives L z, the flanks'
-    compressions and rates now, and those of the free solution's L z part (no second product
-    in the step's chain). With one flank the rate row carries eta (the law in the loop is
-    ``max(0, f y_q + y_v)``).
-    probe: (2k, 2n) rows giving (w . q, w . v [, w_b . q, w_b . v]) of a state.
-    free_offset, free_now, free_back: (2k,) the transition's probe rows applied to base.offset,
-    base.mesh_now, back_now.
-    clear: (2k,) the clearance where the probe reads the back flank's compression, else 0.
-    back_now, back_next: (2n,) what a unit back-flank load at t_n, t_n+1 does to z_n+1.
+    the law's rows and the law's rows times L: one product gives L z, the flanks'
+    compressions and eta times their rates now, and those of the free solution's L z part
+    (no second product in the step's chain), so a flank's law is ``max(0, f y_q + y_v)``.
+    probe: (2k, 2n) rows giving the flanks' compressions and then their rates of a state,
+    (w . q [, w_b . q], w . v [, w_b . v]).
+    free_offset: (2k,) the law's rows applied to base.offset, the clearance taken off the back
+    flank's compression. free_loads: (2k, k) the law's rows applied to what a unit load of
+    each flank at t_n does to z_n+1.
+    clear: (k,) the clearance of each flank's compression (0 for the drive flank).
+    loads_now, loads_next: (k, 2n) what a unit load of each flank at t_n, t_n+1 does to z_n+1.
     flexibility: (2, 2) the flanks' compressions per unit load at t_n+1 (both flanks).
     a1: gamma / (beta dt). accel_back: (n,) M^-1 u_b. contact: the law.
     """
@@ -151,14 +154,13 @@ class ContactOperator:
     base: StepOperator
     transition: jax.Array
     probe: jax.Array
-    back_now: jax.Array
-    back_next: jax.Array
+    loads_now: jax.Array
+    loads_next: jax.Array
     flexibility: jax.Array
     a1: jax.Array
     accel_back: jax.Array
     free_offset: jax.Array
-    free_now: jax.Array
-    free_back: jax.Array
+    free_loads: jax.Array
     clear: jax.Array
     contact: _contact.Contact
 
@@ -166,6 +168,10 @@ class ContactOperator:
     def size(self) -> int:
         return self.base.size
 
+    @property
+    def flanks(self) -> int:
+        """k, the flanks the law loads (1 one-sided, 2 with backlash)."""
+        return self.clear.shape[-1]
 
 
 jax.tree_util.register_dataclass(
@@ -228,10 +234,11 @@ def _build_contact(system, dt, gamma, beta, load_direction=None) -> ContactOpera
     n = system.M.shape[0]
     u_b, w_b, w = contact.back_force, contact.back_deflection, system.kt_deflection
     pad = jnp.zeros(n)
-    probe = jnp.stack([jnp.concatenate([w, pad]), jnp.concatenate([pad, w])]
-                      + ([jnp.concatenate([w_b, pad]), jnp.concatenate([pad, w_b])] if contact.has_back_flank else []))
-    # One flank: the rate rows carry eta, so the law is max(0, f y_q + y_v) in the loop.
-    rows = probe if contact.has_back_flank else probe * jnp.stack([1.0, contact.damping])[:, None]
+    deflections = [w, w_b] if contact.has_back_flank else [w]
+    k = len(deflections)
+    probe = jnp.stack([jnp.concatenate([d, pad]) for d in deflections]
+                      + [jnp.concatenate([pad, d]) for d in deflections])
+    rows = probe * jnp.concatenate([jnp.ones(k), jnp.full(k, contact.damping)])[:, None]
     if contact.has_back_flank:
         back = _build(dataclasses.replace(drive, kt_force=u_b, kt_deflection=w_b), dt, gamma, beta)
         back_now, back_next, accel_back = back.mesh_now, back.mesh_next, back.accel_mesh
@@ -240,14 +247,16 @@ def _build_contact(system, dt, gamma, beta, load_direction=None) -> ContactOpera
         accel_back = pad
     responses = jnp.stack([base.mesh_next[:n], back_next[:n]], axis=1)   # P, P_b
     flexibility = jnp.stack([w, w_b]) @ responses
+    loads_now = jnp.stack([base.mesh_now, back_now][:k])
+    clear = jnp.stack([0.0, contact.clearance])[:k]
     L = base.transition[: 2 * n]
     return ContactOperator(
         base=base, transition=jnp.concatenate([L, rows, rows @ L]), probe=probe,
-        back_now=back_now, back_next=back_next, flexibility=flexibility,
-        a1=newmark_constants(dt, gamma, beta)["a1"], accel_back=accel_back,
-        free_offset=rows @ base.offset, free_now=rows @ base.mesh_now, free_back=rows @ back_now,
-        clear=(jnp.stack([0.0, 0.0, contact.clearance, 0.0]) if contact.has_back_flank else jnp.zeros(2)),
-        contact=contact)
+        loads_now=loads_now, loads_next=jnp.stack([base.mesh_next, back_next][:k]),
+        flexibility=flexibility, a1=newmark_constants(dt, gamma, beta)["a1"],
+        accel_back=accel_back,
+        free_offset=rows @ base.offset - jnp.concatenate([clear, jnp.zeros(k)]),
+        free_loads=rows @ loads_now.T, clear=clear, contact=contact)
 
 
 def _build_any(system, dt, gamma, beta, load_direction=None):
@@ -290,10 +299,10 @@ def inputs_at(op: StepOperator, f, g=None) -> StepInputs:
     """The inputs of k steps from f (k + 1,) at t_0..t_k (and g, the load shape, or None)."""
     g_now, g_next = (None, None) if g is None else (g[:-1], g[1:])
     if isinstance(op, ContactOperator):
-        # One flank: the load per unit push at t_n+1, 1 / (1 + (f + eta a1) w.P), vectorised here.
-        gain = None if op.contact.has_back_flank else \
-            1.0 / (1.0 + (f[1:] + op.contact.damping * op.a1) * op.flexibility[0, 0])
-        return StepInputs(f_now=f[:-1], weight_next=gain, g_now=g_now, g_next=g_next, f_next=f[1:])
+        # What the loads at t_n+1 need of f alone, vectorised here rather than in the loop.
+        coefficients = _contact.step_coefficients(op.contact, f[1:], op.flexibility, op.a1)
+        return StepInputs(f_now=f[:-1], weight_next=coefficients, g_now=g_now, g_next=g_next,
+                          f_next=f[1:])
     return StepInputs(f_now=f[:-1], weight_next=sherman_morrison_weight(f[1:], op.flexibility),
                       g_now=g_now, g_next=g_next)
 
@@ -316,31 +325,27 @@ def inputs(system, op: StepOperator, dt, k0, count: int, load=None) -> StepInput
 
 
 def _apply_contact(op: ContactOperator, z, x: StepInputs):
-    """The step with a contact law: the loads at t_n from the law, at t_n+1 by
-    :func:`wormjax.contact.step_loads`; still one product with the transition."""
-    base, contact, m = op.base, op.contact, op.size
-    rows = op.free_offset.shape[-1]      # two probe rows per flank
+    """The step with a contact law: the loads at t_n from the law at (q_n, v_n), those at
+    t_n+1 by :func:`wormjax.contact.step_loads`; still one product with the transition.
+    Written flank by flank in scalars: the fewest operations in the step's chain."""
+    base, m, k = op.base, op.size, op.flanks
     y = op.transition @ z
-    if contact.has_back_flank:
-        now = y[m: m + rows] - op.clear
-        s_now, s_back = _contact.law_loads(contact, x.f_now, now[0], now[1], now[2], now[3])
-        free = y[m + rows:] + (op.free_offset - op.clear) - s_now * op.free_now - s_back * op.free_back
-    else:   # one flank, eta in the rate rows: the fewest operations in the step's chain
-        s_now = jnp.maximum(0.0, x.f_now * y[m] + y[m + 1])
-        free = y[m + rows:] + op.free_offset - s_now * op.free_now   # probe rows @ z_free, by parts
-    z_next = y[:m] + base.offset - s_now * base.mesh_now
-    if contact.has_back_flank:
-        z_next = z_next - s_back * op.back_now
+    free = y[m + 2 * k:] + op.free_offset                   # the law's rows of L z + offset
+    loads_now = []
+    for i in range(k):     # the law at (q_n, v_n); the rate rows carry eta
+        s_i = jnp.maximum(0.0, x.f_now * (y[m + i] - op.clear[i]) + y[m + k + i])
+        free = free - s_i * op.free_loads[:, i]
+        loads_now.append(s_i)
+    load = None
     if x.g_now is not None:
         load = x.g_now * base.load_now + x.g_next * base.load_next
-        z_next = z_next + load
-        free = free + op.probe @ load
-    if contact.has_back_flank:
-        s_next, s_back_next = _contact.step_loads(contact, x.f_next, op.flexibility, op.a1, free)
-        return z_next - s_next * base.mesh_next - s_back_next * op.back_next
-    # The one-flank piece of wormjax.contact, with eta already in free[1] and the gain in x.
-    s_next = jnp.maximum(0.0, x.f_next * free[0] + free[1]) * x.weight_next
-    return z_next - s_next * base.mesh_next
+        free = free + op.transition[m: m + 2 * k] @ load
+    push = [x.f_next * free[i] + free[k + i] for i in range(k)]
+    loads_next = _contact.step_loads(op.contact, x.weight_next, push)[:k]
+    z_next = y[:m] + base.offset
+    for i in range(k):
+        z_next = z_next - loads_now[i] * op.loads_now[i] - loads_next[i] * op.loads_next[i]
+    return z_next if load is None else z_next + load
 
 
 def apply(op: StepOperator, z, x: StepInputs):
@@ -371,8 +376,8 @@ def mesh_loads(op, Z, f):
         y = Z @ op.probe.T
         if not op.contact.has_back_flank:
             return _contact.law_loads(op.contact, f, y[..., 0], y[..., 1], None, None)
-        return _contact.law_loads(op.contact, f, y[..., 0], y[..., 1],
-                                  y[..., 2] - op.contact.clearance, y[..., 3])
+        return _contact.law_loads(op.contact, f, y[..., 0], y[..., 2],
+                                  y[..., 1] - op.contact.clearance, y[..., 3])
     n = op.size // 2
     s = f * (Z[..., :n] @ op.transition[op.size + 1, :n])
     return s, jnp.zeros_like(s)

@@ -79,3 +79,36 @@ def test_singular_input_gives_non_finite_values_not_a_plausible_answer():
     assert not np.all(np.isfinite(x))
     with pytest.raises(np.linalg.LinAlgError):
         np.linalg.solve(A, np.array([1.0, 1.0]))
+
+
+def _well_rooted(seed, n=14, condition=1e10):
+    """A nonsymmetric matrix with real positive eigenvalues spread over ``condition``."""
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    V = Q @ np.diag(np.geomspace(1.0, 10.0, n)) @ Q.T @ np.linalg.qr(rng.standard_normal((n, n)))[0]
+    return V @ np.diag(np.geomspace(1.0, condition, n)) @ np.linalg.inv(V)
+
+
+@pytest.mark.parametrize("tol", [None, 1e-11])
+@pytest.mark.parametrize("seed", range(3))
+def test_sqrtm_matches_scipy(seed, tol):
+    """Both ways of the square root (fixed Denman-Beavers count; Denman-Beavers then
+    Newton-Schulz to a tolerance) against scipy's Schur method, and it squares back."""
+    import scipy.linalg
+
+    from wormjax.linalg import sqrtm
+
+    A = _well_rooted(seed)
+    ref = scipy.linalg.sqrtm(A).real
+    Y = np.asarray(sqrtm(jnp.asarray(A), tol=tol))
+    np.testing.assert_allclose(Y, ref, rtol=0, atol=1e-9 * np.linalg.norm(ref))
+    assert np.linalg.norm(Y @ Y - A) <= 1e-9 * np.linalg.norm(A)
+
+
+def test_sqrtm_to_a_tolerance_vmaps():
+    from wormjax.linalg import sqrtm
+
+    As = jnp.stack([jnp.asarray(_well_rooted(s, n=6, condition=1e6)) for s in range(3)])
+    batched = jax.vmap(lambda A: sqrtm(A, tol=1e-12))(As)
+    for A, Y in zip(As, batched):
+        np.testing.assert_allclose(Y, sqrtm(A), rtol=0, atol=1e-10 * float(jnp.linalg.norm(Y)))

@@ -67,11 +67,28 @@ def solve(A, B):
     return X[:, 0] if vector else X
 
 
-@functools.partial(jax.jit, static_argnames=("iterations",))
-def sqrtm(A, *, iterations: int = 20):
+# Newton-Schulz takes over from Denman-Beavers once ||I - Z Y||_F is below this (it
+# converges quadratically where the spectral radius of I - Z Y is below 1).
+_SCHULZ_START = 0.5
+
+
+@functools.partial(jax.jit, static_argnames=("iterations", "tol"))
+def sqrtm(A, *, iterations: int = 20, tol: float | None = None):
     """Principal square root of a matrix with no eigenvalue on the closed negative real
-    axis, by the Denman-Beavers iteration with norm scaling (a fixed number of steps, so it
-    vmaps and differentiates; 20 reach round-off for condition numbers up to ~1e10).
+    axis, by the Denman-Beavers iteration with norm scaling (Y -> A^1/2, Z -> A^-1/2).
+
+    Args:
+        A: (n, n).
+        iterations: the number of steps (20 reach round-off for condition numbers up to
+            ~1e10); with ``tol``, the most of each phase.
+        tol: None: exactly ``iterations`` steps (vmaps and differentiates in both modes).
+            A number: Denman-Beavers until ``||I - Z Y||_F <= 1/2``, then the coupled
+            Newton-Schulz iteration (products only, no inverse) until a step changes the
+            root by at most tol relative (Frobenius norm); the value only, for reverse
+            mode use the fixed count.
+
+    Returns:
+        (n, n) the root.
 
     Example:
         >>> import jax.numpy as jnp
@@ -81,12 +98,32 @@ def sqrtm(A, *, iterations: int = 20):
     """
     eye = jnp.eye(A.shape[0], dtype=A.dtype)
 
-    def step(_, carry):
-        Y, Z = carry
-        Y_inv, Z_inv = solve(Y, eye), solve(Z, eye)
+    def denman_beavers(Y, Z):
+        # Both inverses in one elimination: half the serial steps of two.
+        Y_inv, Z_inv = jax.vmap(lambda X: solve(X, eye))(jnp.stack([Y, Z]))
         scale = (jnp.linalg.norm(Y_inv) * jnp.linalg.norm(Z_inv)
                  / (jnp.linalg.norm(Y) * jnp.linalg.norm(Z))) ** 0.25
         return 0.5 * (scale * Y + Z_inv / scale), 0.5 * (scale * Z + Y_inv / scale)
 
-    Y, _ = jax.lax.fori_loop(0, iterations, step, (A, eye))
+    if tol is None:
+        Y, _ = jax.lax.fori_loop(0, iterations, lambda _, c: denman_beavers(*c), (A, eye))
+        return Y
+
+    def far(carry):
+        k, Y, Z = carry
+        return (k < iterations) & (jnp.linalg.norm(eye - Z @ Y) > _SCHULZ_START)
+
+    _, Y, Z = jax.lax.while_loop(far, lambda c: (c[0] + 1, *denman_beavers(c[1], c[2])), (0, A, eye))
+
+    def unsettled(carry):
+        k, _, _, change = carry
+        return (k < iterations) & (change > tol)
+
+    def newton_schulz(carry):
+        k, Y, Z, _ = carry
+        T = 1.5 * eye - 0.5 * Z @ Y
+        Y_next = Y @ T
+        return k + 1, Y_next, T @ Z, jnp.linalg.norm(Y_next - Y) / jnp.linalg.norm(Y_next)
+
+    _, Y, _, _ = jax.lax.while_loop(unsettled, newton_schulz, (0, Y, Z, jnp.asarray(jnp.inf, A.dtype)))
     return Y

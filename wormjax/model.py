@@ -196,13 +196,20 @@ def _contact_law(params, formulation, law, damping, k_wg) -> _contact.Contact:
                             clearance=clearance, law=law)
 
 
-def _modal_shape(M, K, r, l):
-    """``2 M sqrt(M^-1 K)`` on the elastic modes: the modal damping matrix per unit ratio."""
+# The square root's iteration stops once a step moves it by this, relative, where only its
+# value is needed (7 inverse and 3 product steps for the presets, against the 20 inverse
+# steps its derivatives take).
+_ROOT_TOL = 1e-11
+
+
+def _modal_shape(M, K, r, l, tol=None):
+    """``2 M sqrt(M^-1 K)`` on the elastic modes: the modal damping matrix per unit ratio
+    (``tol``: that of :func:`wormjax.linalg.sqrtm`, for the value alone)."""
     X = _linalg.solve(M, K)
     m = M.T @ l
     R = jnp.outer(r, m) / (m @ r)
     shift = jnp.trace(X) / X.shape[0]
-    root = _linalg.sqrtm(X + shift * R)
+    root = _linalg.sqrtm(X + shift * R, tol=tol)
     return 2.0 * M @ root @ (jnp.eye(X.shape[0]) - R)
 
 
@@ -224,7 +231,8 @@ def modal_damping(M, K, r, l, ratio):
     Returns:
         The (n, n) damping matrix (N s/m, N m s/rad).
     """
-    return jax.lax.cond(ratio == 0.0, lambda: jnp.zeros_like(M), lambda: ratio * _modal_shape(M, K, r, l))
+    return jax.lax.cond(ratio == 0.0, lambda: jnp.zeros_like(M),
+                        lambda: ratio * _modal_shape(M, K, r, l, _ROOT_TOL))
 
 
 @modal_damping.defjvp
@@ -235,7 +243,7 @@ def _modal_damping_jvp(primals, tangents):
     def at_zero():
         # ratio * dshape vanishes: the square root's own tangent (and its reverse pass) is
         # not needed, only the shape for d/d zeta.
-        return jnp.zeros_like(M), dratio * _modal_shape(M, K, r, l)
+        return jnp.zeros_like(M), dratio * _modal_shape(M, K, r, l, _ROOT_TOL)
 
     def elsewhere():
         shape, dshape = jax.jvp(_modal_shape, (M, K, r, l), (dM, dK, dr, dl))

@@ -34,8 +34,7 @@ from wormjax import fluctuation as _fluctuation
 from wormjax import step as _step
 
 __all__ = ["TwoLevel", "block_size", "has_two_levels", "level_samples", "period_map", "power",
-           "powers_of_rows",
-           "power_apply", "squarings", "two_level", "two_level_map"]
+           "powers_of_rows", "squarings", "two_level", "two_level_map"]
 
 
 def has_two_levels(system) -> bool:
@@ -69,15 +68,6 @@ def power(powers, e):
     return jax.lax.fori_loop(0, powers.shape[0], body, jnp.eye(powers.shape[-1]))
 
 
-def power_apply(powers, e, x):
-    """``G^e x`` (d,) from :func:`squarings` of G, by the bits of the traced integer e
-    (matrix-vector products only)."""
-    def body(i, x):
-        return jnp.where((e >> i) & 1, powers[i] @ x, x)
-
-    return jax.lax.fori_loop(0, powers.shape[0], body, x)
-
-
 @dataclasses.dataclass(frozen=True)
 class TwoLevel:
     """The N steps of one period where f is f_hi on steps 0 .. n_hi - 1 and f_lo on the
@@ -87,7 +77,8 @@ class TwoLevel:
     high_powers, low_powers: :func:`squarings` of the steps 0 .. n_hi - 2 (f_hi to f_hi)
     and n_hi .. N - 2 (f_lo to f_lo), (bits, 2n + 1, 2n + 1) with 2^bits > N; index 0 is
     the step itself. switch: step n_hi - 1 (f_hi to f_lo). last: step N - 1 (f_{N-1} to
-    f_N). n_hi: steps at f_hi (traced int32, 1 <= n_hi <= N; N: no switch inside the
+    f_N). high, low: the stretches' products ``high_step^(n_hi - 1)`` and
+    ``low_step^(N - 1 - n_hi)`` (the latter I without a switch). n_hi: steps at f_hi (traced int32, 1 <= n_hi <= N; N: no switch inside the
     period). f_hi, f_lo, f_end: f at t_0, after the switch, at t_N. contiguous: whether
     the sampled f really has this form (False: the period map is NaN).
     """
@@ -96,6 +87,8 @@ class TwoLevel:
     low_powers: jax.Array
     switch: jax.Array
     last: jax.Array
+    high: jax.Array
+    low: jax.Array
     n_hi: jax.Array
     f_hi: jax.Array
     f_lo: jax.Array
@@ -125,20 +118,21 @@ def two_level(system, op, dt, steps: int) -> TwoLevel:
     # f is f[0] on steps 0 .. n_hi - 1 and f_lo on the rest: one switch, as the shape says.
     contiguous = jnp.all(f[:steps] == jnp.where(k < n_hi, f[0], f_lo))
     bits = max(1, steps.bit_length())
-    return TwoLevel(high_powers=squarings(_augmented(op, f[0], f[0]), bits),
-                    low_powers=squarings(_augmented(op, f_lo, f_lo), bits),
+    high_powers = squarings(_augmented(op, f[0], f[0]), bits)
+    low_powers = squarings(_augmented(op, f_lo, f_lo), bits)
+    return TwoLevel(high_powers=high_powers, low_powers=low_powers,
                     switch=_augmented(op, f[0], f_lo), last=_augmented(op, f[steps - 1], f[steps]),
+                    high=power(high_powers, n_hi - 1),
+                    low=power(low_powers, jnp.maximum(steps - 1 - n_hi, 0)),
                     n_hi=n_hi, f_hi=f[0], f_lo=f_lo, f_end=f[steps], contiguous=contiguous)
 
 
 def two_level_map(s: TwoLevel, steps: int):
     """(Phi, c) of the period of a :class:`TwoLevel`: ``last low^(N-1-n_hi) switch
     high^(n_hi-1)``, the powers from the squarings; NaN where f is not contiguous."""
-    high = power(s.high_powers, s.n_hi - 1)
-    low = power(s.low_powers, jnp.maximum(steps - 1 - s.n_hi, 0))
     # n_hi == steps: f never switches inside the period; the last step is the only other one.
-    middle = jnp.where(s.n_hi < steps, low @ s.switch, jnp.eye(s.switch.shape[0]))
-    G = s.last @ middle @ high
+    middle = jnp.where(s.n_hi < steps, s.low @ s.switch, jnp.eye(s.switch.shape[0]))
+    G = s.last @ middle @ s.high
     G = jnp.where(s.contiguous, G, jnp.nan)
     m = G.shape[0] - 1
     return G[:m, :m], G[:m, m]

@@ -259,11 +259,10 @@ def orbit_stats(system, orbit: PeriodicOrbit, obs, *, power=None) -> _response.S
     x0 = jnp.concatenate([orbit.z0, jnp.ones(1)])
     # z_k = high^k z_0 for k < n_hi; z_{n_hi + j} = low^j z_{n_hi} for n_hi + j < N.
     y_hi = _period.level_samples(s.high_powers, x0, rows, steps, block)
-    x_switch = s.switch @ _period.power_apply(s.high_powers, s.n_hi - 1, x0)
+    x_switch = s.switch @ (s.high @ x0)
     y_lo = _period.level_samples(s.low_powers, x_switch, rows, steps, block)
-    x_before = jnp.where(s.n_hi < steps,
-                         _period.power_apply(s.low_powers, jnp.maximum(steps - 1 - s.n_hi, 0), x_switch),
-                         _period.power_apply(s.high_powers, steps - 1, x0))
+    # Without a switch (n_hi = N) s.high is high^(N - 1) already.
+    x_before = jnp.where(s.n_hi < steps, s.low @ x_switch, s.high @ x0)
     y_end = (rows @ (s.last @ x_before))[None]
     scale = lambda y, f: jnp.where(scaled, y * f, y)   # noqa: E731 - channels times f(t)
     k = jnp.arange(y_hi.shape[0])

@@ -14,7 +14,8 @@ ratios side by side in this process):
    process with one CPU device per core (as the ``wormjax`` command runs), beside the
    same designs' 2 s transients, timed on 64 of them on one device and scaled to 10,000
    (stated as such: running them all would take tens of minutes).
-3. ``jax.value_and_grad`` of the steady peak over its forward cost (target: at most 3x).
+3. ``jax.value_and_grad`` of the steady peak over its forward cost (target: at most 3x),
+   interleaved, best of 100 rounds; with the top-level operation counts of both programs.
 4. ``simulate(p, t_end=0.5, dt=1e-5)`` with its defaults (Floquet report, history) against
    a plain numpy Newmark loop over the same steps (target: at least 50x).
 """
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import math
 import pathlib
+import re
 import sys
 import time
 import warnings
@@ -104,15 +106,32 @@ def _transient_sweep(p, values, designs):
                 scaled_run_s=run_s * designs / r.size)
 
 
-def _gradient(p, repeats):
+def _top_level_operations(compiled) -> int:
+    """Operations of a compiled program's entry computation (loops count once), less the
+    free ones (parameters, constants, tuples, bitcasts): each costs the CPU executor a few
+    microseconds whatever its size."""
+    text = compiled.as_text()
+    entry = text[text.index("ENTRY"):]
+    entry = entry[: entry.index("\n}\n")]
+    free = {"parameter", "constant", "bitcast", "get-tuple-element", "tuple"}
+    kinds = (re.search(r"= \S+ ([\w-]+)\(", line) for line in entry.split("\n"))
+    return sum(1 for k in kinds if k and k.group(1) not in free)
+
+
+def _gradient(p, rounds):
     kw = dict(steps_per_period=round(0.04 / DT))   # under jit the step count must be given
-    fwd = jax.jit(lambda q: metrics.peak_amplitude(q, "theta_gy", **kw))
-    vag = jax.jit(jax.value_and_grad(lambda q: metrics.peak_amplitude(q, "theta_gy", **kw)))
+    fwd = jax.jit(lambda q: metrics.peak_amplitude(q, "theta_gy", **kw)).lower(p).compile()
+    vag = jax.jit(jax.value_and_grad(lambda q: metrics.peak_amplitude(q, "theta_gy", **kw))).lower(p).compile()
     jax.block_until_ready(fwd(p))
     jax.block_until_ready(vag(p))
-    f_s, _ = best_of(lambda: jax.block_until_ready(fwd(p)), repeats)
-    g_s, _ = best_of(lambda: jax.block_until_ready(vag(p)), repeats)
-    return dict(forward_s=f_s, value_and_grad_s=g_s, ratio=g_s / f_s)
+    # A few milliseconds each: interleaved, best of many, so that both see the same machine.
+    f_s = g_s = math.inf
+    for _ in range(rounds):
+        f_s = min(f_s, best_of(lambda: jax.block_until_ready(fwd(p)), 1)[0])
+        g_s = min(g_s, best_of(lambda: jax.block_until_ready(vag(p)), 1)[0])
+    return dict(forward_s=f_s, value_and_grad_s=g_s, ratio=g_s / f_s, rounds=rounds,
+                forward_operations=_top_level_operations(fwd),
+                value_and_grad_operations=_top_level_operations(vag))
 
 
 def _default_simulate(p, repeats):
@@ -136,7 +155,7 @@ def run(quick: bool = False) -> dict:
     out = dict(steady_vs_simulate=_steady_vs_simulate(p, repeats))
     out["steady_sweep"] = _steady_sweep(values)
     out["transient_sweep"] = _transient_sweep(p, values, out["steady_sweep"]["designs"])
-    out["steady_gradient"] = _gradient(p, repeats)
+    out["steady_gradient"] = _gradient(p, 20 if quick else 100)
     out["default_simulate"] = _default_simulate(p, repeats)
     return out
 
@@ -151,8 +170,9 @@ def report(res: dict) -> str:
         f"({w['run_s']:.1f} s again, {w['designs_per_s']:.0f} designs/s; {w['nan_designs']} unstable)",
         f"  the same designs' 2 s transients: {t['run_s']:.1f} s for {t['measured_designs']}, "
         f"scaled to {t['scaled_to']}: {t['scaled_run_s']:.0f} s",
-        f"steady peak value_and_grad / forward: {g['ratio']:.2f} ({g['value_and_grad_s'] * 1e3:.1f} / "
-        f"{g['forward_s'] * 1e3:.1f} ms)",
+        f"steady peak value_and_grad / forward: {g['ratio']:.2f} ({g['value_and_grad_s'] * 1e3:.2f} / "
+        f"{g['forward_s'] * 1e3:.2f} ms; {g['value_and_grad_operations']} / {g['forward_operations']} "
+        f"top-level operations)",
         f"simulate(t_end=0.5, dt=1e-5) defaults {d['simulate_s'] * 1e3:.0f} ms vs numpy loop {d['numpy_s']:.2f} s: "
         f"{d['ratio']:.0f}x",
     ])

@@ -3,7 +3,8 @@
     python benchmarks/bench_contact.py           # full sizes
     python benchmarks/bench_contact.py --quick   # shorter runs
 
-Cases (paper preset, dt = 1e-5 s, compiled, best of k, side by side in this process;
+Cases (paper preset, dt = 1e-5 s, compiled, best of k rounds that run the three laws in
+turn, side by side in this process;
 issue target: a one-sided or backlash run costs at most 1.5x the linear run per step):
 
 1. ``simulate(history=False, floquet=False)`` of 0.5 s (0.1 s quick) with each law: the run
@@ -31,18 +32,19 @@ from wormjax import contact, model, step  # noqa: E402
 DT = 1e-5
 
 
-def _bare(p, law, n_steps, repeats):
+def _bare(p, law, n_steps):
+    """The compiled bare stepping of one law, as a callable that blocks on its result."""
     a = model.assemble(p, contact=law)
     op = step.build(a.system, DT)
     xs = step.inputs(a.system, op, DT, 0, n_steps)
     z0 = jnp.concatenate([model.static_equilibrium(a), jnp.zeros(a.M.shape[0])])
     run = jax.jit(lambda z, xs: jax.lax.scan(lambda zz, x: (step.apply(op, zz, x), None), z, xs, unroll=2)[0])
     run(z0, xs).block_until_ready()
-    seconds, _ = best_of(lambda: run(z0, xs).block_until_ready(), repeats)
-    return seconds
+    return lambda: run(z0, xs).block_until_ready()
 
 
-def _simulate(p, law, t_end, repeats):
+def _simulate(p, law, t_end):
+    """The user's run of one law, compiled, as a callable that blocks on its result."""
     def once():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -50,8 +52,17 @@ def _simulate(p, law, t_end, repeats):
         return jax.block_until_ready(r.channels.peak)
 
     once()
-    seconds, _ = best_of(once, repeats)
-    return seconds
+    return once
+
+
+def _side_by_side(calls: dict, rounds: int) -> dict:
+    """Best wall time (s) of each callable over ``rounds`` rounds that call them in turn, so
+    that every law sees the same machine (a shared machine's speed drifts between blocks)."""
+    best = dict.fromkeys(calls, float("inf"))
+    for _ in range(rounds):
+        for name, call in calls.items():
+            best[name] = min(best[name], best_of(call, 1)[0])
+    return best
 
 
 def run(quick: bool = False) -> dict:
@@ -61,9 +72,9 @@ def run(quick: bool = False) -> dict:
     n_steps = int(round(t_end / DT))
     repeats = 3 if quick else 7
     out = {"dt": DT, "t_end": t_end, "steps": n_steps, "repeats": repeats}
-    for case, measure in (("simulate", lambda law: _simulate(p, law, t_end, repeats)),
-                          ("bare_step", lambda law: _bare(p, law, n_steps, repeats))):
-        seconds = {law: measure(law) for law in contact.LAWS}
+    for case, make in (("simulate", lambda law: _simulate(p, law, t_end)),
+                       ("bare_step", lambda law: _bare(p, law, n_steps))):
+        seconds = _side_by_side({law: make(law) for law in contact.LAWS}, repeats)
         out[case] = {law: dict(us_per_step=seconds[law] / n_steps * 1e6,
                                ratio=seconds[law] / seconds["linear"]) for law in contact.LAWS}
     out["worst_ratio"] = max(out["simulate"][law]["ratio"] for law in ("one_sided", "backlash"))

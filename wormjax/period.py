@@ -78,9 +78,10 @@ class TwoLevel:
     and n_hi .. N - 2 (f_lo to f_lo), (bits, 2n + 1, 2n + 1) with 2^bits > N; index 0 is
     the step itself. switch: step n_hi - 1 (f_hi to f_lo). last: step N - 1 (f_{N-1} to
     f_N). high, low: the stretches' products ``high_step^(n_hi - 1)`` and
-    ``low_step^(N - 1 - n_hi)`` (the latter I without a switch). n_hi: steps at f_hi (traced int32, 1 <= n_hi <= N; N: no switch inside the
-    period). f_hi, f_lo, f_end: f at t_0, after the switch, at t_N. contiguous: whether
-    the sampled f really has this form (False: the period map is NaN).
+    ``low_step^(N - 1 - n_hi)`` (the latter I without a switch). n_hi: steps at f_hi
+    (traced int32, 1 <= n_hi <= N; N: no switch inside the period). f_hi, f_lo, f_end: f
+    at t_0, after the switch, at t_N. contiguous: whether the sampled f really has this
+    form (False: the period map is NaN).
     """
 
     high_powers: jax.Array

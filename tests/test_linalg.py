@@ -112,3 +112,23 @@ def test_sqrtm_to_a_tolerance_vmaps():
     batched = jax.vmap(lambda A: sqrtm(A, tol=1e-12))(As)
     for A, Y in zip(As, batched):
         np.testing.assert_allclose(Y, sqrtm(A), rtol=0, atol=1e-10 * float(jnp.linalg.norm(Y)))
+
+
+def test_sqrtm_to_a_tolerance_differentiates_as_the_fixed_count():
+    """Its derivatives, reverse mode and reverse over forward, are those of the fixed
+    Denman-Beavers count, and both agree with central differences."""
+    from wormjax.linalg import sqrtm
+
+    A = jnp.asarray(_well_rooted(3, n=5, condition=1e4))
+    E = jnp.asarray(np.random.default_rng(4).standard_normal((5, 5)))
+    W = jnp.asarray(np.random.default_rng(5).standard_normal((5, 5)))
+
+    def f(t, tol):
+        return jnp.sum(W * sqrtm(A + t * E, tol=tol))
+
+    for order in (jax.grad, lambda g: jax.grad(jax.jacfwd(g))):
+        fixed, adaptive = order(lambda t: f(t, None))(0.0), order(lambda t: f(t, 1e-12))(0.0)
+        np.testing.assert_allclose(adaptive, fixed, rtol=1e-9)
+    h = 1e-4
+    np.testing.assert_allclose(jax.grad(lambda t: f(t, 1e-12))(0.0), (f(h, None) - f(-h, None)) / (2 * h),
+                               rtol=1e-6)

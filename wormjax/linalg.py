@@ -72,48 +72,30 @@ def solve(A, B):
 _SCHULZ_START = 0.5
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "tol"))
-def sqrtm(A, *, iterations: int = 20, tol: float | None = None):
-    """Principal square root of a matrix with no eigenvalue on the closed negative real
-    axis, by the Denman-Beavers iteration with norm scaling (Y -> A^1/2, Z -> A^-1/2).
+def _denman_beavers(Y, Z):
+    """One Denman-Beavers step with norm scaling; both inverses in one elimination (half the
+    serial steps of two)."""
+    eye = jnp.eye(Y.shape[0], dtype=Y.dtype)
+    Y_inv, Z_inv = jax.vmap(lambda X: solve(X, eye))(jnp.stack([Y, Z]))
+    scale = (jnp.linalg.norm(Y_inv) * jnp.linalg.norm(Z_inv)
+             / (jnp.linalg.norm(Y) * jnp.linalg.norm(Z))) ** 0.25
+    return 0.5 * (scale * Y + Z_inv / scale), 0.5 * (scale * Z + Y_inv / scale)
 
-    Args:
-        A: (n, n).
-        iterations: the number of steps (20 reach round-off for condition numbers up to
-            ~1e10); with ``tol``, the most of each phase.
-        tol: None: exactly ``iterations`` steps (vmaps and differentiates in both modes).
-            A number: Denman-Beavers until ``||I - Z Y||_F <= 1/2``, then the coupled
-            Newton-Schulz iteration (products only, no inverse) until a step changes the
-            root by at most tol relative (Frobenius norm); the value only, for reverse
-            mode use the fixed count.
 
-    Returns:
-        (n, n) the root.
+def _sqrtm_fixed(A, iterations: int):
+    Y, _ = jax.lax.fori_loop(0, iterations, lambda _, c: _denman_beavers(*c), (A, jnp.eye(A.shape[0], dtype=A.dtype)))
+    return Y
 
-    Example:
-        >>> import jax.numpy as jnp
-        >>> from wormjax.linalg import sqrtm
-        >>> [round(float(x), 12) for x in jnp.diag(sqrtm(jnp.diag(jnp.array([4.0, 9.0]))))]
-        [2.0, 3.0]
-    """
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
+def _sqrtm_to_tolerance(A, iterations: int, tol: float):
     eye = jnp.eye(A.shape[0], dtype=A.dtype)
-
-    def denman_beavers(Y, Z):
-        # Both inverses in one elimination: half the serial steps of two.
-        Y_inv, Z_inv = jax.vmap(lambda X: solve(X, eye))(jnp.stack([Y, Z]))
-        scale = (jnp.linalg.norm(Y_inv) * jnp.linalg.norm(Z_inv)
-                 / (jnp.linalg.norm(Y) * jnp.linalg.norm(Z))) ** 0.25
-        return 0.5 * (scale * Y + Z_inv / scale), 0.5 * (scale * Z + Y_inv / scale)
-
-    if tol is None:
-        Y, _ = jax.lax.fori_loop(0, iterations, lambda _, c: denman_beavers(*c), (A, eye))
-        return Y
 
     def far(carry):
         k, Y, Z = carry
         return (k < iterations) & (jnp.linalg.norm(eye - Z @ Y) > _SCHULZ_START)
 
-    _, Y, Z = jax.lax.while_loop(far, lambda c: (c[0] + 1, *denman_beavers(c[1], c[2])), (0, A, eye))
+    _, Y, Z = jax.lax.while_loop(far, lambda c: (c[0] + 1, *_denman_beavers(c[1], c[2])), (0, A, eye))
 
     def unsettled(carry):
         k, _, _, change = carry
@@ -127,3 +109,38 @@ def sqrtm(A, *, iterations: int = 20, tol: float | None = None):
 
     _, Y, _, _ = jax.lax.while_loop(unsettled, newton_schulz, (0, Y, Z, jnp.asarray(jnp.inf, A.dtype)))
     return Y
+
+
+@_sqrtm_to_tolerance.defjvp
+def _sqrtm_to_tolerance_jvp(iterations, tol, primals, tangents):
+    # Derivatives, of any order and mode, are those of the fixed count (a loop JAX transposes).
+    return jax.jvp(lambda A: _sqrtm_fixed(A, iterations), primals, tangents)
+
+
+@functools.partial(jax.jit, static_argnames=("iterations", "tol"))
+def sqrtm(A, *, iterations: int = 20, tol: float | None = None):
+    """Principal square root of a matrix with no eigenvalue on the closed negative real
+    axis, by the Denman-Beavers iteration with norm scaling (Y -> A^1/2, Z -> A^-1/2).
+
+    Args:
+        A: (n, n).
+        iterations: the number of steps (20 reach round-off for condition numbers up to
+            ~1e10); with ``tol``, the most of each phase.
+        tol: None: exactly ``iterations`` steps. A number: Denman-Beavers until
+            ``||I - Z Y||_F <= 1/2``, then the coupled Newton-Schulz iteration (products
+            only, no inverse) until a step changes the root by at most tol relative
+            (Frobenius norm): the value for fewer eliminations; its derivatives are those
+            of the fixed count.
+
+    Returns:
+        (n, n) the root; vmaps and differentiates in every mode either way.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from wormjax.linalg import sqrtm
+        >>> [round(float(x), 12) for x in jnp.diag(sqrtm(jnp.diag(jnp.array([4.0, 9.0]))))]
+        [2.0, 3.0]
+    """
+    if tol is None:
+        return _sqrtm_fixed(A, iterations)
+    return _sqrtm_to_tolerance(A, iterations, tol)

@@ -58,6 +58,7 @@ __all__ = [
     "Stats",
     "check_time_step",
     "combine_stats",
+    "default_chunk",
     "default_unroll",
     "integrate",
     "observables",
@@ -318,7 +319,7 @@ def _make_plan(system, *, t_end, dt, gamma, beta, save, load, progress, chunk_st
     kept = _check_save(save, n, n_steps, dt, start_step, n_total)
     dofs = _resolve_dofs(save.dofs, tuple(system.dof_names) or tuple(f"q{i}" for i in range(n)), n)
     if chunk_steps is None:
-        chunk = max(64, int(math.ceil(math.sqrt(n_steps))))
+        chunk = default_chunk(n_steps)
     else:
         if not _checks.is_integer(chunk_steps) or chunk_steps < 1:
             raise ValueError(f"chunk_steps must be an integer >= 1, got {chunk_steps!r}")
@@ -379,8 +380,8 @@ def integrate(
         progress: optional ``callable(fraction_done, steps_done, total_steps)`` called
             between chunks (host callback; nothing is added to the computation when None).
             Reported for calls outside jit/vmap/grad; ignored inside them.
-        chunk_steps: steps per checkpointed chunk (default ~sqrt(n_steps)); memory of
-            reverse mode is about ``n_steps / chunk_steps + chunk_steps`` states.
+        chunk_steps: steps per checkpointed chunk (default :func:`default_chunk`); memory
+            of reverse mode is about ``n_steps / chunk_steps + chunk_steps`` states.
         unroll: unrolling of the inner step loop (a speed knob; results are identical);
             None: 2 for a linear mesh, 1 with a contact law.
         check_dt: issue the :func:`check_time_step` warnings.
@@ -509,6 +510,21 @@ def _sample(run: _Run, q, v, f, g):
     return rec
 
 
+# A chunk's states and channels stay in the cache up to about this many steps: longer chunks
+# cost a long run's forward pass 1.6x and its gradient 1.7x (2e6 steps, bench_scaling's case).
+CACHED_CHUNK = 256
+# The most checkpoints (one chunk's starting carry each) before chunks grow past CACHED_CHUNK.
+MAX_CHECKPOINTS = 16384
+# Progress reports per segment of a run, at most about (between chunks).
+PROGRESS_REPORTS = 100
+
+
+def default_chunk(n_steps: int) -> int:
+    """Steps per checkpointed chunk of a run of n_steps: ~sqrt(n_steps) (at least 64) up to
+    :data:`CACHED_CHUNK`, longer only to keep at most :data:`MAX_CHECKPOINTS` checkpoints."""
+    return min(max(64, math.ceil(math.sqrt(n_steps))), max(CACHED_CHUNK, math.ceil(n_steps / MAX_CHECKPOINTS)))
+
+
 def default_unroll(contact_law: bool) -> int:
     """The inner loop's unrolling: 2 for a linear mesh, 1 with a contact law (unrolled, XLA
     recomputes the law's chain of the first state to store it: 2.5x the step's cost)."""
@@ -627,14 +643,19 @@ def _segment(run: _Run, carry, k0: int, k1: int, keep: bool):
     report = functools.partial(_report_steps, total=plan.n_steps)
     if n_full:
         body = _chunk(run, c, keep)
+        # About PROGRESS_REPORTS reports a segment: a host callback costs as much as a chunk.
+        stride = max(1, n_full // PROGRESS_REPORTS)
 
-        def outer(carry, start):
+        def outer(carry, indexed):
+            index, start = indexed
             carry, rec = body(carry, start)
             if plan.progress:
-                jax.debug.callback(report, start + c, ordered=True)
+                due = ((index + 1) % stride == 0) | (index == n_full - 1)
+                jax.lax.cond(due, lambda: jax.debug.callback(report, start + c, ordered=True), lambda: None)
             return carry, rec
 
-        carry, rec = jax.lax.scan(outer, carry, k0 + c * jnp.arange(n_full))
+        index = jnp.arange(n_full)
+        carry, rec = jax.lax.scan(outer, carry, (index, k0 + c * index))
         if keep:
             records.append(jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), rec))
     if rest:

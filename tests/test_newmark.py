@@ -370,7 +370,8 @@ def test_two_million_steps_need_memory_only_for_what_is_kept():
     sysm, peak = _two_million_step_peak()
     state_bytes = 14 * 2 * 8
     one_float_per_step = 2_000_000 * 8
-    # Forward: one chunk of displacements (sqrt(2e6) ~ 1415 steps), far below one float per step.
+    # Forward: one chunk of displacements (256 steps by default, sqrt(2e6) ~ 1415 at most), far
+    # below one float per step.
     assert _temp_bytes(peak, sysm) < 4 * 1415 * state_bytes < one_float_per_step / 10
 
 

@@ -63,6 +63,17 @@ def best_of(fn, k):
     return best, out
 
 
+def side_by_side(calls: dict, rounds: int) -> dict:
+    """Best wall time (s) of each callable (blocking on its result) over ``rounds`` rounds
+    that call them in turn, so that all see the same machine (a shared machine's speed
+    drifts between blocks of calls)."""
+    best = dict.fromkeys(calls, math.inf)
+    for _ in range(max(1, rounds)):
+        for name, call in calls.items():
+            best[name] = min(best[name], best_of(call, 1)[0])
+    return best
+
+
 def peak_function(params, t_end, dt=DEFAULT_DT, *, name="theta_gx", settle_time=None):
     """mu -> peak amplitude of ``name`` from ``simulate(history=False, floquet=False)``."""
     settle = min(0.5, t_end / 2) if settle_time is None else settle_time

@@ -26,7 +26,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import wormjax  # noqa: E402
-from benchmarks.bench_alternatives import best_of  # noqa: E402
+from benchmarks.bench_alternatives import side_by_side  # noqa: E402
 from wormjax import contact, model, step  # noqa: E402
 
 DT = 1e-5
@@ -55,16 +55,6 @@ def _simulate(p, law, t_end):
     return once
 
 
-def _side_by_side(calls: dict, rounds: int) -> dict:
-    """Best wall time (s) of each callable over ``rounds`` rounds that call them in turn, so
-    that every law sees the same machine (a shared machine's speed drifts between blocks)."""
-    best = dict.fromkeys(calls, float("inf"))
-    for _ in range(rounds):
-        for name, call in calls.items():
-            best[name] = min(best[name], best_of(call, 1)[0])
-    return best
-
-
 def run(quick: bool = False) -> dict:
     """Every case; per-step times (us) and the ratios to the linear mesh."""
     p = wormjax.paper_preset()
@@ -74,7 +64,7 @@ def run(quick: bool = False) -> dict:
     out = {"dt": DT, "t_end": t_end, "steps": n_steps, "repeats": repeats}
     for case, make in (("simulate", lambda law: _simulate(p, law, t_end)),
                        ("bare_step", lambda law: _bare(p, law, n_steps))):
-        seconds = _side_by_side({law: make(law) for law in contact.LAWS}, repeats)
+        seconds = side_by_side({law: make(law) for law in contact.LAWS}, repeats)
         out[case] = {law: dict(us_per_step=seconds[law] / n_steps * 1e6,
                                ratio=seconds[law] / seconds["linear"]) for law in contact.LAWS}
     out["worst_ratio"] = max(out["simulate"][law]["ratio"] for law in ("one_sided", "backlash"))

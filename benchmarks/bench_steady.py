@@ -33,12 +33,11 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import wormjax  # noqa: E402
 from benchmarks import baselines  # noqa: E402
-from benchmarks.bench_alternatives import best_of, drive_arrays  # noqa: E402
+from benchmarks.bench_alternatives import best_of, drive_arrays, side_by_side  # noqa: E402
 from wormjax import metrics, sweep  # noqa: E402
 
 DT = 5e-6
@@ -124,11 +123,10 @@ def _gradient(p, rounds):
     vag = jax.jit(jax.value_and_grad(lambda q: metrics.peak_amplitude(q, "theta_gy", **kw))).lower(p).compile()
     jax.block_until_ready(fwd(p))
     jax.block_until_ready(vag(p))
-    # A few milliseconds each: interleaved, best of many, so that both see the same machine.
-    f_s = g_s = math.inf
-    for _ in range(rounds):
-        f_s = min(f_s, best_of(lambda: jax.block_until_ready(fwd(p)), 1)[0])
-        g_s = min(g_s, best_of(lambda: jax.block_until_ready(vag(p)), 1)[0])
+    # A few milliseconds each: interleaved, best of many.
+    best = side_by_side(dict(forward=lambda: jax.block_until_ready(fwd(p)),
+                             gradient=lambda: jax.block_until_ready(vag(p))), rounds)
+    f_s, g_s = best["forward"], best["gradient"]
     return dict(forward_s=f_s, value_and_grad_s=g_s, ratio=g_s / f_s, rounds=rounds,
                 forward_operations=_top_level_operations(fwd),
                 value_and_grad_operations=_top_level_operations(vag))

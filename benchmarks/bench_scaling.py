@@ -56,10 +56,9 @@ def child(mode: str, n_steps: int, repeats: int = 2) -> dict:
         return dict(mode=mode, n_steps=n_steps, compile_s=compile_s, run_s=run_s, value=float(out))
     vg, compile_s, _, (value, grad) = alt.compile_and_time(jax.value_and_grad(fn), mu, repeats=1)
     fwd, fwd_compile_s, _, _ = alt.compile_and_time(fn, mu, repeats=1)
-    best_f = best_g = math.inf
-    for _ in range(max(2, repeats)):   # alternate so both see the same machine load
-        best_g = min(best_g, alt.best_of(lambda: jax.block_until_ready(vg(mu)), 1)[0])
-        best_f = min(best_f, alt.best_of(lambda: jax.block_until_ready(fwd(mu)), 1)[0])
+    best = alt.side_by_side(dict(gradient=lambda: jax.block_until_ready(vg(mu)),
+                                 forward=lambda: jax.block_until_ready(fwd(mu))), max(2, repeats))
+    best_g, best_f = best["gradient"], best["forward"]
     return dict(mode=mode, n_steps=n_steps, compile_s=compile_s, run_s=best_g, value=float(value),
                 grad=float(grad), forward_s=best_f, forward_compile_s=fwd_compile_s,
                 grad_over_forward=best_g / best_f)
@@ -155,12 +154,9 @@ def gradient_cost(quick: bool, t_end=None, repeats=None) -> dict:
     mu = jnp.asarray(params.mu)
     fwd, c_fwd, _, _ = alt.compile_and_time(fn, mu, repeats=1)
     vg, c_vg, _, _ = alt.compile_and_time(jax.value_and_grad(fn), mu, repeats=1)
-    best_f = best_g = math.inf
-    for _ in range(repeats):   # alternate so both see the same machine load
-        t, _ = alt.best_of(lambda: jax.block_until_ready(fwd(mu)), 1)
-        best_f = min(best_f, t)
-        t, _ = alt.best_of(lambda: jax.block_until_ready(vg(mu)), 1)
-        best_g = min(best_g, t)
+    best = alt.side_by_side(dict(forward=lambda: jax.block_until_ready(fwd(mu)),
+                                 gradient=lambda: jax.block_until_ready(vg(mu))), repeats)
+    best_f, best_g = best["forward"], best["gradient"]
     return dict(t_end=t_end, n_steps=math.ceil(t_end / DEFAULT_DT - 1e-9), forward_s=best_f,
                 value_and_grad_s=best_g, ratio=best_g / best_f, forward_compile_s=c_fwd,
                 value_and_grad_compile_s=c_vg)

@@ -2,6 +2,7 @@
 energy, the dense-solve reference, gradients, vmap, memory, errors and warnings."""
 
 import dataclasses
+import math
 import pathlib
 import sys
 import warnings
@@ -380,6 +381,26 @@ def test_reverse_mode_over_two_million_steps_needs_about_n_chunks_plus_chunk_sta
     sysm, peak = _two_million_step_peak()
     state_bytes = 14 * 2 * 8
     assert _temp_bytes(jax.grad(peak), sysm) < 20 * 2 * 1415 * state_bytes
+
+
+def test_progress_is_reported_about_a_hundred_times_however_many_chunks():
+    sysm = sdof()
+    calls = []
+    integrate(sysm, t_end=1.0, dt=1e-3, q0=np.ones(1), v0=np.zeros(1), chunk_steps=2,
+              progress=lambda frac, done, total: calls.append((frac, done, total)))
+    jax.effects_barrier()
+    done = [c[1] for c in calls]
+    assert 50 <= len(calls) <= 101 and done == sorted(done) and calls[-1] == (1.0, 1000, 1000)
+
+
+@pytest.mark.parametrize("n_steps", [1, 100, 10_000, 65_536, 2_000_000, 10**8, 10**9])
+def test_default_chunk_stays_cached_and_bounds_the_checkpoints(n_steps):
+    from wormjax.newmark import CACHED_CHUNK, MAX_CHECKPOINTS, default_chunk
+
+    chunk = default_chunk(n_steps)
+    assert 64 <= chunk and math.ceil(n_steps / chunk) <= max(MAX_CHECKPOINTS, 1)
+    if n_steps <= CACHED_CHUNK * MAX_CHECKPOINTS:
+        assert chunk <= CACHED_CHUNK
 
 
 def test_progress_reports_between_chunks_and_costs_nothing_when_off():

@@ -522,7 +522,7 @@ PROGRESS_REPORTS = 100
 def default_chunk(n_steps: int) -> int:
     """Steps per checkpointed chunk of a run of n_steps: ~sqrt(n_steps) (at least 64) up to
     :data:`CACHED_CHUNK`, longer only to keep at most :data:`MAX_CHECKPOINTS` checkpoints."""
-    return min(max(64, math.ceil(math.sqrt(n_steps))), max(CACHED_CHUNK, math.ceil(n_steps / MAX_CHECKPOINTS)))
+    return max(min(max(64, math.ceil(math.sqrt(n_steps))), CACHED_CHUNK), math.ceil(n_steps / MAX_CHECKPOINTS))
 
 
 def default_unroll(contact_law: bool) -> int:

@@ -519,6 +519,10 @@ MAX_CHECKPOINTS = 16384
 PROGRESS_REPORTS = 100
 
 
+# The reverse pass's unrolling (see _steps_bwd).
+BACKWARD_UNROLL = 1
+
+
 def default_chunk(n_steps: int) -> int:
     """Steps per checkpointed chunk of a run of n_steps: ~sqrt(n_steps) (at least 64) up to
     :data:`CACHED_CHUNK`, longer only to keep at most :data:`MAX_CHECKPOINTS` checkpoints."""
@@ -561,8 +565,9 @@ def _steps_bwd(unroll, residuals, cotangents):
         g = z_bar + ct_out                       # cotangent of the step's result
         return _step.transpose(op, g, x_k, rows), g
 
-    # The loop emits g alone (fewer writes per step); the rest follows vectorised.
-    z0_bar, G = jax.lax.scan(back, ct_end, (ct_Z, xs), reverse=True, unroll=unroll)
+    # The loop emits g alone (fewer writes per step); the rest follows vectorised. Not
+    # unrolled: unrolled by 2, XLA's reverse loop costs twice the rolled one per step.
+    z0_bar, G = jax.lax.scan(back, ct_end, (ct_Z, xs), reverse=True, unroll=BACKWARD_UNROLL)
     before = jnp.concatenate([z0[None], Z[:-1]])   # state entering each step
     op_bar, xs_bar = _step.cotangents(op, before, G, xs)
     return op_bar, z0_bar, xs_bar

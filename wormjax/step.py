@@ -501,9 +501,9 @@ def cotangents(op: StepOperator, before, G, xs: StepInputs):
         matrix products over the whole sequence, not step by step.
     """
     m = op.size
-    y = before @ op.transition.T
-    p = y[:, m + 1]
-    c = y[:, m] + op.c_offset - xs.f_now * op.c_mesh * p
+    y = before @ op.transition[m:].T             # the rows h and (w, 0) alone
+    p = y[:, 1]
+    c = y[:, 0] + op.c_offset - xs.f_now * op.c_mesh * p
     G_now, G_next = G @ op.mesh_now, G @ op.mesh_next
     c_bar = -xs.weight_next * G_next
     p_bar = -xs.f_now * (G_now + op.c_mesh * c_bar)

@@ -403,6 +403,21 @@ def test_default_chunk_stays_cached_and_bounds_the_checkpoints(n_steps):
         assert chunk <= CACHED_CHUNK
 
 
+@pytest.mark.parametrize("n_steps", [1_000, 10_000, 2_000_000, 10**9])
+@pytest.mark.parametrize("designs", [2, 8, 32, 64, 512])
+def test_default_chunk_of_a_batch_keeps_its_states_in_the_budget(n_steps, designs):
+    from wormjax.newmark import BATCH_CHUNK_BYTES, MAX_CHECKPOINTS, MIN_BATCH_CHUNK, default_chunk
+
+    single, chunk = default_chunk(n_steps), default_chunk(n_steps, designs=designs)
+    assert chunk <= single and math.ceil(n_steps / chunk) <= MAX_CHECKPOINTS
+    if chunk > max(MIN_BATCH_CHUNK, math.ceil(n_steps / MAX_CHECKPOINTS)):
+        assert chunk * designs * 8 * 28 <= BATCH_CHUNK_BYTES
+    else:
+        assert chunk >= MIN_BATCH_CHUNK
+    # A larger state takes shorter chunks for the same budget.
+    assert default_chunk(n_steps, designs=designs, state_size=56) <= chunk
+
+
 def test_progress_reports_between_chunks_and_costs_nothing_when_off():
     sysm = sdof()
     calls = []

@@ -60,6 +60,22 @@ def test_batches_smaller_than_the_sweep_give_the_same_results(paper, grid):
         np.testing.assert_allclose(small.metrics[name], grid.metrics[name], rtol=1e-12, atol=0)
 
 
+def test_a_wide_batch_runs_in_short_chunks_with_the_same_results(paper):
+    """32 designs a batch: chunks short enough for their states to stay in the cache (shorter
+    than a single run's default chunk); every point as its single run."""
+    mus = list(np.linspace(0.03, 0.07, 32))
+    names = ("peak:y2", "rms:theta_gx")
+    kw = dict(KW, t_end=0.1)
+    r = S.sweep(paper, {"mu": mus}, metrics=names, **kw)
+    designs = -(-32 // len(jax.devices()))
+    chunk = wormjax.newmark.default_chunk(10_000, designs=designs)
+    assert r.settings["chunk_steps"] == chunk < wormjax.newmark.default_chunk(10_000)
+    for i in (0, 19):
+        single = M.metrics(paper.replace(mu=float(mus[i])), names, **kw)
+        for name, value in zip(names, single):
+            np.testing.assert_allclose(r.metrics[name][i], float(value), rtol=1e-12, atol=0, err_msg=name)
+
+
 def test_zip_mode_and_floquet_radius(paper):
     r = S.sweep(paper, {"mu": [0.03, 0.06], "rayleigh_beta": [1e-6, 2e-6]}, mode="zip",
                 metrics=("floquet_radius",), dt=1e-5)
@@ -110,6 +126,10 @@ def test_bad_metric_and_run_options_of_the_other_response_raise(paper, monkeypat
         S.sweep(paper, {"k_g": [-1.0]}, metrics=("peak:y2",))
     with pytest.raises(ValueError, match="batch_size"):
         S._batches(4, 0)
+    with pytest.raises(ValueError, match="dt must be a finite number > 0, got 0.0"):
+        S.sweep(paper, {"mu": [0.03]}, metrics=("peak:y2",), **{**KW, "dt": 0.0})
+    with pytest.raises(TypeError, match="dt must be a real number, got 'x'"):
+        S.sweep_gradients(paper, {"mu": [0.03]}, "peak:y2", **{**KW, "dt": "x"})
 
 
 def test_steady_sweep_over_worm_speed_equals_single_steady_states(paper):

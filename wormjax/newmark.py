@@ -62,6 +62,7 @@ __all__ = [
     "default_unroll",
     "integrate",
     "observables",
+    "step_count",
     "steps",
 ]
 
@@ -245,6 +246,11 @@ def _step_index(t, dt, mode):
     return int(math.ceil(x - 1e-9)) if mode == "ceil" else int(math.floor(x + 1e-9))
 
 
+def step_count(t_end, dt) -> int:
+    """The steps of a run of ``t_end`` at ``dt`` (s): ceil(t_end / dt), at least 1."""
+    return max(1, _step_index(float(t_end), float(dt), "ceil"))
+
+
 def _check_save(save, n, n_steps, dt, start=0, n_total=None):
     """The static indices of what the steps start + 1 .. start + n_steps of a run of
     n_total steps keep, relative to ``start`` (times are those of the whole run, t = k dt)."""
@@ -306,7 +312,7 @@ def _make_plan(system, *, t_end, dt, gamma, beta, save, load, progress, chunk_st
             stacklevel=3)
     if load is not None and not isinstance(load, Load):
         raise TypeError(f"load must be a wormjax.newmark.Load, got {type(load).__name__}")
-    n_total = max(1, _step_index(t_end, dt, "ceil"))
+    n_total = step_count(t_end, dt)
     stop_step = n_total if stop_step is None else stop_step
     for name, value in (("start_step", start_step), ("stop_step", stop_step)):
         if not _checks.is_integer(value) or value < 0:
@@ -515,6 +521,11 @@ def _sample(run: _Run, q, v, f, g):
 CACHED_CHUNK = 256
 # The most checkpoints (one chunk's starting carry each) before chunks grow past CACHED_CHUNK.
 MAX_CHECKPOINTS = 16384
+# Runs vmapped together on one device: their states of a chunk are kept to about this many
+# bytes (64 designs in chunks of 250 steps, 3.6 MB, ran at 0.6x the speed of chunks of 16).
+BATCH_CHUNK_BYTES = 256 * 1024
+# The shortest chunk of a batch (shorter chunks pay a chunk's fixed work too often).
+MIN_BATCH_CHUNK = 16
 # Progress reports per segment of a run, at most about (between chunks).
 PROGRESS_REPORTS = 100
 
@@ -523,10 +534,24 @@ PROGRESS_REPORTS = 100
 BACKWARD_UNROLL = 1
 
 
-def default_chunk(n_steps: int) -> int:
-    """Steps per checkpointed chunk of a run of n_steps: ~sqrt(n_steps) (at least 64) up to
-    :data:`CACHED_CHUNK`, longer only to keep at most :data:`MAX_CHECKPOINTS` checkpoints."""
-    return max(min(max(64, math.ceil(math.sqrt(n_steps))), CACHED_CHUNK), math.ceil(n_steps / MAX_CHECKPOINTS))
+def default_chunk(n_steps: int, designs: int = 1, state_size: int = 28) -> int:
+    """Steps per checkpointed chunk of a run of n_steps.
+
+    Args:
+        n_steps: the run's steps.
+        designs: runs vmapped together on one device (a sweep's batch per device).
+        state_size: the length 2n of one run's state (q, v).
+
+    Returns:
+        ~sqrt(n_steps) (at least 64) up to :data:`CACHED_CHUNK`; for several designs at
+        most what keeps their chunk of states within :data:`BATCH_CHUNK_BYTES` (not below
+        :data:`MIN_BATCH_CHUNK`); longer only to keep at most :data:`MAX_CHECKPOINTS`
+        checkpoints.
+    """
+    chunk = min(max(64, math.ceil(math.sqrt(n_steps))), CACHED_CHUNK)
+    if designs > 1:
+        chunk = min(chunk, max(MIN_BATCH_CHUNK, BATCH_CHUNK_BYTES // (8 * state_size * designs)))
+    return max(chunk, math.ceil(n_steps / MAX_CHECKPOINTS))
 
 
 def default_unroll(contact_law: bool) -> int:

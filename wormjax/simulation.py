@@ -339,7 +339,7 @@ def _segments(assembly, static, save, *, t_end, dt, gamma, beta, q0, v0, progres
     if not _checks.is_integer(segment_steps) or segment_steps < 1 or segment_steps % save.every:
         raise ValueError(f"segment_steps must be a positive multiple of every = {save.every}, "
                          f"got {segment_steps!r}")
-    n_total = max(1, _newmark._step_index(float(t_end), float(dt), "ceil"))
+    n_total = _newmark.step_count(t_end, dt)
     parts, k, out = [], 0, None
     while k < n_total:
         stop = min(k + int(segment_steps), n_total)

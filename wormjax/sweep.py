@@ -41,9 +41,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wormjax import checks as _checks
 from wormjax import contact as _contact
 from wormjax import defaults as _defaults
 from wormjax import metrics as _metrics
+from wormjax import newmark as _newmark
 from wormjax import output as _output
 from wormjax import params as _params
 
@@ -203,6 +205,7 @@ def _steps_per_period(params, dt):
     """Steps per mesh period, from the concrete base params: every point takes this many, so
     a point with another worm speed has its own step T / steps (steady state, Floquet)."""
     from wormjax import model as _model
+    dt = _checks.number("dt", dt)
     period = 1.0 / float(_model.mesh_frequency(params))
     return max(1, int(round(period / dt)))
 
@@ -354,17 +357,31 @@ def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
 
-def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact):
-    """The metric settings of a sweep as a hashable tuple (the compiled function's key)."""
+def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
+              designs=1):
+    """The metric settings of a sweep as a hashable tuple (the compiled function's key).
+    A transient run's chunk defaults to one that keeps the states of a chunk of the
+    ``designs`` a device runs at once in the cache (:func:`wormjax.newmark.default_chunk`)."""
     _metrics.check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
     items = (("response", response), ("dt", float(dt)), ("formulation", str(formulation)),
              ("contact", _contact.check_law(contact)),
              ("sharpness", float(sharpness)), ("steps_per_period", spp))
     if response == "transient":
         t_end = _defaults.T_END if t_end is None else float(t_end)
+        if chunk_steps is None and designs > 1:
+            chunk_steps = _newmark.default_chunk(_newmark.step_count(t_end, dt), designs=designs)
         items += (("t_end", t_end), ("settle_time", _defaults.settle_time(t_end, settle_time)),
                   ("chunk_steps", None if chunk_steps is None else int(chunk_steps)))
     return items
+
+
+def _designs_per_device(batch_size, n_points, shard) -> int:
+    """The designs each device runs at once (1 where batch_size is invalid: _batches names
+    it before any work)."""
+    width = min(n_points, DEFAULT_BATCH_SIZE if batch_size is None else batch_size)
+    if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width < 1:
+        return 1
+    return -(-int(width) // (len(jax.devices()) if shard else 1))
 
 
 def _prepare(params, values, mode, metric_names, dt):
@@ -395,7 +412,9 @@ def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
     field, a bad value at any point, unequal zip lists, or an unknown metric.
     """
     names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, dt)
-    kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact)
+    designs = _designs_per_device(batch_size, points.shape[0], shard)
+    kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
+                    designs)
     vfn = _compiled("metrics", metric_names, kw, (), _serial_floquet(shard))
     out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress)
     return SweepResult(names=names, points=points, metrics=dict(zip(metric_names, out)), mode=mode,
@@ -413,11 +432,13 @@ def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"),
     wrt: Params fields whose gradients are kept (``result.gradients[metric][field]``, (P,)).
     """
     names, points, shape, (metric,), spp = _prepare(params, values, mode, (metric,), dt)
+    designs = _designs_per_device(batch_size, points.shape[0], shard)
     wrt = (wrt,) if isinstance(wrt, str) else tuple(wrt)
     for f in wrt:
         if f not in _params.SCALAR_FIELDS:
             raise ValueError(f"wrt: {f!r} is not a scalar field of Params")
-    kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact)
+    kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
+                    designs)
     vfn = _compiled("grad", (metric,), kw, wrt, _serial_floquet(shard))
     value, grads = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard,
                              progress=progress)

@@ -82,6 +82,20 @@ def test_bad_values_name_the_field_and_the_value(field, value, message):
     assert repr(float(value)) in str(err.value)
 
 
+@pytest.mark.parametrize("field", wormjax.params.SCALAR_FIELDS)
+@pytest.mark.parametrize("value", [-1.0, 0.0, math.nan, 0.5 * math.pi, 1e-3])
+def test_one_value_is_checked_as_a_whole_set_is(field, value):
+    """check_value (what a sweep checks per point) accepts and refuses what replace does."""
+    try:
+        wormjax.paper_preset().replace(**{field: value})
+    except ValueError as err:
+        with pytest.raises(ValueError) as one:
+            wormjax.params.check_value(field, value)
+        assert str(one.value) == str(err)
+    else:
+        assert wormjax.params.check_value(field, value) == value
+
+
 def test_contact_ratio_below_one_is_refused():
     with pytest.raises(ValueError, match=r"contact_ratio must be >= 1.*0\.8"):
         wormjax.paper_preset().replace(fluctuation=wormjax.fluctuation.Rectangular(0.8))

@@ -185,24 +185,47 @@ def validate(params: Params) -> Params:
                 raise ValueError(f"fluctuation must be a shape of wormjax.fluctuation, got {value!r}")
             value.validate()
             continue
-        if _is_tracer(value):
-            continue
-        arr = np.asarray(value)
-        if arr.dtype.kind not in "fiu" or arr.ndim != 0:
-            raise ValueError(f"{f.name} must be a real number, got {value!r}")
-        x = float(arr)
-        if not math.isfinite(x):
-            raise ValueError(f"{f.name} must be finite, got {x!r}")
-        if check == _POSITIVE and not x > 0.0:
-            raise ValueError(f"{f.name} must be > 0 ({f.metadata['unit']}), got {x!r}")
-        if check == _NONNEGATIVE and not x >= 0.0:
-            raise ValueError(f"{f.name} must be >= 0 ({f.metadata['unit']}), got {x!r}")
-        if check == _ANGLE and not 0.0 < x < math.pi / 2:
-            raise ValueError(
-                f"{f.name} must be an angle strictly between 0 and pi/2 rad, got {x!r} rad "
-                f"({x / DEGREE:.4g} deg)"
-            )
+        if not _is_tracer(value):
+            _check_scalar(f, value)
     return params
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(Params)}
+
+
+def check_value(name: str, value) -> float:
+    """One scalar field's value checked as :func:`validate` checks it (the checks are per
+    field: a set whose every field passes is valid).
+
+    Args:
+        name: a scalar field of :class:`Params`. value: its concrete value.
+
+    Returns:
+        The value as a float; ValueError naming the field and the value otherwise.
+    """
+    if name not in _FIELDS or _FIELDS[name].metadata["check"] == "shape":
+        raise ValueError(f"{name!r} is not a scalar field of Params")
+    return _check_scalar(_FIELDS[name], value)
+
+
+def _check_scalar(f, value) -> float:
+    check = f.metadata["check"]
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "fiu" or arr.ndim != 0:
+        raise ValueError(f"{f.name} must be a real number, got {value!r}")
+    x = float(arr)
+    if not math.isfinite(x):
+        raise ValueError(f"{f.name} must be finite, got {x!r}")
+    if check == _POSITIVE and not x > 0.0:
+        raise ValueError(f"{f.name} must be > 0 ({f.metadata['unit']}), got {x!r}")
+    if check == _NONNEGATIVE and not x >= 0.0:
+        raise ValueError(f"{f.name} must be >= 0 ({f.metadata['unit']}), got {x!r}")
+    if check == _ANGLE and not 0.0 < x < math.pi / 2:
+        raise ValueError(
+            f"{f.name} must be an angle strictly between 0 and pi/2 rad, got {x!r} rad "
+            f"({x / DEGREE:.4g} deg)"
+        )
+    return x
 
 
 def make(**values) -> Params:

@@ -177,12 +177,16 @@ def points_of(values: dict, mode: str = "grid") -> tuple[tuple, np.ndarray, tupl
 
 
 def validate_points(params, names, points) -> None:
-    """Params.replace at every point: raises ValueError naming the point, field and value."""
+    """The base set and every point's swept values as Params.replace checks them (field by
+    field, :func:`wormjax.params.check_value`): raises ValueError naming the point, field
+    and value."""
     if not isinstance(params, _params.Params):
         raise TypeError(f"expected wormjax.Params, got {type(params).__name__}")
+    _params.validate(params)
     for i, row in enumerate(points):
         try:
-            params.replace(**dict(zip(names, (float(x) for x in row))))
+            for name, x in zip(names, row):
+                _params.check_value(name, float(x))
         except ValueError as err:
             desc = ", ".join(f"{n}={x!r}" for n, x in zip(names, row.tolist()))
             raise ValueError(f"sweep point {i} ({desc}): {err}") from None

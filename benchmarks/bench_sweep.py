@@ -34,6 +34,7 @@ from wormjax import sweep as _sweep
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import baselines  # noqa: E402
+import bench_alternatives as alt  # noqa: E402
 
 MU = np.linspace(0.02, 0.09, 8)
 K_G = np.linspace(0.25e8, 0.45e8, 8)
@@ -123,25 +124,26 @@ def _throughput(params, quick):
     }
 
 
-def _grad_cost(params, quick):
+def _grad_cost(params, quick, rounds=5):
+    """value_and_grad of a transient peak (all Params) against its forward run, called in
+    turn round by round (best of ``rounds``) so that both see the same machine."""
     import jax
 
     t_end, dt, settle = (0.05, 1e-5, 0.01) if quick else (0.5, 5e-6, 0.1)
     kw = dict(response="transient", t_end=t_end, dt=dt, settle_time=settle)
     fwd = jax.jit(lambda p: _metrics.peak_amplitude(p, "theta_gx", **kw))
     vag = jax.jit(jax.value_and_grad(lambda p: _metrics.peak_amplitude(p, "theta_gx", **kw)))
-    out = {"steps": int(round(t_end / dt)), "t_end": t_end, "dt": dt}
+    out = {"steps": int(round(t_end / dt)), "t_end": t_end, "dt": dt, "rounds": rounds}
+    calls = {}
     for name, fn in (("forward", fwd), ("value_and_grad", vag)):
         t0 = time.perf_counter()
         jax.block_until_ready(fn(params))
-        first = time.perf_counter() - t0
-        times = []
-        for _ in range(3):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(params))
-            times.append(time.perf_counter() - t0)
-        out[f"{name}_s"] = min(times)
-        out[f"{name}_compile_s"] = first - min(times)
+        out[f"{name}_compile_s"] = time.perf_counter() - t0
+        calls[name] = lambda fn=fn: jax.block_until_ready(fn(params))
+    best = alt.side_by_side(calls, rounds)
+    for name, seconds in best.items():
+        out[f"{name}_s"] = seconds
+        out[f"{name}_compile_s"] -= seconds
     out["ratio"] = out["value_and_grad_s"] / out["forward_s"]
     return out
 

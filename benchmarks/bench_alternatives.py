@@ -74,13 +74,13 @@ def side_by_side(calls: dict, rounds: int) -> dict:
     return best
 
 
-def peak_function(params, t_end, dt=DEFAULT_DT, *, name="theta_gx", settle_time=None):
+def peak_function(params, t_end, dt=DEFAULT_DT, *, name="theta_gx", settle_time=None, chunk_steps=None):
     """mu -> peak amplitude of ``name`` from ``simulate(history=False, floquet=False)``."""
     settle = min(0.5, t_end / 2) if settle_time is None else settle_time
 
     def f(mu):
         r = wormjax.simulate(params.replace(mu=mu), t_end=t_end, dt=dt, history=False,
-                             floquet=False, settle_time=settle)
+                             floquet=False, settle_time=settle, chunk_steps=chunk_steps)
         return r.peak(name)
     return f
 

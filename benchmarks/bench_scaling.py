@@ -105,10 +105,12 @@ def horizon(quick: bool, points=None) -> dict:
 
 
 def sweep_child(b: int, t_end: float, repeats: int) -> dict:
-    """One batch size in this process: jax.vmap over B values of mu."""
+    """One batch size in this process: jax.vmap over B values of mu, in the chunks that keep
+    the B runs' states of a chunk in the cache (as simulate's docstring says to)."""
     params, _ = alt.paper()
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
-    fn = jax.vmap(alt.peak_function(params, t_end))
+    chunk = wormjax.newmark.default_chunk(n_steps, designs=b)
+    fn = jax.vmap(alt.peak_function(params, t_end, chunk_steps=chunk))
     mus = jnp.linspace(0.02, 0.08, b)
     _, compile_s, run_s, _ = alt.compile_and_time(fn, mus, repeats=repeats)
     return dict(B=b, compile_s=compile_s, run_s=run_s, n_steps=n_steps,

@@ -264,6 +264,11 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
         linear mesh only: a contact law's drive is not a linear periodic system; its
         operating state and that state's stability are :func:`steady_state`'s).
     progress: callable(fraction, steps_done, total) called between chunks.
+    chunk_steps: steps per checkpointed chunk (None: :func:`wormjax.newmark.default_chunk`).
+    Under ``jax.vmap`` of B runs, ``newmark.default_chunk(n_steps, designs=B)`` keeps the B
+    runs' states of a chunk in the cache (``wormjax.sweep`` does so itself): a 64-point
+    sweep of one peak ran 1.3-1.7x faster so; with every channel reduced, as here, the
+    channels' work dominates and 64 runs gain about 3 %.
     segment_steps: integrate in segments of this many steps (a multiple of ``every``), each
     continued from the previous one's final state, so that the memory a history needs is
     bounded by one segment. Each segment's response (the histories of its samples; its

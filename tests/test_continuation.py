@@ -149,10 +149,10 @@ def test_cli_bad_input_names_the_option(argv, needle, tmp_path, capsys):
 @pytest.mark.xfail(strict=True, reason="on the drive near 700 rpm (1000 steps a period, flanks apart 73 % of it, "
                    "Floquet radius 0.9994) the discrete map has pairs of converged orbits at the same speed whose "
                    "impact starts one step apart (274 against 275 loaded steps, first loaded step 995 against 994, "
-                   "states 0.25 % apart): the T-periodic branch is a staircase of short pieces joined by folds, and "
-                   "the continuation turns at one of them near 700.8 rpm and leaves below 700 instead of reaching 720 (open: an impact "
-                   "onset located within the step would make the period map continuous in the speed); the "
-                   "command itself runs and writes every file, in about 35 s")
+                   "states 0.25 % apart): the T-periodic branch is a staircase of short pieces joined by folds, "
+                   "and the continuation turns at one of them near 700.8 rpm and leaves below 700 instead of "
+                   "reaching 720 (open: an impact onset located within the step would make the period map "
+                   "continuous in the speed); the command itself runs and writes every file, in about 35 s")
 def test_cli_response_with_contact_end_to_end(tmp_path):
     """``wormjax response --contact one_sided`` on a short range around the 2x resonance of
     the first torsional mode: the branch, the sweeps, the summary and the figure."""

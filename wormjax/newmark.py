@@ -522,7 +522,7 @@ CACHED_CHUNK = 256
 # The most checkpoints (one chunk's starting carry each) before chunks grow past CACHED_CHUNK.
 MAX_CHECKPOINTS = 16384
 # Runs vmapped together on one device: their states of a chunk are kept to about this many
-# bytes (64 designs in chunks of 250 steps, 3.6 MB, ran at 0.6x the speed of chunks of 16).
+# bytes (64 designs in chunks of 250 steps, 3.6 MB, ran at 0.6-0.75x the speed of chunks of 16).
 BATCH_CHUNK_BYTES = 256 * 1024
 # The shortest chunk of a batch (shorter chunks pay a chunk's fixed work too often).
 MIN_BATCH_CHUNK = 16

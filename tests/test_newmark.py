@@ -383,12 +383,17 @@ def test_reverse_mode_over_two_million_steps_needs_about_n_chunks_plus_chunk_sta
     assert _temp_bytes(jax.grad(peak), sysm) < 20 * 2 * 1415 * state_bytes
 
 
-def test_progress_is_reported_about_a_hundred_times_however_many_chunks():
-    sysm = sdof()
+def _progress_calls(chunk_steps):
+    """The (fraction, done, total) reports of a 1 s run of the oscillator at dt = 1 ms."""
     calls = []
-    integrate(sysm, t_end=1.0, dt=1e-3, q0=np.ones(1), v0=np.zeros(1), chunk_steps=2,
+    integrate(sdof(), t_end=1.0, dt=1e-3, q0=np.ones(1), v0=np.zeros(1), chunk_steps=chunk_steps,
               progress=lambda frac, done, total: calls.append((frac, done, total)))
     jax.effects_barrier()
+    return calls
+
+
+def test_progress_is_reported_about_a_hundred_times_however_many_chunks():
+    calls = _progress_calls(2)
     done = [c[1] for c in calls]
     assert 50 <= len(calls) <= 101 and done == sorted(done) and calls[-1] == (1.0, 1000, 1000)
 
@@ -420,10 +425,7 @@ def test_default_chunk_of_a_batch_keeps_its_states_in_the_budget(n_steps, design
 
 def test_progress_reports_between_chunks_and_costs_nothing_when_off():
     sysm = sdof()
-    calls = []
-    integrate(sysm, t_end=1.0, dt=1e-3, q0=np.ones(1), v0=np.zeros(1), chunk_steps=300,
-              progress=lambda frac, done, total: calls.append((frac, done, total)))
-    jax.effects_barrier()
+    calls = _progress_calls(300)
     assert [c[1] for c in calls] == [300, 600, 900, 1000]
     assert calls[-1] == (1.0, 1000, 1000)
 

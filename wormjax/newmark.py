@@ -528,8 +528,6 @@ BATCH_CHUNK_BYTES = 256 * 1024
 MIN_BATCH_CHUNK = 16
 # Progress reports per segment of a run, at most about (between chunks).
 PROGRESS_REPORTS = 100
-
-
 # The reverse pass's unrolling (see _steps_bwd).
 BACKWARD_UNROLL = 1
 

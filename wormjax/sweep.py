@@ -337,7 +337,7 @@ def _gather(tree):
 
 def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
     """Run the cached vmapped function over points; numpy leaves (P,)."""
-    devices = jax.devices() if shard else jax.local_devices()[:1]
+    devices = _devices(shard)
     multiple = len(devices)
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",)) if multiple > 1 else None
     processes = mesh is not None and jax.process_count() > 1
@@ -379,13 +379,16 @@ def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_st
     return items
 
 
+def _devices(shard):
+    """The devices a sweep's batches are spread over."""
+    return jax.devices() if shard else jax.local_devices()[:1]
+
+
 def _designs_per_device(batch_size, n_points, shard) -> int:
-    """The designs each device runs at once (1 where batch_size is invalid: _batches names
-    it before any work)."""
-    width = min(n_points, DEFAULT_BATCH_SIZE if batch_size is None else batch_size)
-    if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or width < 1:
-        return 1
-    return -(-int(width) // (len(jax.devices()) if shard else 1))
+    """The designs each device runs at once: the first batch (:func:`_batches`, which names
+    a bad batch_size) split over the devices, as :func:`_evaluate` pads and splits it."""
+    start, end = _batches(n_points, batch_size)[0]
+    return -(-(end - start) // len(_devices(shard)))
 
 
 def _prepare(params, values, mode, metric_names, dt):

@@ -68,7 +68,7 @@ def test_every_point_is_a_periodic_orbit_of_the_time_stepping(case):
     b, sys_ = case["branch"], case["system"]
     assert b.complete and b.values[0] == START and b.values[-1] == STOP
     assert np.all(b.residual < 1e-9)
-    for v, z in zip(b.values[::5], b.states[::5]):
+    for v, z in zip(b.values, b.states):
         _, z_end = continuation.period_stats(sys_, v, z, steps=STEPS)
         vibration = np.linalg.norm(z - np.array([1.0, 0.0]))
         assert np.linalg.norm(np.asarray(z_end) - z) < 1e-8 * vibration
@@ -146,13 +146,6 @@ def test_cli_bad_input_names_the_option(argv, needle, tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="on the drive near 700 rpm (1000 steps a period, flanks apart 73 % of it, "
-                   "Floquet radius 0.9994) the discrete map has pairs of converged orbits at the same speed whose "
-                   "impact starts one step apart (274 against 275 loaded steps, first loaded step 995 against 994, "
-                   "states 0.25 % apart): the T-periodic branch is a staircase of short pieces joined by folds, "
-                   "and the continuation turns at one of them near 700.8 rpm and leaves below 700 instead of "
-                   "reaching 720 (open: an impact onset located within the step would make the period map "
-                   "continuous in the speed); the command itself runs and writes every file, in about 35 s")
 def test_cli_response_with_contact_end_to_end(tmp_path):
     """``wormjax response --contact one_sided`` on a short range around the 2x resonance of
     the first torsional mode: the branch, the sweeps, the summary and the figure."""
@@ -171,3 +164,36 @@ def test_cli_response_with_contact_end_to_end(tmp_path):
     summary = json.load(open(out / "summary.json"))
     assert "folds_rpm" in summary and "jump_up_rpm" in summary and "hysteresis_band_rpm" in summary
     assert (out / "speed_response.png").stat().st_size > 1000
+
+
+@pytest.mark.slow   # about a minute: the branch over 100 rpm and two steady states
+def test_the_drive_branch_steps_over_the_discrete_micro_folds():
+    """The one-sided paper drive from 650 to 750 rpm (flanks apart about 73 % of the period):
+    its discrete T-periodic set has short pieces of orbits one loaded step apart joined by
+    micro-folds, on which an arclength corrector turned back (near 700.8 rpm). The branch
+    reaches 750 rpm without a fold. Below 700 rpm steady_state (warm-up and shooting from the
+    linear orbit) finds the same orbit independently; above 710 rpm it settles on a second,
+    coexisting orbit whose flanks are mostly in contact, so there the branch's large orbit
+    is one of two operating states."""
+    from wormjax import simulation, speed
+    from wormjax.params import RPM
+
+    params = wormjax.preset("paper")
+    result = speed.speed_response(params, [650.0, 750.0], contact="one_sided", dt=8.57e-5, sweep_periods=1)
+    branch = result.branch
+    assert branch.complete and branch.values[0] == 650.0 and branch.values[-1] == 750.0
+    assert np.all(branch.residual < 1e-8) and branch.folds == [] and np.all(np.diff(branch.values) > 0)
+    peaks = result.peaks["theta_gy"]
+    trend = np.polyval(np.polyfit(branch.values, peaks, 3), branch.values)
+    assert np.max(np.abs(peaks / trend - 1.0)) < 5e-3
+    steps = result.settings["steps_per_period"]
+    for rpm, same in ((662.5, True), (687.5, True), (725.0, False)):
+        state = simulation.steady_state(params.replace(worm_speed=rpm * RPM), steps_per_period=steps,
+                                        contact="one_sided")
+        assert state.orbit_periods == 1 and np.isfinite(float(state.peak("theta_gy")))
+        on_branch = np.interp(rpm, branch.values, peaks)
+        if same:
+            assert float(state.peak("theta_gy")) == pytest.approx(on_branch, rel=5e-3)
+        else:
+            assert float(state.peak("theta_gy")) < 0.5 * on_branch
+            assert branch.stable[np.argmin(np.abs(branch.values - rpm))]

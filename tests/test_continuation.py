@@ -167,14 +167,15 @@ def test_cli_response_with_contact_end_to_end(tmp_path):
 
 
 @pytest.mark.slow   # about a minute: the branch over 100 rpm and two steady states
-def test_the_drive_branch_steps_over_the_discrete_micro_folds():
-    """The one-sided paper drive from 650 to 750 rpm (flanks apart about 73 % of the period):
-    its discrete T-periodic set has short pieces of orbits one loaded step apart joined by
-    micro-folds, on which an arclength corrector turned back (near 700.8 rpm). The branch
-    reaches 750 rpm without a fold. Below 700 rpm steady_state (warm-up and shooting from the
-    linear orbit) finds the same orbit independently; above 710 rpm it settles on a second,
-    coexisting orbit whose flanks are mostly in contact, so there the branch's large orbit
-    is one of two operating states."""
+def test_the_drive_branch_agrees_with_steady_state():
+    """The one-sided paper drive from 650 to 750 rpm (flanks apart about 73 % of the period
+    near 700 rpm). Its steps k = 0, N, 2N, ... sit on f(t)'s edge; before the edge took one
+    side whatever the rounding, the branch there was a staircase with folds between two
+    period maps and the continuation turned back near 700.8 rpm. The branch reaches 750 rpm
+    without a fold. Below 700 rpm steady_state (warm-up and shooting from the linear orbit)
+    finds the same orbit independently; above 710 rpm it settles on a second, coexisting
+    orbit whose flanks are mostly in contact, so there the branch's orbit is one of two
+    operating states."""
     from wormjax import simulation, speed
     from wormjax.params import RPM
 
@@ -185,7 +186,7 @@ def test_the_drive_branch_steps_over_the_discrete_micro_folds():
     assert np.all(branch.residual < 1e-8) and branch.folds == [] and np.all(np.diff(branch.values) > 0)
     peaks = result.peaks["theta_gy"]
     trend = np.polyval(np.polyfit(branch.values, peaks, 3), branch.values)
-    assert np.max(np.abs(peaks / trend - 1.0)) < 5e-3
+    assert np.max(np.abs(peaks / trend - 1.0)) < 1e-3
     steps = result.settings["steps_per_period"]
     for rpm, same in ((662.5, True), (687.5, True), (725.0, False)):
         state = simulation.steady_state(params.replace(worm_speed=rpm * RPM), steps_per_period=steps,
@@ -193,7 +194,7 @@ def test_the_drive_branch_steps_over_the_discrete_micro_folds():
         assert state.orbit_periods == 1 and np.isfinite(float(state.peak("theta_gy")))
         on_branch = np.interp(rpm, branch.values, peaks)
         if same:
-            assert float(state.peak("theta_gy")) == pytest.approx(on_branch, rel=5e-3)
+            assert float(state.peak("theta_gy")) == pytest.approx(on_branch, rel=1e-4)
         else:
             assert float(state.peak("theta_gy")) < 0.5 * on_branch
             assert branch.stable[np.argmin(np.abs(branch.values - rpm))]

@@ -74,3 +74,29 @@ def test_from_config_validates():
         fl.from_config("table", values=[1.0])
     shape = fl.from_config("harmonic", mean_level=1.5, cos=[0.1], sin=[0.0])
     assert fl.to_config(fl.from_config(**fl.to_config(shape))) == fl.to_config(shape)
+
+
+@pytest.mark.parametrize("contact_ratio", [1.5, 1.75, 2.25])
+def test_rectangular_samples_on_an_edge_take_the_interval_after_it(contact_ratio):
+    """With N steps a period (dt = 1 / (f_mesh N)), step k sits at the phase k / N exactly,
+    but k dt f_mesh lands a few ulps either side of an edge by rounding, and which side
+    changed with f_mesh (and between a jitted and an eager call). Against the exact
+    rational phase k / N, over three periods at 200 mesh frequencies: every sample, edges
+    (the period's start and k / N = duty) included, counts the pairs of the interval after."""
+    from fractions import Fraction
+
+    from wormjax import step, system as _system
+
+    shape = fl.Rectangular(contact_ratio)
+    n = int(np.floor(contact_ratio))
+    duty = Fraction(contact_ratio) - n
+    N = 8                                  # k / N hits 0 and the duty exactly
+    ks = np.arange(3 * N + 1)
+    exact = np.array([n + 1.0 if Fraction(int(k), N) % 1 < duty else float(n) for k in ks])
+    sys_ = _system.from_matrices(np.eye(1), np.zeros((1, 1)), np.eye(1), np.eye(1), np.zeros(1), shape)
+    levels = jax.jit(lambda s, dt: step.levels(s, dt, jnp.arange(3 * N + 1)))
+    for f_mesh in np.linspace(3.0, 30.0, 200):
+        s = sys_.__class__(**{**sys_.__dict__, "mesh_frequency": jnp.asarray(f_mesh)})
+        dt = 1.0 / (f_mesh * N)
+        np.testing.assert_array_equal(np.asarray(levels(s, dt)), exact)
+        np.testing.assert_array_equal(np.asarray(step.levels(s, dt, jnp.arange(3 * N + 1))), exact)

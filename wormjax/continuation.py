@@ -17,22 +17,11 @@ motions of :func:`wormjax.steady.orbit_coordinates`, z_s the static state).
 - **Tangent**: the null vector of the (2n, 2n + 1) Jacobian [dR/dx, dR/dlambda] (forward
   mode through the period: the product of the steps' Jacobians on their active pieces;
   through dt and the mesh phase for lambda), from the bordered system with the previous
-  tangent; oriented along lambda's direction after a step at a held lambda, else along the
-  secant from the previous point. Lengths are measured in ``xi = (y / y_ref, lambda / l_ref)``
+  tangent, oriented along it. Lengths are measured in ``xi = (y / y_ref, lambda / l_ref)``
   (the drift left out): y_ref the vibration of the first orbit, l_ref the parameter range,
   so a step ds is a fraction of the range or of the first vibration.
-- **Predictor** X + ds t; **corrector** Newton on R = 0 with one more condition: where
-  lambda is the largest component of the tangent (scaled) at either of the last two points,
-  the branch is a graph over lambda and the predictor's lambda is held (the natural
-  parameter); elsewhere, near a fold, the arclength ``t . W (X - X_prev) = ds``
-  (Rheinboldt's local parametrisation, with the two coordinates that matter here). Holding
-  lambda keeps the corrector off the discrete map's micro-folds: where the impact onset
-  moves by one step, the drive's T-periodic set has short pieces of orbits a fraction of a
-  percent apart (one loaded step more or less) joined by folds a few hundredths of an rpm
-  wide; the arclength hyperplane crosses those pieces and its corrector turns back along
-  them, while a held lambda finds one orbit of that speed and goes on. The neighbouring
-  orbits show as a sawtooth of a few tenths of a percent in the branch's peaks (docs/model.md
-  section 10). The map is piecewise affine, so Newton ends in one step once
+- **Predictor** X + ds t; **corrector** Newton on R = 0 with the arclength condition
+  ``t . W (X - X_prev) = ds``. The map is piecewise affine, so Newton ends in one step once
   the pieces visited settle; where it does not converge in ``newton_iterations`` the step
   is halved (down to ``ds_min``), and after an easy step (at most 3 iterations) it grows by
   1.5 up to ``ds_max``. The last point lands on ``stop`` (lambda fixed in place of the
@@ -330,15 +319,11 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
         if progress is not None:
             progress(min(1.0, max(0.0, (X[-1] - start) / (stop - start))), len(points), max_points)
         X_pred = X + step * t
-        # lambda held unless the tangents of the last two points are both mostly the state's
-        natural = any(np.argmax(np.abs(weights * p[3])) == t.size - 1 for p in points[-2:])
         landing = t[-1] > 0.0 and X_pred[-1] >= stop
         if landing:   # the last point: on stop, from the predictor scaled to reach it
             X_pred = X + (stop - X[-1]) / t[-1] * t
             result = correct(X_pred, e_lam, stop, y_ref)
-        elif natural:   # the branch is a graph over lambda here: lambda held
-            result = correct(X_pred, e_lam, X_pred[-1], y_ref)
-        else:           # near a fold: the arclength held
+        else:
             result = correct(X_pred, W2 * t, W2 @ (t * X) + step, y_ref)
         if result is None:
             step *= 0.5
@@ -355,9 +340,8 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
             continue
         X_new, here, its = result
         # Oriented along the secant: at a corner of the piecewise-affine branch the previous
-        # tangent can be more than 90 degrees from the next one. Where lambda was held, the
-        # secant can be mostly a step to a neighbouring piece: lambda's direction orients.
-        t_new = tangent(here[1], np.sign(t[-1]) * e_lam if natural else X_new - X)
+        # tangent can be more than 90 degrees from the next one.
+        t_new = tangent(here[1], X_new - X)
         # A tangent that turns sharply may mean a jump to another part of the branch: retry
         # with a shorter step (not below 8 ds_min: at a corner of the piecewise-affine branch
         # the turn is real).

@@ -24,6 +24,10 @@ import numpy as np
 
 # Number of phase samples used to find the extremes of shapes that have no closed form.
 _EXTREME_SAMPLES = 4096
+# A phase within this many periods per unit of |phase| of an edge of a discontinuous shape
+# is on the edge: 64 ulps, far above the rounding of t f_mesh = k dt f_mesh (a few ulps) and
+# far below a step (1e-10 periods at a phase of 1e4 periods).
+PHASE_TOLERANCE = 64 * float(np.finfo(np.float64).eps)
 
 
 def _pytree(cls):
@@ -84,7 +88,14 @@ class Rectangular(_Shape):
 
     def __call__(self, phase):
         n, duty = self._split()
-        return jnp.where(jnp.mod(phase, 1.0) < duty, n + 1.0, n)
+        phase = jnp.asarray(phase, dtype=jnp.float64)
+        s = jnp.mod(phase, 1.0)
+        # A sample on an edge (a step count that divides the period, t = k dt) lands a few
+        # ulps either side of it, by how k dt f_mesh was rounded: it is put on the edge, so
+        # that every such sample takes the same side (an edge belongs to the interval after it).
+        tol = PHASE_TOLERANCE * jnp.maximum(1.0, jnp.abs(phase))
+        s = jnp.where(s > 1.0 - tol, 0.0, jnp.where(jnp.abs(s - duty) < tol, duty, s))
+        return jnp.where(s < duty, n + 1.0, n)
 
     def mean(self):
         return jnp.asarray(self.contact_ratio, dtype=jnp.float64)

@@ -76,7 +76,9 @@ class Rectangular(_Shape):
 
     contact_ratio: eps >= 1, dimensionless. The count is piecewise constant, so
     derivatives with respect to ``contact_ratio`` are zero almost everywhere; use
-    :class:`Smoothed` to differentiate through the shape.
+    :class:`Smoothed` to differentiate through the shape. An edge belongs to the interval
+    after it (n + 1 at phase 0, n at phase eps - n), a phase within
+    :data:`PHASE_TOLERANCE` of an edge included.
     """
 
     contact_ratio: float = 1.6

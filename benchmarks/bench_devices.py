@@ -14,7 +14,7 @@ processes, since the CPU device count is fixed when JAX starts:
   ``jax.distributed.initialize`` and a coordinator on localhost (docs/distributed.md);
   both run the same sweep, each its own half, and every process gets the whole result.
 
-Each case reports compilation (first call minus the best run) and the best of two runs,
+Each case reports compilation (first call minus the best run) and the best of five runs,
 wall time; the ratio to the batched numpy loop (``bench_sweep.numpy_batched_sweep``, run
 once in this process on the same points and steps) and whether every case returns the
 same peaks to the last bit.
@@ -61,7 +61,7 @@ WORKER = textwrap.dedent("""
     r = sweep.sweep(p, values, **kw)
     first = time.perf_counter() - start
     runs = []
-    for _ in range(2):
+    for _ in range(5):
         start = time.perf_counter()
         r = sweep.sweep(p, values, **kw)
         runs.append(time.perf_counter() - start)

@@ -4,7 +4,7 @@
    :func:`wormjax.sweep.sweep` against a batched numpy Newmark loop of the same work (the
    same steps of all 64 points at once, a dense ``np.linalg.solve`` per point per step, the
    same output channel and running peak), side by side; parameter-steps per second and
-   their ratio (target >= 50x). wormjax's compile time is reported apart from its run time.
+   their ratio (target >= 50x); wormjax's best of SWEEP_RUNS runs, its compile time apart.
 2. Cost of ``jax.value_and_grad`` of :func:`wormjax.peak_amplitude` over its forward cost
    (target <= 4x), both compiled beforehand.
 3. Peak memory of the gradient of a 2-million-step run (t_end = 2 s at dt = 1e-6) of one
@@ -37,6 +37,9 @@ import baselines  # noqa: E402
 import bench_alternatives as alt  # noqa: E402
 
 MU = np.linspace(0.02, 0.09, 8)
+# Runs of the compiled sweep, best taken: one takes about 40 ms, where the scheduler's noise
+# is a tenth of it (the numpy loop it is set against takes 1.5-1.7 s, once).
+SWEEP_RUNS = 5
 K_G = np.linspace(0.25e8, 0.45e8, 8)
 
 
@@ -105,7 +108,7 @@ def _throughput(params, quick):
     first = _sweep.sweep(params, values, **kw)
     t_first = time.perf_counter() - t0
     runs = []
-    for _ in range(2):
+    for _ in range(SWEEP_RUNS):
         t0 = time.perf_counter()
         res = _sweep.sweep(params, values, **kw)
         runs.append(time.perf_counter() - t0)

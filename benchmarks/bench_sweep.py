@@ -216,4 +216,7 @@ def _table(res: dict) -> str:
 
 
 if __name__ == "__main__":
+    from wormjax.devices import use_cpu_devices
+
+    use_cpu_devices()   # every core, as in benchmarks/run.py and the wormjax command
     print(_table(run(quick="--quick" in sys.argv[1:])))

@@ -36,6 +36,7 @@ import jax  # noqa: E402
 
 import wormjax  # noqa: E402,F401
 import wormjax.output  # noqa: E402
+from wormjax import devices  # noqa: E402
 from benchmarks import (bench_alternatives, bench_contact, bench_devices, bench_limit,  # noqa: E402
                         bench_scaling, bench_steady)
 
@@ -68,7 +69,7 @@ def machine() -> dict:
         pass
     return dict(host=platform.node(), cpu=cpu, cpu_count=os.cpu_count(),
                 python=platform.python_version(), jax=jax.__version__,
-                jax_device=str(jax.devices()[0]), platform=platform.platform(),
+                jax_device=str(jax.devices()[0]), jax_devices=len(jax.devices()), platform=platform.platform(),
                 date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
 
 
@@ -243,6 +244,9 @@ def main(argv=None) -> int:
     parser.add_argument("--from-json", help="redraw the table, targets and figure of a saved run")
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore")
+    # Every core as a CPU device, as the wormjax command does, so that the in-process sweep of
+    # bench_sweep shards as a user's does (bench_devices sets its own counts, in fresh processes).
+    devices.use_cpu_devices(if_started="keep")
     if args.out is None:
         args.out = str(QUICK_RESULTS if args.quick else RESULTS)
     if args.quick and pathlib.Path(args.out).resolve() == RESULTS.resolve():

@@ -83,6 +83,7 @@ def test_rectangular_samples_on_an_edge_take_the_interval_after_it(contact_ratio
     changed with f_mesh (and between a jitted and an eager call). Against the exact
     rational phase k / N, over three periods at 200 mesh frequencies: every sample, edges
     (the period's start and k / N = duty) included, counts the pairs of the interval after."""
+    import dataclasses
     from fractions import Fraction
 
     from wormjax import step, system as _system
@@ -96,7 +97,7 @@ def test_rectangular_samples_on_an_edge_take_the_interval_after_it(contact_ratio
     sys_ = _system.from_matrices(np.eye(1), np.zeros((1, 1)), np.eye(1), np.eye(1), np.zeros(1), shape)
     levels = jax.jit(lambda s, dt: step.levels(s, dt, jnp.arange(3 * N + 1)))
     for f_mesh in np.linspace(3.0, 30.0, 200):
-        s = sys_.__class__(**{**sys_.__dict__, "mesh_frequency": jnp.asarray(f_mesh)})
+        s = dataclasses.replace(sys_, mesh_frequency=jnp.asarray(f_mesh))
         dt = 1.0 / (f_mesh * N)
         np.testing.assert_array_equal(np.asarray(levels(s, dt)), exact)
         np.testing.assert_array_equal(np.asarray(step.levels(s, dt, jnp.arange(3 * N + 1))), exact)

@@ -91,12 +91,11 @@ class Rectangular(_Shape):
     def __call__(self, phase):
         n, duty = self._split()
         phase = jnp.asarray(phase, dtype=jnp.float64)
-        s = jnp.mod(phase, 1.0)
         # A sample on an edge (a step count that divides the period, t = k dt) lands a few
-        # ulps either side of it, by how k dt f_mesh was rounded: it is put on the edge, so
-        # that every such sample takes the same side (an edge belongs to the interval after it).
-        tol = PHASE_TOLERANCE * jnp.maximum(1.0, jnp.abs(phase))
-        s = jnp.where(s > 1.0 - tol, 0.0, jnp.where(jnp.abs(s - duty) < tol, duty, s))
+        # ulps either side of it, by how k dt f_mesh was rounded. Shifted by the tolerance,
+        # every phase within it of an edge lands at or just after the edge, so all such
+        # samples take the same side: the interval after the edge.
+        s = jnp.mod(phase + PHASE_TOLERANCE * jnp.maximum(1.0, jnp.abs(phase)), 1.0)
         return jnp.where(s < duty, n + 1.0, n)
 
     def mean(self):

@@ -37,10 +37,10 @@ import baselines  # noqa: E402
 import bench_alternatives as alt  # noqa: E402
 
 MU = np.linspace(0.02, 0.09, 8)
-# Runs of the compiled sweep, best taken: one takes about 40 ms, where the scheduler's noise
-# is a tenth of it (the numpy loop it is set against takes 1.5-1.7 s, once).
-SWEEP_RUNS = 5
 K_G = np.linspace(0.25e8, 0.45e8, 8)
+# Runs of the compiled sweep, best taken: one takes about 40 ms, where the scheduler's noise
+# is a tenth of it (the numpy loop it is set against takes 1.4-1.7 s, once).
+SWEEP_RUNS = 5
 
 
 def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx"):
@@ -107,12 +107,7 @@ def _throughput(params, quick):
     t0 = time.perf_counter()
     first = _sweep.sweep(params, values, **kw)
     t_first = time.perf_counter() - t0
-    runs = []
-    for _ in range(SWEEP_RUNS):
-        t0 = time.perf_counter()
-        res = _sweep.sweep(params, values, **kw)
-        runs.append(time.perf_counter() - t0)
-    t_run = min(runs)
+    t_run, res = alt.best_of(lambda: _sweep.sweep(params, values, **kw), SWEEP_RUNS)
     t0 = time.perf_counter()
     ref, n_steps, t_np = numpy_batched_sweep(params, first.points, t_end=t_end, dt=dt, settle_time=settle)
     t_np_setup = time.perf_counter() - t0 - t_np

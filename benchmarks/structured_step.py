@@ -15,7 +15,8 @@
 from __future__ import annotations
 
 import dataclasses
-import time
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +24,9 @@ import numpy as np
 
 import wormjax
 from wormjax import model, step
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bench_alternatives as alt  # noqa: E402
 
 DESIGNS, STATE, STEPS = 64, 28, 10000
 SHAFT_PAIRS = {10: 11, 11: 10, 12: 13, 13: 12}   # theta_wy-theta_M, theta_gx-theta_R
@@ -41,13 +45,9 @@ def structure():
 
 
 def _best(fn, *args):
+    """us per step of fn(*args), compiled first, best of 5."""
     jax.block_until_ready(fn(*args))
-    best = float("inf")
-    for _ in range(5):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best / STEPS * 1e6
+    return alt.best_of(lambda: jax.block_until_ready(fn(*args)), 5)[0] / STEPS * 1e6
 
 
 def timings():

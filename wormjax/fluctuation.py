@@ -25,7 +25,7 @@ import numpy as np
 # Number of phase samples used to find the extremes of shapes that have no closed form.
 _EXTREME_SAMPLES = 4096
 # A phase within this many periods per unit of |phase| of an edge of a discontinuous shape
-# is on the edge: 64 ulps, far above the rounding of t f_mesh = k dt f_mesh (a few ulps) and
+# counts as on the edge: 64 ulps, far above the rounding of t f_mesh = k dt f_mesh (a few ulps) and
 # far below a step (1e-10 periods at a phase of 1e4 periods).
 PHASE_TOLERANCE = 64 * float(np.finfo(np.float64).eps)
 

@@ -173,6 +173,31 @@ def test_drive_start_up_matches_dense_numpy_loop():
     assert np.array_equal(sep[1:] > 0, out["piece"][1:] == ref.FREE)
 
 
+def test_one_sided_warns_where_the_back_flank_would_strike():
+    """A one-sided run warns exactly where its flanks part by more than the clearance: the
+    same start under the backlash law (the same motion until the back flank first closes)
+    then really loads the back flank. From rest the start-up parts the flanks by about
+    3.5e-5 m, inside the preset's 1.1e-4 m; a worm thrown back at 60 rad/s goes beyond."""
+    p = wormjax.paper_preset()
+    w_b = np.asarray(wormjax.mesh.back_deflection_vector(p))
+    kick = np.zeros(14)
+    kick[[wormjax.mesh.DOF_INDEX["theta_M"], wormjax.mesh.DOF_INDEX["theta_wy"]]] = 60.0
+    seen = []
+    for v0 in (np.zeros(14), kick):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            runs = {law: wormjax.simulate(p, t_end=0.05, dt=1e-5, contact=law, v0=v0, floquet=False,
+                                          settle_time=0.0) for law in ("one_sided", "backlash")}
+        reach = float(np.max(np.asarray(runs["one_sided"].q) @ w_b))
+        beyond = reach > float(p.backlash)
+        warned = [w for w in runs["one_sided"].warnings if "back flank" in w]
+        assert bool(warned) == beyond, (reach, warned)
+        assert (float(runs["backlash"].extremes("F_back")[1]) > 0.0) == beyond
+        assert float(runs["one_sided"].extremes("delta_back")[1]) == pytest.approx(reach, rel=1e-9)
+        seen.append(beyond)
+    assert seen == [False, True]
+
+
 def test_bad_contact_input_names_key_and_value():
     with pytest.raises(config.ConfigError, match='contact = "sticky"'):
         config.from_dict({"contact": "sticky"})

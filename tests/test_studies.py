@@ -131,6 +131,24 @@ def test_design_tuning_smoke(tmp_path, monkeypatch, capsys):
     assert {"report.md", "path.csv", "path.png", "before_after.png"} <= set(os.listdir(out))
 
 
+def test_contact_rattle_smoke(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "rattle"
+    assert run_study("contact_rattle.py", ["--smoke", "--out", str(out)], monkeypatch) == 0
+    data = json.loads((out / "rattle.json").read_text())
+    runs, backlash = data["runs"], data["backlash"]
+    assert backlash == pytest.approx(1.1085626784655563e-4, rel=1e-12)
+    # until the back flank first closes the backlash drive moves as the one-sided one
+    for one, back in zip(runs["one_sided"], runs["backlash"]):
+        if back["max_back_force"] > 0.0:
+            # loaded only at the clearance (its damper takes load nanometres before it)
+            assert back["back_reach"] > 0.99 * backlash
+            break
+        assert back == pytest.approx(one, rel=1e-9)
+    for rows in runs.values():
+        assert [r["periods"] for r in rows] == [data["block_periods"] * (i + 1) for i in range(len(rows))]
+    assert (out / "report.md").read_text().count("| one_sided |") == len(runs["one_sided"])
+
+
 def test_study_refuses_existing_folder(tmp_path, monkeypatch):
     from wormjax.output import ResultsFolderError
 

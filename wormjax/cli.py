@@ -984,6 +984,12 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
              f"brute-force sweeps ({periods} mesh periods per speed, {len(speeds)} speeds): jump up at "
              f"{summary['jump_up_rpm']:.6g} rpm, down at {summary['jump_down_rpm']:.6g} rpm; hysteresis band "
              f"{summary['hysteresis_band_rpm'] or 'none on this grid'}"]
+    beyond = summary["beyond_clearance"]
+    if cfg.contact == "one_sided" and (beyond["branch_points"] or beyond["sweep_up_rpm"] or beyond["sweep_down_rpm"]):
+        lines.append(f"warning: the flanks part by more than the backlash ({result.backlash:.4g} m) at "
+                     f"{beyond['branch_points']} branch points and, in the sweeps, at "
+                     f"{len(beyond['sweep_up_rpm'])} speeds up and {len(beyond['sweep_down_rpm'])} down: a drive "
+                     f"with that clearance strikes its back flank there (--contact backlash models it)")
     text = "\n".join(lines)
     folder.write_text(TABLE_TXT, text + "\n")
     _say(args, text)

@@ -14,9 +14,11 @@ where kept, histories):
   model does not represent: ``F_n`` min tells whether it stays in contact.
   With a contact law (``contact="one_sided"`` or ``"backlash"``, :mod:`wormjax.contact`)
   ``F_n`` is the drive flank's normal load as the law gives it (>= 0, dampers included),
-  ``F_x``..``F_z`` the components of both flanks' loads, and two channels join:
-  ``F_back``, the back flank's normal load (N), and ``separated``, 1 while both flanks
-  are unloaded (its mean is the fraction of the time the flanks are apart).
+  ``F_x``..``F_z`` the components of both flanks' loads, and three channels join:
+  ``F_back``, the back flank's normal load (N), ``separated``, 1 while both flanks
+  are unloaded (its mean is the fraction of the time the flanks are apart), and
+  ``delta_back``, the back flank's approach w_b . q (m; the back flank strikes where it
+  reaches ``backlash``: a one-sided run warns where it goes beyond).
 - ``delta``: the mesh deflection d . q (m).
 - ``transmission_error``: R_g (theta_gx - theta_wy / i), i the model's speed ratio, about
   its static value (m, along the wheel's pitch circle): the dynamic transmission error.
@@ -62,7 +64,7 @@ BEARING_CHANNELS = (
     ("bearing_gy", "theta_gy", "k_gy"), ("bearing_gz", "theta_gz", "k_gz"),
 )
 MESH_CHANNELS = ("F_n", "F_x", "F_y", "F_z", "delta", "transmission_error")
-CONTACT_CHANNELS = ("F_back", "separated")
+CONTACT_CHANNELS = ("F_back", "separated", "delta_back")
 CHANNEL_UNITS = {
     "F_back": "N", "separated": "-",
     "F_n": "N", "F_x": "N", "F_y": "N", "F_z": "N", "delta": "m", "transmission_error": "m",
@@ -107,11 +109,14 @@ def drive_observables(params, assembly, static=None) -> _newmark.Observables:
     mesh_rows = jnp.stack([jnp.stack([k, 0.0 * k]), jnp.stack([t11 * k, back[0] * k]),
                            jnp.stack([t12 * k, back[1] * k]), jnp.stack([t13 * k, back[2] * k])])
     loads = zero_mesh.at[n: n + 4].set(mesh_rows)
-    loads = jnp.concatenate([loads, jnp.stack([jnp.stack([0.0 * k, k]), jnp.zeros(2)])])
-    apart = jnp.zeros(len(rows) + 2).at[-1].set(1.0)
+    loads = jnp.concatenate([loads, jnp.stack([jnp.stack([0.0 * k, k]), jnp.zeros(2), jnp.zeros(2)])])
+    apart = jnp.zeros(len(rows) + 3).at[-2].set(1.0)
+    # delta_back reads the back flank's geometry under every law, so that a one-sided run can
+    # tell where the back flank it leaves out would have struck.
+    back_rows = jnp.stack([jnp.zeros(n), jnp.zeros(n), _mesh.back_deflection_vector(params, assembly.formulation)])
     return _newmark.observables(
-        channel_names(assembly.contact), jnp.concatenate([rows, jnp.zeros((2, n))]),
-        jnp.concatenate([ref, jnp.zeros(2)]), scaled=scaled + (True, True), loads=loads, apart=apart)
+        channel_names(assembly.contact), jnp.concatenate([rows, back_rows]),
+        jnp.concatenate([ref, jnp.zeros(3)]), scaled=scaled + (True, True, False), loads=loads, apart=apart)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,13 +225,21 @@ jax.tree_util.register_dataclass(
 )
 
 
-def _with_warnings(response: DriveResponse, found: list, where: str) -> DriveResponse:
-    """The response with its warnings (for the linear mesh, a flank separation added where
-    F_n < 0), each also issued as a Python warning."""
+def _with_warnings(response: DriveResponse, found: list, where: str, backlash: float) -> DriveResponse:
+    """The response with its warnings, each also issued as a Python warning: for the linear
+    mesh a flank separation where F_n < 0, for the one-sided law a back flank that would
+    have struck (delta_back beyond the clearance ``backlash``, m)."""
     fn_min = float(response.extremes("F_n")[0])
     if fn_min < 0.0 and response.contact == "linear":
         found = found + [f"the normal mesh load falls to {fn_min:.4g} N < 0{where}: the flanks would "
                          f"separate, which this linear model does not represent"]
+    if response.contact == "one_sided":
+        reach = float(response.extremes("delta_back")[1])
+        if reach > backlash:
+            found = found + [f"the flanks separate so far{where} that the back flank closes by {reach:.4g} m, "
+                             f"beyond the clearance backlash = {backlash:.4g} m: a drive with that clearance "
+                             f"strikes its back flank, which the one-sided law leaves out "
+                             f"(contact=\"backlash\" models it)"]
     for message in found:
         warnings.warn(message, stacklevel=3)
     return dataclasses.replace(response, warnings=tuple(found))
@@ -323,7 +336,7 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
         channel_names=out.observable_names, formulation=formulation, contact=contact, dt=out.dt,
         n_steps=out.n_steps, settle_time=float(settle_time), floquet=report,
     )
-    return _with_warnings(response, found, "") if concrete else response
+    return _with_warnings(response, found, "", float(params.backlash)) if concrete else response
 
 
 def _segments(assembly, static, save, *, t_end, dt, gamma, beta, q0, v0, progress, chunk_steps,
@@ -448,7 +461,8 @@ def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | No
         dof_names=out.dof_names, channel_names=out.observable_names, formulation=formulation,
         dt=float(dt_used) if concrete else 0.0, n_steps=steps, settle_time=0.0, floquet=report,
     )
-    return _with_warnings(response, found, " in the operating state") if concrete else response
+    return (_with_warnings(response, found, " in the operating state", float(params.backlash)) if concrete
+            else response)
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "formulation", "contact", "gamma", "beta"))
@@ -533,7 +547,7 @@ def _contact_steady_state(params, dt, *, steps, formulation, contact, gamma, bet
         contact=contact, orbit_periods=result.periods if accepted else 0, dt=float(dt),
         n_steps=orbit.steps, settle_time=0.0, floquet=report,
     )
-    return _with_warnings(response, found, " in the operating state")
+    return _with_warnings(response, found, " in the operating state", float(params.backlash))
 
 
 def floquet_radius(params, dt: float = _defaults.DT, *, formulation: str = "consistent",

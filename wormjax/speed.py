@@ -167,12 +167,15 @@ class ContactSpeedResponse:
     The branch (one entry per continuation point, in branch order; rpm is not monotone past
     a fold): rpm, peaks (channel -> steady peak of the orbit), max_mesh_force (N),
     dynamic_factor (K_v), floquet_radius, stable, separated (fraction of the period both
-    flanks are unloaded), residual (|R| / |y| of the orbit). folds: list of dicts (rpm of the
+    flanks are unloaded), back_reach (the largest back flank approach ``delta_back`` of the
+    period, m: beyond ``backlash``, the Params' clearance, a one-sided orbit would have struck
+    the back flank a drive with that clearance has), residual (|R| / |y| of the orbit). folds: list of dicts (rpm of the
     fold, between: the neighbouring points' speeds, index). branch: the
     :class:`wormjax.continuation.Branch`.
 
     The brute-force check: sweep_rpm, the increasing grid, and sweep (direction "up" /
-    "down" -> dict of peaks (channel -> (k,)), max_mesh_force, dynamic_factor, separated):
+    "down" -> dict of peaks (channel -> (k,)), max_mesh_force, dynamic_factor, separated,
+    back_reach):
     the last of ``sweep_periods`` periods of time stepping at each speed, from the previous
     speed's state. jumps: :func:`wormjax.continuation.jumps` of the first channel's peak
     (up, down: the jump speeds; band: where the sweeps differ by more than 10 %).
@@ -188,6 +191,8 @@ class ContactSpeedResponse:
     floquet_radius: np.ndarray
     stable: np.ndarray
     separated: np.ndarray
+    back_reach: np.ndarray
+    backlash: float
     residual: np.ndarray
     folds: list
     sweep_rpm: np.ndarray
@@ -210,7 +215,8 @@ class ContactSpeedResponse:
             row.update({f"peak:{c}": float(v[i]) for c, v in self.peaks.items()})
             row.update(max_mesh_force=float(self.max_mesh_force[i]), dynamic_factor=float(self.dynamic_factor[i]),
                        floquet_radius=float(self.floquet_radius[i]), stable=int(self.stable[i]),
-                       separated=float(self.separated[i]), residual=float(self.residual[i]))
+                       separated=float(self.separated[i]), back_reach=float(self.back_reach[i]),
+                       residual=float(self.residual[i]))
             out.append(row)
         return out
 
@@ -224,7 +230,8 @@ class ContactSpeedResponse:
                 row = dict(direction=direction, rpm=float(self.sweep_rpm[i]))
                 row.update({f"peak:{c}": float(v[i]) for c, v in d["peaks"].items()})
                 row.update(max_mesh_force=float(d["max_mesh_force"][i]),
-                           dynamic_factor=float(d["dynamic_factor"][i]), separated=float(d["separated"][i]))
+                           dynamic_factor=float(d["dynamic_factor"][i]), separated=float(d["separated"][i]),
+                           back_reach=float(d["back_reach"][i]))
                 out.append(row)
         return out
 
@@ -239,7 +246,17 @@ class ContactSpeedResponse:
             jump_down_interval_rpm=self.jumps.get("down_interval"),
             hysteresis_band_rpm=self.jumps.get("band"), static_mesh_force=self.static_mesh_force,
             dynamic_factor_max=float(np.nanmax(self.dynamic_factor)) if self.rpm.size else None,
-            max_residual=float(np.max(self.residual)) if self.rpm.size else None, settings=self.settings)
+            max_residual=float(np.max(self.residual)) if self.rpm.size else None,
+            beyond_clearance=self.beyond_clearance(), settings=self.settings)
+
+    def beyond_clearance(self) -> dict:
+        """Where the flanks part by more than ``backlash`` (a one-sided drive would strike the
+        back flank it leaves out there; a backlash drive does strike it): the count of branch
+        points and the sweeps' speeds (rpm) whose period goes beyond."""
+        over = lambda reach: reach > self.backlash   # noqa: E731
+        return dict(branch_points=int(np.count_nonzero(over(self.back_reach))),
+                    **{f"sweep_{d}_rpm": self.sweep_rpm[over(self.sweep[d]["back_reach"])].tolist()
+                       for d in ("up", "down")})
 
 
 def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, harmonics, sweep_periods,
@@ -281,7 +298,8 @@ def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, 
         col = lambda key, kind: np.array([float(getattr(st, kind)[names.index(key)]) for st in stats])   # noqa: E731
         fmax = col("F_n", "max")
         return dict(peaks={c: col(k, "peak") for c, k in zip(channels, keys)}, max_mesh_force=fmax,
-                    dynamic_factor=fmax / static_force, separated=col("separated", "mean"))
+                    dynamic_factor=fmax / static_force, separated=col("separated", "mean"),
+                    back_reach=col("delta_back", "max"))
 
     on_branch = measure(branch.values, branch.states)
     sweep = _continuation.sweep_up_down(system, rpm, steps=steps, periods=sweep_periods, frequency_per_unit=per_rpm,
@@ -295,7 +313,7 @@ def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, 
         contact=contact, rpm=branch.values, peaks=on_branch["peaks"], max_mesh_force=on_branch["max_mesh_force"],
         static_mesh_force=static_force, dynamic_factor=on_branch["dynamic_factor"],
         floquet_radius=branch.radius, stable=branch.stable, separated=on_branch["separated"],
-        residual=branch.residual, folds=folds, sweep_rpm=rpm, sweep=sweeps, jumps=found,
+        back_reach=on_branch["back_reach"], backlash=float(params.backlash), residual=branch.residual, folds=folds, sweep_rpm=rpm, sweep=sweeps, jumps=found,
         resonances=resonances(params, float(rpm[0]), float(rpm[-1]), harmonics=harmonics, formulation=formulation),
         branch=branch,
         settings=dict(contact=contact, formulation=formulation, steps_per_period=steps,

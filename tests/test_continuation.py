@@ -136,6 +136,8 @@ def test_bad_input_is_refused():
     (["--contact", "one_sided", "--speed", "700,-5"], "--speed"),
     (["--contact", "one_sided", "--speed", "700,710", "--sweep-periods", "0"], "--sweep-periods 0"),
     (["--speed", "700,710", "--sweep-periods", "5"], "--sweep-periods 5"),
+    (["--contact", "backlash", "--speed", "700,710", "--max-points", "1"], "--max-points 1"),
+    (["--speed", "700,710", "--max-points", "50"], "--max-points 50"),
 ])
 def test_cli_bad_input_names_the_option(argv, needle, tmp_path, capsys):
     out = tmp_path / "r"
@@ -151,8 +153,8 @@ def test_cli_response_with_contact_end_to_end(tmp_path):
     the first torsional mode: the branch, the sweeps, the summary and the figure."""
     out = tmp_path / "r"
     run = subprocess.run([sys.executable, "-m", "wormjax.cli", "response", "--contact", "one_sided", "--speed",
-                          "700:720:3", "--dt", "8.57e-5", "--sweep-periods", "20", "--out", str(out), "--quiet",
-                          "--force"], capture_output=True, text=True, timeout=300)
+                          "700:720:3", "--dt", "8.57e-5", "--sweep-periods", "20", "--max-points", "200", "--out",
+                          str(out), "--quiet", "--force"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     import csv
     rows = list(csv.DictReader(open(out / "speed_response.csv")))
@@ -163,6 +165,12 @@ def test_cli_response_with_contact_end_to_end(tmp_path):
     assert [r["direction"] for r in sweep] == ["up"] * 3 + ["down"] * 3
     summary = json.load(open(out / "summary.json"))
     assert "folds_rpm" in summary and "jump_up_rpm" in summary and "hysteresis_band_rpm" in summary
+    assert summary["settings"]["max_points"] == 200
+    # the orbit near 700 rpm parts the flanks by about 0.8 mm, beyond the ISO backlash
+    backlash = float(wormjax.preset("paper").backlash)
+    beyond = summary["beyond_clearance"]
+    assert beyond["branch_points"] == sum(float(r["back_reach"]) > backlash for r in rows) == len(rows)
+    assert beyond["sweep_up_rpm"] == [float(r["rpm"]) for r in sweep[:3] if float(r["back_reach"]) > backlash]
     assert (out / "speed_response.png").stat().st_size > 1000
 
 
@@ -198,3 +206,40 @@ def test_the_drive_branch_agrees_with_steady_state():
         else:
             assert float(state.peak("theta_gy")) < 0.5 * on_branch
             assert branch.stable[np.argmin(np.abs(branch.values - rpm))]
+
+
+@pytest.mark.slow
+def test_the_drive_branch_passes_its_corner_below_the_fold():
+    """The one-sided paper drive from 400 rpm, in contact, up to the fold of its resonance at
+    444.95 rpm and back along the unstable branch where the flanks part. Near 412.6 rpm that
+    branch has a corner (a step grazes contact), where a tangent oriented along the secant
+    turned the continuation back and forth until no step converged; oriented by det [J; t]
+    it goes on below 410 rpm with no second fold. Every point is a periodic orbit of one
+    period of ordinary time stepping."""
+    from wormjax import model, simulation, statics, step
+    from wormjax.params import RPM
+
+    params = wormjax.preset("paper").replace(worm_speed=400.0 * RPM)
+    steps, _ = step.steps_per_period(model.mesh_frequency(params), 1e-4)
+    assembly = model.assemble(params, contact="one_sided")
+    per_rpm = float(model.mesh_frequency(params)) / 400.0
+    start = simulation.steady_state(params, steps_per_period=steps, contact="one_sided")
+    z0 = np.concatenate([np.asarray(start.final.q), np.asarray(start.final.v)])
+    branch = continuation.follow(assembly.system, 400.0, 1000.0, steps=steps, frequency_per_unit=per_rpm,
+                                 z_start=z0, max_points=300)
+    assert np.all(branch.residual < 1e-8)
+    assert len(branch.folds) == 1 and branch.folds[0]["value"] == pytest.approx(444.95, abs=0.01)
+    after = slice(branch.folds[0]["index"] + 1, None)
+    assert np.min(branch.values[after]) < 410.0
+    assert not np.any(branch.stable[after][5:])
+    # the vibration closes after one period; the rigid rotation goes on (the orbit's drift)
+    project = np.asarray(statics.rigid_projector(assembly.system))
+    static = np.asarray(model.static_equilibrium(assembly))
+    for i in range(0, len(branch.values), 15):
+        z = branch.states[i]
+        _, z_end = continuation.period_stats(assembly.system, branch.values[i], z, steps=steps,
+                                             frequency_per_unit=per_rpm)
+        n = z.size // 2
+        moved = project @ (np.asarray(z_end) - z).reshape(2, n).T
+        size = np.linalg.norm(project @ (z[:n] - static)), np.linalg.norm(project @ z[n:])
+        assert np.linalg.norm(moved[:, 0]) < 1e-6 * size[0] and np.linalg.norm(moved[:, 1]) < 1e-6 * size[1], i

@@ -899,10 +899,15 @@ def cmd_response(args) -> int:
     if cfg.contact == "linear" and args.sweep_periods is not None:
         raise UsageError(f"--sweep-periods {args.sweep_periods}: applies to --contact one_sided or backlash "
                          f"(the brute-force sweep beside the continued branch)")
+    if cfg.contact == "linear" and args.max_points is not None:
+        raise UsageError(f"--max-points {args.max_points}: applies to --contact one_sided or backlash "
+                         f"(the points of the continued branch)")
     if cfg.contact != "linear":
         periods = speed.SWEEP_PERIODS if args.sweep_periods is None else args.sweep_periods
         if periods < 1:
             raise UsageError(f"--sweep-periods {periods}: must be an integer >= 1")
+        if args.max_points is not None and args.max_points < 2:
+            raise UsageError(f"--max-points {args.max_points}: must be an integer >= 2")
         if len(speeds) < 2 or any(b <= a for a, b in zip(speeds, speeds[1:])):
             raise UsageError(f"--speed {args.speed}: with --contact {cfg.contact} the speeds must be at least two, "
                              f"increasing (the branch runs from the first to the last)")
@@ -961,6 +966,7 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     folder = _folder(args, "results/response")
     result = speed.speed_response(cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt,
                                   formulation=cfg.formulation, contact=cfg.contact, sweep_periods=periods,
+                                  max_points=speed.MAX_BRANCH_POINTS if args.max_points is None else args.max_points,
                                   progress=_progress(args, f"continuation and sweeps ({len(speeds)} speeds)"))
     rows = result.rows()
     header = list(rows[0])
@@ -1145,6 +1151,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep-periods", type=int, metavar="N",
                    help="with --contact one_sided or backlash: mesh periods of time stepping per speed in the "
                         "brute-force up/down sweep beside the continued branch (default 200; the last is recorded)")
+    p.add_argument("--max-points", type=int, metavar="N",
+                   help="with --contact one_sided or backlash: the most points of the continued branch "
+                        "(default 400)")
     p.set_defaults(func=cmd_response)
 
     p = sub.add_parser("check", help="geometry check, parameter table with units, load report")

@@ -17,7 +17,11 @@ motions of :func:`wormjax.steady.orbit_coordinates`, z_s the static state).
 - **Tangent**: the null vector of the (2n, 2n + 1) Jacobian [dR/dx, dR/dlambda] (forward
   mode through the period: the product of the steps' Jacobians on their active pieces;
   through dt and the mesh phase for lambda), from the bordered system with the previous
-  tangent, oriented along it. Lengths are measured in ``xi = (y / y_ref, lambda / l_ref)``
+  tangent, oriented so that det [J; t] keeps the sign it has at the first point (tangent
+  towards ``stop``): the orientation a regular branch keeps through its folds and across
+  the corners of the piecewise-affine map, where the next tangent can turn by more than
+  90 degrees. Where no step down to ``ds_min`` converges, the tangent of the piece just past
+  the last point is tried once. Lengths are measured in ``xi = (y / y_ref, lambda / l_ref)``
   (the drift left out): y_ref the vibration of the first orbit, l_ref the parameter range,
   so a step ds is a fraction of the range or of the first vibration.
 - **Predictor** X + ds t; **corrector** Newton on R = 0 with the arclength condition
@@ -302,15 +306,26 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
     weights = np.concatenate([np.full(n2 - k, 1.0 / y_ref), np.zeros(k), [1.0 / (stop - start)]])
     W2 = weights**2
 
-    def tangent(J, previous):
+    def null_direction(J, previous):
         A = np.vstack([J, (W2 * previous)[None, :]])
         t = np.linalg.solve(A, np.concatenate([np.zeros(n2), [1.0]]))
-        t = t / np.sqrt(np.sum(W2 * t * t))
-        return t if np.sum(W2 * t * previous) >= 0.0 else -t
+        return t / np.sqrt(np.sum(W2 * t * t))
 
-    t = tangent(here[1], e_lam / weights[-1])
+    def orientation(J, t):
+        return np.linalg.slogdet(np.vstack([J, t[None, :]]))[0]
+
+    def tangent(J, previous):
+        # Oriented so that det [J; t] keeps its sign: along a regular branch it does, through
+        # its folds and across the corners of the piecewise-affine map alike, where the
+        # previous tangent can be more than 90 degrees from the next one.
+        t = null_direction(J, previous)
+        return t if orientation(J, t) == sign else -t
+
+    t = null_direction(here[1], e_lam / weights[-1])
+    t = t if t[-1] >= 0.0 else -t
+    sign = orientation(here[1], t)
     points = [(X, here, its, t)]
-    message, complete, on_secant = "", False, False
+    message, complete, past_corner = "", False, False
     step = float(ds)
     while True:
         if len(points) >= max_points:
@@ -327,20 +342,18 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
             result = correct(X_pred, W2 * t, W2 @ (t * X) + step, y_ref)
         if result is None:
             step *= 0.5
-            if step < ds_min and not on_secant and len(points) > 1:
+            if step < ds_min and not past_corner and len(points) > 1:
                 # At a corner the tangent of the last point's piece can miss the branch
-                # ahead; the secant through the last two points is tried once instead.
-                secant = X - points[-2][0]
-                t = secant / np.sqrt(np.sum(W2 * secant * secant))
-                on_secant, step = True, float(ds)
+                # ahead; the tangent of the piece just past it is tried once instead.
+                probe = evaluate(X + 8.0 * ds_min * t)[1]
+                t = tangent(probe, t)
+                past_corner, step = True, float(ds)
                 continue
             if step < ds_min:
                 message = f"no converged point within ds_min = {ds_min:g} after {X[-1]:.6g}"
                 break
             continue
         X_new, here, its = result
-        # Oriented along the secant: at a corner of the piecewise-affine branch the previous
-        # tangent can be more than 90 degrees from the next one.
         t_new = tangent(here[1], X_new - X)
         # A tangent that turns sharply may mean a jump to another part of the branch: retry
         # with a shorter step (not below 8 ds_min: at a corner of the piecewise-affine branch
@@ -348,7 +361,7 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
         if np.sum(W2 * t_new * t) < 0.5 and step > 8.0 * ds_min:
             step *= 0.5
             continue
-        X, t, on_secant = X_new, t_new, False
+        X, t, past_corner = X_new, t_new, False
         points.append((X, here, its, t))
         if landing:
             complete, message = True, f"reached stop = {stop:g}"

@@ -47,6 +47,8 @@ DEFAULT_CHANNELS = ("theta_gy", "theta_wy", "theta_gx")
 # sweep moves in small speed steps from the previous speed's state, so most of the transient
 # is the small change between neighbouring orbits.
 SWEEP_PERIODS = 200
+# The most points of a continued branch (each a Newton solve of one period with 2n + 1 tangents).
+MAX_BRANCH_POINTS = 400
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,7 +114,7 @@ def resonances(params, rpm_min: float = 0.0, rpm_max: float = float("inf"), *, h
 def speed_response(params, rpm, *, channels=DEFAULT_CHANNELS, dt: float = _defaults.DT,
                    formulation: str = "consistent", harmonics: int = 4, batch_size: int | None = None,
                    shard: bool = True, progress=None, contact: str = "linear",
-                   sweep_periods: int = SWEEP_PERIODS, max_points: int = 400, ds_max: float = 0.1):
+                   sweep_periods: int = SWEEP_PERIODS, max_points: int = MAX_BRANCH_POINTS, ds_max: float = 0.1):
     """The operating state of the drive at each worm speed.
 
     Args:

@@ -123,7 +123,9 @@ def test_stable_points_equal_the_brute_force_peaks(case):
 def test_bad_input_is_refused():
     sys_ = _oscillator()
     with pytest.raises(ValueError, match="start"):
-        continuation.follow(sys_, 1.0, 0.9, steps=STEPS)
+        continuation.follow(sys_, 0.9, 0.9, steps=STEPS)
+    with pytest.raises(ValueError, match="periods must be an integer >= 1, got 0"):
+        continuation.follow(sys_, 0.8, 0.9, steps=STEPS, periods=0)
     with pytest.raises(ValueError, match="increasing"):
         continuation.sweep_up_down(sys_, [0.9, 0.8], steps=STEPS, periods=2)
     with pytest.raises(ValueError, match="contact law"):
@@ -243,3 +245,38 @@ def test_the_drive_branch_passes_its_corner_below_the_fold():
         moved = project @ (np.asarray(z_end) - z).reshape(2, n).T
         size = np.linalg.norm(project @ (z[:n] - static)), np.linalg.norm(project @ z[n:])
         assert np.linalg.norm(moved[:, 0]) < 1e-6 * size[0] and np.linalg.norm(moved[:, 1]) < 1e-6 * size[1], i
+
+
+@pytest.mark.slow
+def test_a_subharmonic_branch_of_the_backlash_drive():
+    """At 448 rpm the backlash drive's operating state is an orbit of two mesh periods that
+    strikes the back flank (steady_state: the one-period orbit is unstable there). Followed to
+    460 rpm with periods = 2, its first point is steady_state's orbit, and every point closes
+    after two periods of ordinary time stepping (not after one)."""
+    from wormjax import model, simulation, statics, step
+    from wormjax.params import RPM
+
+    paper = wormjax.preset("paper")
+    low = paper.replace(worm_speed=400.0 * RPM)
+    steps, _ = step.steps_per_period(model.mesh_frequency(low), 1e-4)
+    per_rpm = float(model.mesh_frequency(low)) / 400.0
+    assembly = model.assemble(paper, contact="backlash")
+    state = simulation.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
+                                    contact="backlash")
+    assert state.orbit_periods == 2 and float(state.extremes("F_back")[1]) > 0.0
+    z0 = np.concatenate([np.asarray(state.final.q), np.asarray(state.final.v)])
+    branch = continuation.follow(assembly.system, 448.0, 460.0, steps=steps, frequency_per_unit=per_rpm,
+                                 z_start=z0, periods=2, max_points=200)
+    assert branch.complete and branch.periods == 2 and np.all(branch.residual < 1e-8)
+    project = np.asarray(statics.rigid_projector(assembly.system))
+    elastic = lambda z: (project @ z.reshape(2, -1).T).T   # noqa: E731 (q and v without the rigid motion)
+    for got, want in zip(elastic(branch.states[0]), elastic(z0)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * np.abs(want).max())
+    for i in range(0, len(branch.values), 10):
+        z = branch.states[i]
+        n = z.size // 2
+        moved = {k: project @ (np.asarray(continuation.period_stats(
+            assembly.system, branch.values[i], z, steps=steps, frequency_per_unit=per_rpm, periods=k)[1]) - z)[:n]
+            for k in (1, 2)}
+        size = np.linalg.norm(project @ (z[:n] - np.asarray(model.static_equilibrium(assembly))))
+        assert np.linalg.norm(moved[2]) < 1e-6 * size and np.linalg.norm(moved[1]) > 1e-3 * size, i

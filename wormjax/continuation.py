@@ -12,7 +12,8 @@ shooting coordinates (y, drift) and lambda, X = (y, drift, lambda), with
     R(y, drift; lambda) = S P(z_s + S^-1 Q y) - S z_s - Q y - U drift = 0
 
 (:func:`wormjax.shooting.shoot`: S the scaling (q, dt v), Q, U the elastic basis and rigid
-motions of :func:`wormjax.steady.orbit_coordinates`, z_s the static state).
+motions of :func:`wormjax.steady.orbit_coordinates`, z_s the static state). P is the map
+over one mesh period, or over k for a branch of subharmonic orbits (``periods=k``).
 
 - **Tangent**: the null vector of the (2n, 2n + 1) Jacobian [dR/dx, dR/dlambda] (forward
   mode through the period: the product of the steps' Jacobians on their active pieces;
@@ -91,8 +92,9 @@ class Branch:
     (in the scaled coordinates; its sign changes at a fold). iterations: Newton iterations
     of each point's corrector. folds: list of dicts (index: the point before the sign
     change, value: the fold's lambda, between: the two points' lambdas, kind "fold").
-    steps: steps per mesh period N. complete: the branch reached ``stop``; message: why
-    it ended. settings: how it was computed.
+    steps: steps per mesh period N. periods: the orbits' length in mesh periods.
+    complete: the branch reached ``stop``; message: why it ended. settings: how it was
+    computed.
     """
 
     values: np.ndarray
@@ -106,6 +108,7 @@ class Branch:
     iterations: np.ndarray
     folds: list
     steps: int
+    periods: int
     complete: bool
     message: str
     settings: dict
@@ -148,19 +151,19 @@ def _coordinates(system, lam, frequency_per_unit, steps):
     return sys_l, dt, scale, Q, U, z_ref
 
 
-def _period_map(system, lam, z_s, *, frequency_per_unit, steps, gamma, beta):
-    """S P(z_s / S) at lambda: one mesh period of N steps from the scaled state z_s."""
+def _period_map(system, lam, z_s, *, frequency_per_unit, steps, periods, gamma, beta):
+    """S P(z_s / S) at lambda: ``periods`` mesh periods of N steps from the scaled state z_s."""
     sys_l = _system_at(system, lam, frequency_per_unit)
     dt = 1.0 / (sys_l.mesh_frequency * steps)
     op = _step.build(sys_l, dt, gamma, beta)
-    xs = _step.inputs(sys_l, op, dt, 0, steps)
+    xs = _step.inputs(sys_l, op, dt, 0, periods * steps)
     n = system.M.shape[0]
     scale = jnp.concatenate([jnp.ones(n), jnp.full(n, dt)])
     return _shooting.advance(op, z_s / scale, xs) * scale
 
 
-@functools.partial(jax.jit, static_argnames=("frequency_per_unit", "steps", "gamma", "beta"))
-def _residual_parts(system, X, *, frequency_per_unit, steps, gamma, beta):
+@functools.partial(jax.jit, static_argnames=("frequency_per_unit", "steps", "periods", "gamma", "beta"))
+def _residual_parts(system, X, *, frequency_per_unit, steps, periods, gamma, beta):
     """At X = (y, drift, lambda): the residual R (2n,), its Jacobian (2n, 2n + 1), the
     elastic period map (for the multipliers) and the orbit's start z0 (unscaled)."""
     n = system.M.shape[0]
@@ -175,7 +178,7 @@ def _residual_parts(system, X, *, frequency_per_unit, steps, gamma, beta):
 
     (z_s, rigid), (dz_s, drigid) = jax.jvp(start, (lam,), (jnp.ones_like(lam),))
     G = functools.partial(_period_map, system, frequency_per_unit=frequency_per_unit, steps=steps,
-                          gamma=gamma, beta=beta)
+                          periods=periods, gamma=gamma, beta=beta)
     image = G(lam, z_s)
     # One forward pass with 2n + 1 tangents: the period map's Jacobian and its lambda-derivative.
     Psi, G_lam = jax.jacfwd(lambda zz, ll: G(ll, zz), argnums=(0, 1))(z_s, lam)
@@ -194,22 +197,24 @@ def _start_coordinates(system, z, lam, *, frequency_per_unit, steps):
 
 def _checked_range(start, stop):
     start, stop = _checks.number("start", start), _checks.number("stop", stop)
-    if not (np.isfinite(start) and np.isfinite(stop) and start > 0.0 and stop > start):
-        raise ValueError(f"the branch needs 0 < start < stop, got start = {start!r}, stop = {stop!r}")
+    if not (np.isfinite(start) and np.isfinite(stop) and start > 0.0 and stop > 0.0 and stop != start):
+        raise ValueError(f"the branch needs start, stop > 0 and apart, got start = {start!r}, stop = {stop!r}")
     return float(start), float(stop)
 
 
 def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit: float = 1.0,
            z_start=None, gamma: float = 0.5, beta: float = 0.25, ds: float = 0.02, ds_min: float = 1e-5,
-           ds_max: float = 0.1, max_points: int = 400, newton_iterations: int = 8,
+           ds_max: float = 0.1, max_points: int = 400, newton_iterations: int = 8, periods: int = 1,
            progress=None) -> Branch:
-    """The branch of T-periodic orbits of a system with a contact law from ``start`` to ``stop``.
+    """The branch of periodic orbits of a system with a contact law from ``start`` to ``stop``.
 
     Args:
         system: a :class:`wormjax.system.LinearSystem` with a contact law (its own mesh
             frequency is ignored; lambda sets it).
-        start, stop: the parameter range, 0 < start < stop.
+        start, stop: the parameter range (> 0); the branch sets out from ``start`` towards
+            ``stop``, downwards where stop < start.
         steps: N, steps per mesh period at every point (dt = 1 / (f_mesh N)).
+        periods: k, the orbits' length in mesh periods (k > 1: a subharmonic branch).
         frequency_per_unit: f_mesh / lambda (Hz per unit of lambda; 1 when lambda is f_mesh).
         z_start: (2n,) the start of Newton's iteration at ``start`` (default the linear
             mesh's orbit there); the first point is the orbit Newton reaches from it.
@@ -217,14 +222,15 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
         ds, ds_min, ds_max: first, smallest and largest arclength step in the scaled
             coordinates of the module docstring (fractions of the range / first vibration).
         max_points: the most points on the branch. newton_iterations: per corrector.
-        progress: callable(fraction of the range reached, points, max_points) or None.
+        progress: callable(fraction of the way from start to stop, points, max_points) or None.
 
     Returns:
         A :class:`Branch`.
     """
     start, stop = _checked_range(start, stop)
-    if not _checks.is_integer(steps) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    for name, value in (("steps", steps), ("periods", periods)):
+        if not _checks.is_integer(value) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if system.contact is None:
         raise ValueError("follow needs a system with a contact law (contact = one_sided or backlash); the "
                          "linear mesh's orbit is one linear solve per speed (wormjax.speed.speed_response)")
@@ -233,7 +239,7 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
                          f"ds_max = {ds_max!r}")
     opts = dict(frequency_per_unit=float(frequency_per_unit), steps=int(steps), gamma=float(gamma),
                 beta=float(beta))
-    parts = functools.partial(_residual_parts, system, **opts)
+    parts = functools.partial(_residual_parts, system, periods=int(periods), **opts)
     n2 = 2 * system.M.shape[0]
     if z_start is None:
         linear = _steady.periodic_orbit(_shooting.linear_system(_system_at(system, jnp.asarray(start),
@@ -292,7 +298,7 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
     if first is None:   # far from the start: shooting's longer Newton iteration
         sys0 = _system_at(system, jnp.asarray(start), frequency_per_unit)
         shot = _shooting.shoot(sys0, 1.0 / (sys0.mesh_frequency * steps), jnp.asarray(z_start, dtype=jnp.float64),
-                               gamma=gamma, beta=beta, steps=int(steps), iterations=60)
+                               gamma=gamma, beta=beta, steps=int(steps), periods=int(periods), iterations=60)
         X = np.concatenate([np.asarray(_start_coordinates(system, shot.orbit.z0, jnp.asarray(start),
                                                           frequency_per_unit=opts["frequency_per_unit"],
                                                           steps=opts["steps"]))[: n2 - k],
@@ -303,7 +309,9 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
                            f"(pass the state of a run that has settled there)")
     X, here, its = first
     y_ref = max(float(np.linalg.norm(X[: n2 - k])), 1e-300)
-    weights = np.concatenate([np.full(n2 - k, 1.0 / y_ref), np.zeros(k), [1.0 / (stop - start)]])
+    sense = 1.0 if stop > start else -1.0
+    span = abs(stop - start)
+    weights = np.concatenate([np.full(n2 - k, 1.0 / y_ref), np.zeros(k), [1.0 / span]])
     W2 = weights**2
 
     def null_direction(J, previous):
@@ -322,7 +330,7 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
         return t if orientation(J, t) == sign else -t
 
     t = null_direction(here[1], e_lam / weights[-1])
-    t = t if t[-1] >= 0.0 else -t
+    t = t if sense * t[-1] >= 0.0 else -t
     sign = orientation(here[1], t)
     points = [(X, here, its, t)]
     message, complete, past_corner = "", False, False
@@ -334,7 +342,7 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
         if progress is not None:
             progress(min(1.0, max(0.0, (X[-1] - start) / (stop - start))), len(points), max_points)
         X_pred = X + step * t
-        landing = t[-1] > 0.0 and X_pred[-1] >= stop
+        landing = sense * t[-1] > 0.0 and sense * (X_pred[-1] - stop) >= 0.0
         if landing:   # the last point: on stop, from the predictor scaled to reach it
             X_pred = X + (stop - X[-1]) / t[-1] * t
             result = correct(X_pred, e_lam, stop, y_ref)
@@ -366,14 +374,14 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
         if landing:
             complete, message = True, f"reached stop = {stop:g}"
             break
-        if X[-1] < start - 0.5 * (stop - start) * step:
-            message = f"the branch turned back below start = {start:g}"
+        if sense * (X[-1] - start) < -0.5 * span * step:
+            message = f"the branch turned back {'below' if sense > 0 else 'above'} start = {start:g}"
             break
         if its <= 2:
             step = min(ds_max, 1.5 * step)
     return _branch(system, points, k, opts, complete, message,
                    dict(start=start, stop=stop, ds=ds, ds_min=ds_min, ds_max=ds_max, max_points=max_points,
-                        newton_iterations=newton_iterations, y_ref=y_ref, **opts))
+                        newton_iterations=newton_iterations, y_ref=y_ref, periods=int(periods), **opts))
 
 
 def _rigid_count(system) -> int:
@@ -390,7 +398,7 @@ def _branch(system, points, k, opts, complete, message, settings) -> Branch:
     radius = np.array(radius)
     tangent = np.array([p[3][-1] for p in points])
     # the tangent's lambda component in the scaled coordinates
-    tangent = tangent / (settings["stop"] - settings["start"])
+    tangent = tangent / abs(settings["stop"] - settings["start"])
     folds = []
     for i in range(len(points) - 1):
         if np.sign(tangent[i]) != np.sign(tangent[i + 1]) and tangent[i] != 0.0:
@@ -401,7 +409,7 @@ def _branch(system, points, k, opts, complete, message, settings) -> Branch:
         states=np.stack([p[1][3] for p in points]), drift=np.stack([p[0][n2 - k: n2] for p in points]),
         residual=np.array(residual), radius=radius, stable=radius <= 1.0 + _steady.MARGINAL_TOL,
         tangent=tangent, iterations=np.array([p[2] for p in points]), folds=folds, steps=opts["steps"],
-        complete=complete, message=message, settings=settings)
+        periods=settings["periods"], complete=complete, message=message, settings=settings)
 
 
 def _fold_value(points, values, i) -> float:
@@ -424,36 +432,36 @@ def _fold_value(points, values, i) -> float:
     return float(lam if inside else extreme)
 
 
-@functools.partial(jax.jit, static_argnames=("frequency_per_unit", "steps", "gamma", "beta"))
-def _period_response(system, lam, z, obs, *, frequency_per_unit, steps, gamma, beta):
+@functools.partial(jax.jit, static_argnames=("frequency_per_unit", "steps", "periods", "gamma", "beta"))
+def _period_response(system, lam, z, obs, *, frequency_per_unit, steps, periods, gamma, beta):
     sys_l = _system_at(system, lam, frequency_per_unit)
     dt = 1.0 / (sys_l.mesh_frequency * steps)
     op = _step.build(sys_l, dt, gamma, beta)
     n2 = 2 * system.M.shape[0]
-    # One period of the ordinary step from z (a stable "orbit" so that no stat is masked).
+    # Ordinary steps from z (a stable "orbit" so that no stat is masked).
     orbit = _steady.PeriodicOrbit(z0=z, drift=jnp.zeros(2), elastic=jnp.zeros((1, 1)), radius=jnp.asarray(0.0),
-                                  dt=dt, op=op, steps=steps)
+                                  dt=dt, op=op, steps=periods * steps)
     out = _steady.orbit_response(sys_l, orbit, obs)
     return out.stats, jnp.concatenate([out.final.q, out.final.v])[:n2]
 
 
 def period_stats(system, value, z, *, steps: int, frequency_per_unit: float = 1.0, obs=None,
-                 gamma: float = 0.5, beta: float = 0.25):
-    """The reductions of one mesh period of ordinary time stepping from a state.
+                 gamma: float = 0.5, beta: float = 0.25, periods: int = 1):
+    """The reductions of ``periods`` mesh periods of ordinary time stepping from a state.
 
     Args:
         system: the system (with its contact law). value: lambda. z: (2n,) the state at the
             period's start. steps: N. frequency_per_unit: f_mesh / lambda.
         obs: :class:`wormjax.response.Observables` reduced beside the DOFs, or None.
-        gamma, beta: Newmark parameters.
+        gamma, beta: Newmark parameters. periods: k mesh periods (a subharmonic orbit's).
 
     Returns:
-        (stats, z_end): the :class:`wormjax.newmark.Stats` of the N samples and the state
-        after the period.
+        (stats, z_end): the :class:`wormjax.newmark.Stats` of the k N samples and the state
+        after them.
     """
     return _period_response(system, jnp.asarray(float(value)), jnp.asarray(z, dtype=jnp.float64), obs,
-                            frequency_per_unit=float(frequency_per_unit), steps=int(steps), gamma=float(gamma),
-                            beta=float(beta))
+                            frequency_per_unit=float(frequency_per_unit), steps=int(steps), periods=int(periods),
+                            gamma=float(gamma), beta=float(beta))
 
 
 @functools.partial(jax.jit, static_argnames=("frequency_per_unit", "steps", "periods", "gamma", "beta"))

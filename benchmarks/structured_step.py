@@ -8,8 +8,10 @@
    rank-one term when the rest are round-off).
 2. The time: 1e4 batched steps of 64 designs in a ``jax.lax.scan`` on one device, with random
    matrices of the drive's shapes: the dense (30 x 28) product per design (wormjax's step),
-   2 x 2 blocks per DOF plus the mesh's rank-one terms (the shafts' coupling left out), and
-   the same with the coupling by index gathers. Best of 5 each.
+   2 x 2 blocks per DOF plus the mesh's rank-one terms (the shafts' coupling left out), the
+   same with the coupling by index gathers, and one L0 shared by the batch (a sweep of the
+   mesh's parameters alone) as one matrix product plus each design's rank-one term. Best of
+   5 each.
 """
 
 from __future__ import annotations
@@ -94,9 +96,21 @@ def timings():
             return z_next, z_next[:, 0]
         return jax.lax.scan(one, z0, f, unroll=2)
 
+    @jax.jit
+    def shared(z0, L0, U, f):
+        # A sweep of mesh parameters only (mu, k_w, k_g) shares L0: one matrix product for
+        # the batch, and each design's rank-one term.
+        def one(z, fk):
+            y = z @ L0.T
+            s = jnp.sum(U[1] * z, axis=1) + fk * jnp.sum(U[2] * z, axis=1)
+            z_next = y[:, :STATE] + s[:, None] * U[0] * 1e-3 - (fk * y[:, STATE + 1])[:, None] * L0[0] * 1e-3
+            return z_next, z_next[:, 0]
+        return jax.lax.scan(one, z0, f, unroll=2)
+
     return {"dense 30 x 28 product": _best(dense, z0, T, f),
             "2 x 2 blocks + rank one (no shaft coupling)": _best(blocks, z0, A2, U, f),
-            "with the shaft coupling by gathers": _best(gathers, z0, D, U, f)}
+            "with the shaft coupling by gathers": _best(gathers, z0, D, U, f),
+            "one shared L0 product + rank one": _best(shared, z0, T[0], U, f)}
 
 
 if __name__ == "__main__":

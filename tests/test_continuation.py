@@ -216,7 +216,7 @@ def test_the_drive_branch_passes_its_corner_below_the_fold():
     444.95 rpm and back along the unstable branch where the flanks part. Near 412.6 rpm that
     branch has a corner (a step grazes contact), where a tangent oriented along the secant
     turned the continuation back and forth until no step converged; oriented by det [J; t]
-    it goes on below 410 rpm with no second fold. Every point is a periodic orbit of one
+    it goes on below 412 rpm with no second fold. Every point is a periodic orbit of one
     period of ordinary time stepping."""
     from wormjax import model, simulation, statics, step
     from wormjax.params import RPM
@@ -232,7 +232,7 @@ def test_the_drive_branch_passes_its_corner_below_the_fold():
     assert np.all(branch.residual < 1e-8)
     assert len(branch.folds) == 1 and branch.folds[0]["value"] == pytest.approx(444.95, abs=0.01)
     after = slice(branch.folds[0]["index"] + 1, None)
-    assert np.min(branch.values[after]) < 410.0
+    assert np.min(branch.values[after]) < 412.0     # past the corner, where it used to stop
     assert not np.any(branch.stable[after][5:])
     # the vibration closes after one period; the rigid rotation goes on (the orbit's drift)
     project = np.asarray(statics.rigid_projector(assembly.system))

@@ -205,7 +205,7 @@ def _checked_range(start, stop):
 def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit: float = 1.0,
            z_start=None, gamma: float = 0.5, beta: float = 0.25, ds: float = 0.02, ds_min: float = 1e-5,
            ds_max: float = 0.1, max_points: int = 400, newton_iterations: int = 8, periods: int = 1,
-           progress=None) -> Branch:
+           accept_residual: float = ACCEPT_RESIDUAL, progress=None) -> Branch:
     """The branch of periodic orbits of a system with a contact law from ``start`` to ``stop``.
 
     Args:
@@ -222,6 +222,12 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
         ds, ds_min, ds_max: first, smallest and largest arclength step in the scaled
             coordinates of the module docstring (fractions of the range / first vibration).
         max_points: the most points on the branch. newton_iterations: per corrector.
+        accept_residual: the relative residual |R| / |y| below which a corrected point is
+            taken once Newton's steps stop shrinking or run out. Where the orbit has many
+            impacts the map's pieces are finer than Newton's last steps and it cycles between
+            them a little above round-off (1e-7 to 1e-6 on the backlash drive's two-period
+            branch below 448 rpm, docs/model.md section 10); a larger value follows such a
+            branch, each point's residual reported in the :class:`Branch`.
         progress: callable(fraction of the way from start to stop, points, max_points) or None.
 
     Returns:
@@ -234,6 +240,8 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
     if system.contact is None:
         raise ValueError("follow needs a system with a contact law (contact = one_sided or backlash); the "
                          "linear mesh's orbit is one linear solve per speed (wormjax.speed.speed_response)")
+    if not (np.isfinite(accept_residual) and 0.0 < accept_residual < 1.0):
+        raise ValueError(f"accept_residual must be in (0, 1), got {accept_residual!r}")
     if not (0.0 < ds_min <= ds <= ds_max):
         raise ValueError(f"need 0 < ds_min <= ds <= ds_max, got ds_min = {ds_min!r}, ds = {ds!r}, "
                          f"ds_max = {ds_max!r}")
@@ -263,16 +271,18 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
     def correct(X, extra_row, extra_value, y_size):
         """Newton on [R; extra_row . X - extra_value] = 0; (X, parts, iterations) or None."""
         last = None   # (X, dX, |b|, cut) of the previous Newton step
+        best = None   # (relative residual, X, parts) of the best point evaluated
         evaluations = 0
         while evaluations < 2 * newton_iterations:
             R, J, E, z0 = evaluate(X)
-            evaluated = X
             evaluations += 1
             if not (np.all(np.isfinite(R)) and np.all(np.isfinite(J))):
                 return None
             b = np.concatenate([R, [extra_row @ X - extra_value]])
             rel = relative(R, X, y_size)
-            if rel < NEWTON_RESIDUAL or (rel < ACCEPT_RESIDUAL and last is not None
+            if best is None or rel < best[0]:
+                best = (rel, X, (R, J, E, z0))
+            if rel < NEWTON_RESIDUAL or (rel < accept_residual and last is not None
                                          and np.linalg.norm(last[1][:n2 - k]) < 1e-10 * np.linalg.norm(X[:n2 - k])):
                 return X, (R, J, E, z0), evaluations - 1
             size = np.linalg.norm(b)
@@ -286,9 +296,10 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
             dX = np.linalg.solve(np.vstack([J, extra_row[None, :]]), b)
             last = (X, dX, size, 1.0)
             X = X - dX
-        # out of iterations: the last point evaluated, if its residual is small enough
-        if relative(R, evaluated, y_size) < ACCEPT_RESIDUAL:
-            return evaluated, (R, J, E, z0), evaluations
+        # out of iterations: the best point evaluated (every iterate meets the linear
+        # arclength condition), if its residual is small enough
+        if best[0] < accept_residual:
+            return best[1], best[2], evaluations
         return None
 
     # The first point: Newton at lambda = start.
@@ -381,7 +392,8 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
             step = min(ds_max, 1.5 * step)
     return _branch(system, points, k, opts, complete, message,
                    dict(start=start, stop=stop, ds=ds, ds_min=ds_min, ds_max=ds_max, max_points=max_points,
-                        newton_iterations=newton_iterations, y_ref=y_ref, periods=int(periods), **opts))
+                        newton_iterations=newton_iterations, y_ref=y_ref, periods=int(periods),
+                        accept_residual=float(accept_residual), **opts))
 
 
 def _rigid_count(system) -> int:

@@ -133,13 +133,16 @@ def test_bad_input_is_refused():
 
 
 @pytest.mark.parametrize("argv, needle", [
-    (["--contact", "one_sided", "--speed", "800,700"], "--speed 800,700"),
     (["--contact", "one_sided", "--speed", "700"], "--speed 700"),
     (["--contact", "one_sided", "--speed", "700,-5"], "--speed"),
     (["--contact", "one_sided", "--speed", "700,710", "--sweep-periods", "0"], "--sweep-periods 0"),
     (["--speed", "700,710", "--sweep-periods", "5"], "--sweep-periods 5"),
     (["--contact", "backlash", "--speed", "700,710", "--max-points", "1"], "--max-points 1"),
     (["--speed", "700,710", "--max-points", "50"], "--max-points 50"),
+    (["--contact", "backlash", "--speed", "700,710", "--periods", "0"], "--periods 0"),
+    (["--contact", "backlash", "--speed", "700,710", "--accept-residual", "2"], "--accept-residual 2"),
+    (["--speed", "700,710", "--periods", "2"], "--periods 2"),
+    (["--contact", "one_sided", "--speed", "700,720,710"], "--speed 700,720,710"),
 ])
 def test_cli_bad_input_names_the_option(argv, needle, tmp_path, capsys):
     out = tmp_path / "r"
@@ -280,3 +283,33 @@ def test_a_subharmonic_branch_of_the_backlash_drive():
             for k in (1, 2)}
         size = np.linalg.norm(project @ (z[:n] - np.asarray(model.static_equilibrium(assembly))))
         assert np.linalg.norm(moved[2]) < 1e-6 * size and np.linalg.norm(moved[1]) > 1e-3 * size, i
+
+
+@pytest.mark.slow
+def test_cli_response_follows_a_subharmonic_branch_down(tmp_path):
+    """``wormjax response --periods 2`` from 448 rpm down, on the backlash drive's two-period
+    operating state: the branch starts on steady_state's orbit (its peak, computed apart),
+    runs towards the last speed, and every point's peak is over two mesh periods. Where the
+    operating state at the first speed has one period, --periods 2 is refused in one line."""
+    from wormjax import simulation, step
+    from wormjax.params import RPM
+
+    out = tmp_path / "r"
+    common = ["--contact", "backlash", "--dt", "1e-4", "--sweep-periods", "2", "--quiet", "--force"]
+    assert cli.main(["response", "--speed", "448:440:3", "--periods", "2", "--accept-residual", "1e-6",
+                     "--max-points", "25", "--out", str(out), *common]) == 0
+    import csv
+    rows = list(csv.DictReader(open(out / "speed_response.csv")))
+    summary = json.load(open(out / "summary.json"))
+    assert summary["settings"]["periods"] == 2 and summary["settings"]["accept_residual"] == 1e-6
+    rpm = [float(r["rpm"]) for r in rows]
+    assert rpm[0] == 448.0 and min(rpm) < 447.0 and max(float(r["residual"]) for r in rows) < 1e-6
+    paper = wormjax.preset("paper")
+    steps, _ = step.steps_per_period(wormjax.model.mesh_frequency(paper.replace(worm_speed=440.0 * RPM)), 1e-4)
+    state = simulation.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
+                                    contact="backlash")
+    assert state.orbit_periods == 2
+    assert float(rows[0]["peak:theta_gy"]) == pytest.approx(float(state.peak("theta_gy")), rel=1e-6)
+    refused = tmp_path / "x"
+    assert cli.main(["response", "--speed", "440:444:3", "--periods", "2", "--out", str(refused), *common]) == 2
+    assert not refused.exists()

@@ -899,18 +899,25 @@ def cmd_response(args) -> int:
     if cfg.contact == "linear" and args.sweep_periods is not None:
         raise UsageError(f"--sweep-periods {args.sweep_periods}: applies to --contact one_sided or backlash "
                          f"(the brute-force sweep beside the continued branch)")
-    if cfg.contact == "linear" and args.max_points is not None:
-        raise UsageError(f"--max-points {args.max_points}: applies to --contact one_sided or backlash "
-                         f"(the points of the continued branch)")
+    for flag, value in (("--max-points", args.max_points), ("--periods", args.periods),
+                        ("--accept-residual", args.accept_residual)):
+        if cfg.contact == "linear" and value is not None:
+            raise UsageError(f"{flag} {value}: applies to --contact one_sided or backlash (the continued branch)")
     if cfg.contact != "linear":
         periods = speed.SWEEP_PERIODS if args.sweep_periods is None else args.sweep_periods
         if periods < 1:
             raise UsageError(f"--sweep-periods {periods}: must be an integer >= 1")
         if args.max_points is not None and args.max_points < 2:
             raise UsageError(f"--max-points {args.max_points}: must be an integer >= 2")
-        if len(speeds) < 2 or any(b <= a for a, b in zip(speeds, speeds[1:])):
+        if args.periods is not None and args.periods < 1:
+            raise UsageError(f"--periods {args.periods}: must be an integer >= 1")
+        if args.accept_residual is not None and not (0.0 < args.accept_residual < 1.0):
+            raise UsageError(f"--accept-residual {args.accept_residual}: must be in (0, 1)")
+        rising = all(b > a for a, b in zip(speeds, speeds[1:]))
+        falling = all(b < a for a, b in zip(speeds, speeds[1:]))
+        if len(speeds) < 2 or not (rising or falling):
             raise UsageError(f"--speed {args.speed}: with --contact {cfg.contact} the speeds must be at least two, "
-                             f"increasing (the branch runs from the first to the last)")
+                             f"increasing or decreasing (the branch runs from the first to the last)")
         return _contact_response(args, cfg, speeds, channels, periods)
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
     est = check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
@@ -955,7 +962,7 @@ CONTINUATION_PERIODS = 3000
 
 def _contact_response(args, cfg, speeds, channels, periods) -> int:
     """``wormjax response`` with a contact law: the continued branch and the up/down sweeps."""
-    from wormjax import plots, speed
+    from wormjax import continuation, plots, speed
     from wormjax.params import RPM
 
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
@@ -964,10 +971,16 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     est = check_resources(args, slowest, "response", history=False,
                           points=2 * len(speeds) * periods + CONTINUATION_PERIODS, response="steady")
     folder = _folder(args, "results/response")
-    result = speed.speed_response(cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt,
-                                  formulation=cfg.formulation, contact=cfg.contact, sweep_periods=periods,
-                                  max_points=speed.MAX_BRANCH_POINTS if args.max_points is None else args.max_points,
-                                  progress=_progress(args, f"continuation and sweeps ({len(speeds)} speeds)"))
+    try:
+        result = speed.speed_response(
+            cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt, formulation=cfg.formulation,
+            contact=cfg.contact, sweep_periods=periods,
+            max_points=speed.MAX_BRANCH_POINTS if args.max_points is None else args.max_points,
+            periods=1 if args.periods is None else args.periods,
+            accept_residual=continuation.ACCEPT_RESIDUAL if args.accept_residual is None else args.accept_residual,
+            progress=_progress(args, f"continuation and sweeps ({len(speeds)} speeds)"))
+    except speed.StartOrbitError as err:
+        raise UsageError(f"--periods {args.periods}: {err}") from None
     rows = result.rows()
     header = list(rows[0])
     folder.write_csv("speed_response.csv", header, [[row[h] for h in header] for row in rows])
@@ -984,7 +997,9 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     folder.write_figure("speed_response.png", fig)
     plots.close(fig)
     folds = ", ".join(f"{f['rpm']:.6g}" for f in result.folds) or "none"
-    lines = [f"branch of {len(result.rpm)} points from {speeds[0]:g} to {speeds[-1]:g} rpm ({result.branch.message}); "
+    orbits = "" if result.settings["periods"] == 1 else f" of {result.settings['periods']}-period orbits"
+    lines = [f"branch{orbits} of {len(result.rpm)} points from {speeds[0]:g} to {speeds[-1]:g} rpm "
+             f"({result.branch.message}); "
              f"{int(np.count_nonzero(result.unstable))} unstable; largest residual {summary['max_residual']:.2g}",
              f"folds at {folds} rpm",
              f"brute-force sweeps ({periods} mesh periods per speed, {len(speeds)} speeds): jump up at "
@@ -1154,6 +1169,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-points", type=int, metavar="N",
                    help="with --contact one_sided or backlash: the most points of the continued branch "
                         "(default 400)")
+    p.add_argument("--periods", type=int, metavar="K",
+                   help="with --contact one_sided or backlash: follow a branch of orbits of K mesh periods "
+                        "(default 1; K > 1 starts where the operating state at the first speed has K periods)")
+    p.add_argument("--accept-residual", type=float, metavar="R",
+                   help="with --contact one_sided or backlash: the relative residual a branch point is taken at "
+                        "once Newton stops improving (default 1e-8; about 1e-6 follows branches of many impacts)")
     p.set_defaults(func=cmd_response)
 
     p = sub.add_parser("check", help="geometry check, parameter table with units, load report")

@@ -32,6 +32,7 @@ import dataclasses
 
 import numpy as np
 
+from wormjax import checks as _checks
 from wormjax import contact as _contact
 from wormjax import continuation as _continuation
 from wormjax import defaults as _defaults
@@ -40,7 +41,7 @@ from wormjax import model as _model
 from wormjax import sweep as _sweep
 from wormjax.params import RPM
 
-__all__ = ["ContactSpeedResponse", "SpeedResponse", "resonances", "speed_response"]
+__all__ = ["ContactSpeedResponse", "SpeedResponse", "StartOrbitError", "resonances", "speed_response"]
 
 DEFAULT_CHANNELS = ("theta_gy", "theta_wy", "theta_gx")
 # Mesh periods of time stepping per speed in the brute-force sweep of a contact law: the
@@ -49,6 +50,10 @@ DEFAULT_CHANNELS = ("theta_gy", "theta_wy", "theta_gx")
 SWEEP_PERIODS = 200
 # The most points of a continued branch (each a Newton solve of one period with 2n + 1 tangents).
 MAX_BRANCH_POINTS = 400
+
+
+class StartOrbitError(ValueError):
+    """The operating state at a branch's first speed does not have the branch's period."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,13 +119,15 @@ def resonances(params, rpm_min: float = 0.0, rpm_max: float = float("inf"), *, h
 def speed_response(params, rpm, *, channels=DEFAULT_CHANNELS, dt: float = _defaults.DT,
                    formulation: str = "consistent", harmonics: int = 4, batch_size: int | None = None,
                    shard: bool = True, progress=None, contact: str = "linear",
-                   sweep_periods: int = SWEEP_PERIODS, max_points: int = MAX_BRANCH_POINTS, ds_max: float = 0.1):
+                   sweep_periods: int = SWEEP_PERIODS, max_points: int = MAX_BRANCH_POINTS, ds_max: float = 0.1,
+                   periods: int = 1, accept_residual: float = _continuation.ACCEPT_RESIDUAL):
     """The operating state of the drive at each worm speed.
 
     Args:
         params: a :class:`wormjax.Params`; its motor torque is kept at every speed.
-        rpm: worm speeds (rpm), > 0; increasing for a contact law (the brute-force grid,
-            the branch runs from the first to the last).
+        rpm: worm speeds (rpm), > 0; with a contact law increasing or decreasing: the branch
+            runs from the first to the last, the brute-force sweeps over them in increasing
+            order.
         channels: DOF or channel names whose steady peaks are kept.
         dt: the step at the lowest speed (s); every speed takes the same steps per period.
         formulation: mesh formulation. harmonics: mesh-frequency harmonics of the resonances.
@@ -129,7 +136,11 @@ def speed_response(params, rpm, *, channels=DEFAULT_CHANNELS, dt: float = _defau
         contact: the mesh's contact law; with ``"one_sided"`` or ``"backlash"`` the result
             is a :class:`ContactSpeedResponse` (module docstring).
         sweep_periods: mesh periods per speed of the brute-force sweeps (contact laws).
-        max_points, ds_max: of the continuation (:func:`wormjax.continuation.follow`).
+        max_points, ds_max, accept_residual: of the continuation
+            (:func:`wormjax.continuation.follow`).
+        periods: k, the branch's orbits' length in mesh periods (contact laws; k > 1 follows
+            a subharmonic branch from the first speed, where :func:`wormjax.steady_state`
+            must find a k-period orbit).
 
     Returns:
         A :class:`SpeedResponse` (linear mesh) or a :class:`ContactSpeedResponse`.
@@ -142,7 +153,8 @@ def speed_response(params, rpm, *, channels=DEFAULT_CHANNELS, dt: float = _defau
     if contact != "linear":
         return _contact_speed_response(params, rpm, channels=channels, dt=dt, formulation=formulation,
                                        contact=contact, harmonics=harmonics, sweep_periods=sweep_periods,
-                                       max_points=max_points, ds_max=ds_max, progress=progress)
+                                       max_points=max_points, ds_max=ds_max, periods=periods,
+                                       accept_residual=accept_residual, progress=progress)
     names = tuple(f"peak:{c}" for c in channels) + ("max_mesh_force", "floquet_radius")
     base = params.replace(worm_speed=float(rpm.min()) * RPM)   # fixes the steps per period
     result = _sweep.sweep(base, {"worm_speed": list(rpm * RPM)}, mode="zip", metrics=names, response="steady",
@@ -262,7 +274,7 @@ class ContactSpeedResponse:
 
 
 def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, harmonics, sweep_periods,
-                            max_points, ds_max, progress) -> ContactSpeedResponse:
+                            max_points, ds_max, periods, accept_residual, progress) -> ContactSpeedResponse:
     """:func:`speed_response` with a contact law (the continuation and the sweeps)."""
     import warnings
 
@@ -270,31 +282,46 @@ def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, 
     from wormjax import simulation as _simulation
     from wormjax import step as _step
 
-    if rpm.size < 2 or np.any(np.diff(rpm) <= 0.0):
-        raise ValueError(f"rpm must be at least two increasing speeds with a contact law (the branch runs from "
-                         f"the first to the last, the sweeps over all), got {rpm.tolist()}")
+    steps_apart = np.diff(rpm)
+    if rpm.size < 2 or not (np.all(steps_apart > 0.0) or np.all(steps_apart < 0.0)):
+        raise ValueError(f"rpm must be at least two increasing or decreasing speeds with a contact law (the branch "
+                         f"runs from the first to the last, the sweeps over all), got {rpm.tolist()}")
+    if not _checks.is_integer(periods) or periods < 1:
+        raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
+    if not (np.isfinite(accept_residual) and 0.0 < accept_residual < 1.0):
+        raise ValueError(f"accept_residual must be in (0, 1), got {accept_residual!r}")
     keys = [_metrics.channel_key(c) for c in channels]
-    base = params.replace(worm_speed=float(rpm[0]) * RPM)
+    grid = np.sort(rpm)
+    lowest = params.replace(worm_speed=float(grid[0]) * RPM)   # fixes the steps per period
+    at_first = params.replace(worm_speed=float(rpm[0]) * RPM)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        steps, _ = _step.steps_per_period(_model.mesh_frequency(base), dt)
-        start = _simulation.steady_state(base, steps_per_period=steps, formulation=formulation, contact=contact)
-    assembly, static, obs = _simulation._drive_parts(base, formulation=formulation, contact=contact)
+        steps, _ = _step.steps_per_period(_model.mesh_frequency(lowest), dt)
+        start = _simulation.steady_state(at_first, steps_per_period=steps, formulation=formulation, contact=contact)
+    if periods > 1 and start.orbit_periods != periods:
+        found = start.orbit_periods
+        raise StartOrbitError(f"the operating state at the first speed, {rpm[0]:g} rpm, is "
+                              + (f"an orbit of {found} mesh period{'s' if found > 1 else ''}" if found
+                                 else "no periodic orbit")
+                              + f"; start the branch where steady_state finds an orbit of {periods} periods")
+    assembly, static, obs = _simulation._drive_parts(lowest, formulation=formulation, contact=contact)
     system = assembly.system
-    per_rpm = float(_model.mesh_frequency(base)) / float(rpm[0])
-    # The T-periodic branch starts on steady_state's orbit where that is T-periodic, else on
-    # the linear orbit (the T-periodic orbit then exists but is unstable).
-    z_start = (np.concatenate([np.asarray(start.final.q), np.asarray(start.final.v)])
-               if start.orbit_periods == 1 else None)
+    per_rpm = float(_model.mesh_frequency(lowest)) / float(grid[0])
+    # The branch starts on steady_state's orbit where that has the branch's period, else (a
+    # T-periodic branch) on the linear orbit: the T-periodic orbit then exists but is unstable.
+    z_first = np.concatenate([np.asarray(start.final.q), np.asarray(start.final.v)])
+    z_start = z_first if start.orbit_periods == periods else None
     stage = (lambda a, b: (lambda f, d, t: progress(a + (b - a) * f, d, t))) if progress is not None else None
     branch = _continuation.follow(system, float(rpm[0]), float(rpm[-1]), steps=steps, frequency_per_unit=per_rpm,
-                                  z_start=z_start, max_points=max_points, ds_max=ds_max,
+                                  z_start=z_start, max_points=max_points, ds_max=ds_max, periods=int(periods),
+                                  accept_residual=float(accept_residual),
                                   progress=stage(0.0, 0.5) if stage else None)
     static_force = float(assembly.mean_fluctuation * assembly.pair_stiffness
                          * (assembly.deflection_vector @ static))
 
-    def measure(values, states):
-        stats = [_continuation.period_stats(system, v, z, steps=steps, frequency_per_unit=per_rpm, obs=obs)[0]
+    def measure(values, states, orbit_periods=1):
+        stats = [_continuation.period_stats(system, v, z, steps=steps, frequency_per_unit=per_rpm, obs=obs,
+                                            periods=orbit_periods)[0]
                  for v, z in zip(values, states)]
         names = stats[0].names if stats else ()
         col = lambda key, kind: np.array([float(getattr(st, kind)[names.index(key)]) for st in stats])   # noqa: E731
@@ -303,23 +330,28 @@ def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, 
                     dynamic_factor=fmax / static_force, separated=col("separated", "mean"),
                     back_reach=col("delta_back", "max"))
 
-    on_branch = measure(branch.values, branch.states)
-    sweep = _continuation.sweep_up_down(system, rpm, steps=steps, periods=sweep_periods, frequency_per_unit=per_rpm,
-                                        z_start=z_start, progress=stage(0.5, 1.0) if stage else None)
-    sweeps = dict(up=measure(rpm, sweep.up), down=measure(rpm, sweep.down))
+    on_branch = measure(branch.values, branch.states, int(periods))
+    # The up sweep starts on the T-periodic operating state at the lowest speed where that is
+    # the branch's start, else on the linear orbit there.
+    z_sweep = z_first if (rpm[0] == grid[0] and start.orbit_periods == 1) else None
+    sweep = _continuation.sweep_up_down(system, grid, steps=steps, periods=sweep_periods, frequency_per_unit=per_rpm,
+                                        z_start=z_sweep, progress=stage(0.5, 1.0) if stage else None)
+    sweeps = dict(up=measure(grid, sweep.up), down=measure(grid, sweep.down))
     first = channels[0]
-    found = _continuation.jumps(rpm, sweeps["up"]["peaks"][first], sweeps["down"]["peaks"][first])
+    found = _continuation.jumps(grid, sweeps["up"]["peaks"][first], sweeps["down"]["peaks"][first])
     folds = [dict(rpm=f["value"], between=tuple(float(x) for x in f["between"]), index=f["index"])
              for f in branch.folds]
     return ContactSpeedResponse(
         contact=contact, rpm=branch.values, peaks=on_branch["peaks"], max_mesh_force=on_branch["max_mesh_force"],
         static_mesh_force=static_force, dynamic_factor=on_branch["dynamic_factor"],
         floquet_radius=branch.radius, stable=branch.stable, separated=on_branch["separated"],
-        back_reach=on_branch["back_reach"], backlash=float(params.backlash), residual=branch.residual, folds=folds, sweep_rpm=rpm, sweep=sweeps, jumps=found,
-        resonances=resonances(params, float(rpm[0]), float(rpm[-1]), harmonics=harmonics, formulation=formulation),
+        back_reach=on_branch["back_reach"], backlash=float(params.backlash), residual=branch.residual,
+        folds=folds, sweep_rpm=grid, sweep=sweeps, jumps=found,
+        resonances=resonances(params, float(grid[0]), float(grid[-1]), harmonics=harmonics, formulation=formulation),
         branch=branch,
         settings=dict(contact=contact, formulation=formulation, steps_per_period=steps,
-                      dt_at_lowest_speed=1.0 / (per_rpm * float(rpm[0]) * steps), sweep_periods=int(sweep_periods),
-                      max_points=int(max_points), ds_max=float(ds_max), harmonics=harmonics,
+                      dt_at_lowest_speed=1.0 / (per_rpm * float(grid[0]) * steps), sweep_periods=int(sweep_periods),
+                      max_points=int(max_points), ds_max=float(ds_max), harmonics=harmonics, periods=int(periods),
+                      accept_residual=float(accept_residual),
                       start="steady_state orbit" if z_start is not None else "linear orbit",
                       branch_message=branch.message))

@@ -91,7 +91,8 @@ def _study(args, folder) -> int:
     runs["backlash"], _ = blocks(past, "backlash", z0, steps=steps, count=count, periods=periods)
     flag = " --smoke" if args.smoke else ""
     lines = ["# The one-sided drive past the fold near 445 rpm", "",
-             f"Command: `python studies/contact_rattle.py{flag} --out {args.out}`; paper preset (mu = {float(paper.mu)}), "
+             f"Command: `python studies/contact_rattle.py{flag} --out {args.out}`; paper preset "
+             f"(mu = {float(paper.mu)}), "
              f"started on the stable one-sided orbit at {START_RPM:g} rpm (flanks apart "
              f"{float(start.channels.mean[start.channels.names.index('separated')]):.3g} of the period, "
              f"{start.orbit_periods} period orbit), then stepped at {RPM_PAST_JUMP:g} rpm with {steps} steps a mesh "

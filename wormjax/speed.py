@@ -183,9 +183,9 @@ class ContactSpeedResponse:
     dynamic_factor (K_v), floquet_radius, stable, separated (fraction of the period both
     flanks are unloaded), back_reach (the largest back flank approach ``delta_back`` of the
     period, m: beyond ``backlash``, the Params' clearance, a one-sided orbit would have struck
-    the back flank a drive with that clearance has), residual (|R| / |y| of the orbit). folds: list of dicts (rpm of the
-    fold, between: the neighbouring points' speeds, index). branch: the
-    :class:`wormjax.continuation.Branch`.
+    the back flank a drive with that clearance has), residual (|R| / |y| of the orbit).
+    folds: list of dicts (rpm of the fold, between: the neighbouring points' speeds, index).
+    branch: the :class:`wormjax.continuation.Branch`. backlash: the Params' clearance (m).
 
     The brute-force check: sweep_rpm, the increasing grid, and sweep (direction "up" /
     "down" -> dict of peaks (channel -> (k,)), max_mesh_force, dynamic_factor, separated,

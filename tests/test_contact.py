@@ -194,6 +194,8 @@ def test_one_sided_warns_where_the_back_flank_would_strike():
         assert bool(warned) == beyond, (reach, warned)
         assert (float(runs["backlash"].extremes("F_back")[1]) > 0.0) == beyond
         assert float(runs["one_sided"].extremes("delta_back")[1]) == pytest.approx(reach, rel=1e-9)
+        summary = runs["one_sided"].summary()["channels"]["delta_back"]
+        assert summary["unit"] == "m" and summary["max"] == pytest.approx(reach, rel=1e-9)
         seen.append(beyond)
     assert seen == [False, True]
 

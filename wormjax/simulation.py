@@ -66,7 +66,7 @@ BEARING_CHANNELS = (
 MESH_CHANNELS = ("F_n", "F_x", "F_y", "F_z", "delta", "transmission_error")
 CONTACT_CHANNELS = ("F_back", "separated", "delta_back")
 CHANNEL_UNITS = {
-    "F_back": "N", "separated": "-",
+    "F_back": "N", "separated": "-", "delta_back": "m",
     "F_n": "N", "F_x": "N", "F_y": "N", "F_z": "N", "delta": "m", "transmission_error": "m",
     **{name: ("N" if not dof.startswith("theta") else "N m") for name, dof, _ in BEARING_CHANNELS},
     **{VIBRATION_PREFIX + dof: unit for dof, unit in zip(_mesh.DOF_NAMES, _mesh.DOF_UNITS)},

@@ -896,13 +896,12 @@ def cmd_response(args) -> int:
             raise UsageError(f"--channels {args.channels}: {err.args[0]}") from None
     cfg = build_config(args)
     check_response_flags(args, "steady")
-    if cfg.contact == "linear" and args.sweep_periods is not None:
-        raise UsageError(f"--sweep-periods {args.sweep_periods}: applies to --contact one_sided or backlash "
-                         f"(the brute-force sweep beside the continued branch)")
-    for flag, value in (("--max-points", args.max_points), ("--periods", args.periods),
-                        ("--accept-residual", args.accept_residual)):
+    for flag, value, what in (("--sweep-periods", args.sweep_periods, "the brute-force sweep beside the branch"),
+                              ("--max-points", args.max_points, "the continued branch"),
+                              ("--periods", args.periods, "the continued branch"),
+                              ("--accept-residual", args.accept_residual, "the continued branch")):
         if cfg.contact == "linear" and value is not None:
-            raise UsageError(f"{flag} {value}: applies to --contact one_sided or backlash (the continued branch)")
+            raise UsageError(f"{flag} {value}: applies to --contact one_sided or backlash ({what})")
     if cfg.contact != "linear":
         periods = speed.SWEEP_PERIODS if args.sweep_periods is None else args.sweep_periods
         if periods < 1:
@@ -962,7 +961,7 @@ CONTINUATION_PERIODS = 3000
 
 def _contact_response(args, cfg, speeds, channels, periods) -> int:
     """``wormjax response`` with a contact law: the continued branch and the up/down sweeps."""
-    from wormjax import continuation, plots, speed
+    from wormjax import plots, speed
     from wormjax.params import RPM
 
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
@@ -971,13 +970,13 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     est = check_resources(args, slowest, "response", history=False,
                           points=2 * len(speeds) * periods + CONTINUATION_PERIODS, response="steady")
     folder = _folder(args, "results/response")
+    # the branch options given on the command line; speed_response's defaults for the rest
+    branch = {name: value for name, value in (("max_points", args.max_points), ("periods", args.periods),
+                                              ("accept_residual", args.accept_residual)) if value is not None}
     try:
         result = speed.speed_response(
             cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt, formulation=cfg.formulation,
-            contact=cfg.contact, sweep_periods=periods,
-            max_points=speed.MAX_BRANCH_POINTS if args.max_points is None else args.max_points,
-            periods=1 if args.periods is None else args.periods,
-            accept_residual=continuation.ACCEPT_RESIDUAL if args.accept_residual is None else args.accept_residual,
+            contact=cfg.contact, sweep_periods=periods, **branch,
             progress=_progress(args, f"continuation and sweeps ({len(speeds)} speeds)"))
     except speed.StartOrbitError as err:
         raise UsageError(f"--periods {args.periods}: {err}") from None

@@ -71,7 +71,7 @@ from wormjax import statics as _statics
 from wormjax import steady as _steady
 from wormjax import step as _step
 
-__all__ = ["Branch", "UpDownSweep", "follow", "jumps", "period_stats", "sweep_up_down"]
+__all__ = ["Branch", "UpDownSweep", "check_branch_options", "follow", "jumps", "period_stats", "sweep_up_down"]
 
 # A corrected point is accepted below this relative residual |R| / |y| (as shooting's).
 ACCEPT_RESIDUAL = _shooting.ACCEPT_RESIDUAL
@@ -202,6 +202,15 @@ def _checked_range(start, stop):
     return float(start), float(stop)
 
 
+def check_branch_options(periods, accept_residual) -> None:
+    """Raise ValueError, naming the argument and its value, unless ``periods`` is an integer
+    >= 1 and ``accept_residual`` lies in (0, 1) (the options of :func:`follow`)."""
+    if not _checks.is_integer(periods) or periods < 1:
+        raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
+    if not (np.isfinite(accept_residual) and 0.0 < accept_residual < 1.0):
+        raise ValueError(f"accept_residual must be in (0, 1), got {accept_residual!r}")
+
+
 def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit: float = 1.0,
            z_start=None, gamma: float = 0.5, beta: float = 0.25, ds: float = 0.02, ds_min: float = 1e-5,
            ds_max: float = 0.1, max_points: int = 400, newton_iterations: int = 8, periods: int = 1,
@@ -234,14 +243,12 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
         A :class:`Branch`.
     """
     start, stop = _checked_range(start, stop)
-    for name, value in (("steps", steps), ("periods", periods)):
-        if not _checks.is_integer(value) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if not _checks.is_integer(steps) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    check_branch_options(periods, accept_residual)
     if system.contact is None:
         raise ValueError("follow needs a system with a contact law (contact = one_sided or backlash); the "
                          "linear mesh's orbit is one linear solve per speed (wormjax.speed.speed_response)")
-    if not (np.isfinite(accept_residual) and 0.0 < accept_residual < 1.0):
-        raise ValueError(f"accept_residual must be in (0, 1), got {accept_residual!r}")
     if not (0.0 < ds_min <= ds <= ds_max):
         raise ValueError(f"need 0 < ds_min <= ds <= ds_max, got ds_min = {ds_min!r}, ds = {ds!r}, "
                          f"ds_max = {ds_max!r}")

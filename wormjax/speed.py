@@ -32,7 +32,6 @@ import dataclasses
 
 import numpy as np
 
-from wormjax import checks as _checks
 from wormjax import contact as _contact
 from wormjax import continuation as _continuation
 from wormjax import defaults as _defaults
@@ -286,10 +285,7 @@ def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, 
     if rpm.size < 2 or not (np.all(steps_apart > 0.0) or np.all(steps_apart < 0.0)):
         raise ValueError(f"rpm must be at least two increasing or decreasing speeds with a contact law (the branch "
                          f"runs from the first to the last, the sweeps over all), got {rpm.tolist()}")
-    if not _checks.is_integer(periods) or periods < 1:
-        raise ValueError(f"periods must be an integer >= 1, got {periods!r}")
-    if not (np.isfinite(accept_residual) and 0.0 < accept_residual < 1.0):
-        raise ValueError(f"accept_residual must be in (0, 1), got {accept_residual!r}")
+    _continuation.check_branch_options(periods, accept_residual)   # before the work below
     keys = [_metrics.channel_key(c) for c in channels]
     grid = np.sort(rpm)
     lowest = params.replace(worm_speed=float(grid[0]) * RPM)   # fixes the steps per period

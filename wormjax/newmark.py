@@ -39,7 +39,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wormjax import blocks as _blocks
 from wormjax import checks as _checks
+from wormjax import period as _period
 from wormjax import response as _response
 from wormjax import statics as _statics
 from wormjax import step as _step
@@ -214,6 +216,7 @@ class _Plan:
     power: float | None = None
     custom_vjp: bool = True
     envelope: bool = False
+    block: int = 0            # steps of a block where f is piecewise constant (0: steps only)
 
     @property
     def keep_v(self) -> bool:
@@ -297,7 +300,7 @@ def _check_save(save, n, n_steps, dt, start=0, n_total=None):
 
 
 def _make_plan(system, *, t_end, dt, gamma, beta, save, load, progress, chunk_steps, unroll,
-               adjoint, tracing, start_step=0, stop_step=None) -> _Plan:
+               adjoint, tracing, start_step=0, stop_step=None, block_steps=None) -> _Plan:
     """Every argument check of :func:`integrate`, in Python, before any work."""
     n = _checks.system(system)
     t_end = _checks.number("t_end", t_end)
@@ -337,13 +340,28 @@ def _make_plan(system, *, t_end, dt, gamma, beta, save, load, progress, chunk_st
         raise ValueError(f"unroll must be an integer >= 1, got {unroll!r}")
     if not isinstance(adjoint, ADJOINTS):
         raise TypeError(f"adjoint must be wormjax.newmark.CheckpointAdjoint() or DirectAdjoint(), got {adjoint!r}")
+    channels = len(dofs) + (0 if save.observables is None else save.observables.size)
+    block = _block_steps(system, dt, n_steps, load, block_steps, channels, 2 * n)
     return _Plan(
         dt=dt, gamma=gamma, beta=beta, n_steps=n_steps, chunk=min(chunk, n_steps), dofs=dofs,
         history=bool(save.history), velocities=bool(save.velocities),
         accelerations=bool(save.accelerations), has_load=load is not None, unroll=int(unroll),
         progress=progress is not None and not tracing, fit_chunk=chunk_steps is None,
-        custom_vjp=isinstance(adjoint, CheckpointAdjoint), **kept,
+        custom_vjp=isinstance(adjoint, CheckpointAdjoint), block=block, **kept,
     )
+
+
+def _block_steps(system, dt, n_steps, load, block_steps, channels, state_size) -> int:
+    """The plan's block: 0 (steps only) with a contact law or a time-dependent load, else
+    ``block_steps`` or :func:`wormjax.blocks.block_length`."""
+    if block_steps is not None and not (
+            _checks.is_integer(block_steps) and (block_steps == 0 or (block_steps >= 2 and not block_steps & (block_steps - 1)))):
+        raise ValueError(f"block_steps must be 0 (no blocks) or a power of 2 >= 2, got {block_steps!r}")
+    if load is not None or getattr(system, "contact", None) is not None or block_steps == 0:
+        return 0
+    if block_steps is None:
+        return _blocks.block_length(system, dt, n_steps, channels, state_size)
+    return int(block_steps) if _period.has_two_levels(system) and 2 * block_steps <= n_steps else 0
 
 
 # ----------------------------------------------------------------------------- integrate
@@ -367,6 +385,7 @@ def integrate(
     adjoint=CheckpointAdjoint(),
     start_step: int = 0,
     stop_step: int | None = None,
+    block_steps: int | None = None,
 ) -> Response:
     """Integrate the system from t = 0 to t_end with the Newmark (gamma, beta) scheme.
 
@@ -390,6 +409,13 @@ def integrate(
             of reverse mode is about ``n_steps / chunk_steps + chunk_steps`` states.
         unroll: unrolling of the inner step loop (a speed knob; results are identical);
             None: 2 for a linear mesh, 1 with a contact law.
+        block_steps: where f is piecewise constant (:class:`~wormjax.fluctuation.Rectangular`,
+            :class:`~wormjax.fluctuation.Constant`) and the mesh is linear without a
+            time-dependent load, the stretches of the run that keep no history go in blocks
+            of this many steps (:mod:`wormjax.blocks`: one state per block, the samples from
+            row tables; the same reductions up to round-off, at a fraction of the cost).
+            None: :func:`wormjax.blocks.block_length`; 0: every step stepped; else a power
+            of 2.
         check_dt: issue the :func:`check_time_step` warnings.
         adjoint: :class:`CheckpointAdjoint` (default, reverse mode) or
             :class:`DirectAdjoint` (forward mode and hessians too).
@@ -423,7 +449,7 @@ def integrate(
     tracing = isinstance(jnp.asarray(0.0) * 1.0, jax.core.Tracer) or _checks.is_traced(system, q0, v0)
     plan = _make_plan(system, t_end=t_end, dt=dt, gamma=gamma, beta=beta, save=save, load=load,
                       progress=progress, chunk_steps=chunk_steps, unroll=unroll, adjoint=adjoint,
-                      tracing=tracing, start_step=start_step, stop_step=stop_step)
+                      tracing=tracing, start_step=start_step, stop_step=stop_step, block_steps=block_steps)
     n = system.M.shape[0]
     if load is not None:
         load = Load(direction=_checks.vector("load.direction", load.direction, n), shape=load.shape)
@@ -475,6 +501,7 @@ class _Run(NamedTuple):
     load: Load | None
     plan: _Plan
     k0: jax.Array = 0   # step index of the initial state in the whole run (the clock of f and g)
+    tables: _blocks.Tables | None = None   # where plan.block > 0
 
 
 _progress_sink: list = []   # progress callables of the runs in flight (innermost last)
@@ -661,38 +688,133 @@ def _chunk(run: _Run, length: int, keep: bool):
     return jax.checkpoint(chunk, prevent_cse=False)
 
 
+def _scan_chunks(run: _Run, body, carry, starts, c: int):
+    """``body`` (a chunk of c steps) from each start in turn, with the progress reports."""
+    plan = run.plan
+    n_full = starts.shape[0]
+    report = functools.partial(_report_steps, total=plan.n_steps)
+    # About PROGRESS_REPORTS reports a segment: a host callback costs as much as a chunk.
+    stride = max(1, n_full // PROGRESS_REPORTS)
+
+    def outer(carry, indexed):
+        index, start = indexed
+        carry, rec = body(carry, start)
+        if plan.progress:
+            due = ((index + 1) % stride == 0) | (index == n_full - 1)
+            jax.lax.cond(due, lambda: jax.debug.callback(report, start + c, ordered=True), lambda: None)
+        return carry, rec
+
+    return jax.lax.scan(outer, carry, (jnp.arange(n_full), starts))
+
+
 def _segment(run: _Run, carry, k0: int, k1: int, keep: bool):
-    """Steps k0 -> k1; with keep, records the samples at k0 + every, ..., k1."""
+    """Steps k0 -> k1; with keep, records the samples at k0 + every, ..., k1 (stepped);
+    without, in blocks where the plan has them."""
+    if not keep and run.plan.block and k1 - k0 >= run.plan.block:
+        return _block_segment(run, carry, k0, k1), []
+    return _stepped_segment(run, carry, k0, k1, keep)
+
+
+def _stepped_segment(run: _Run, carry, k0: int, k1: int, keep: bool):
+    """Steps k0 -> k1 one by one, in checkpointed chunks."""
     plan = run.plan
     length = k1 - k0
     c = _segment_chunk(length, plan.chunk, plan.every if keep else 1, plan.fit_chunk)
     n_full, rest = divmod(length, c)
     records = []
-    report = functools.partial(_report_steps, total=plan.n_steps)
     if n_full:
-        body = _chunk(run, c, keep)
-        # About PROGRESS_REPORTS reports a segment: a host callback costs as much as a chunk.
-        stride = max(1, n_full // PROGRESS_REPORTS)
-
-        def outer(carry, indexed):
-            index, start = indexed
-            carry, rec = body(carry, start)
-            if plan.progress:
-                due = ((index + 1) % stride == 0) | (index == n_full - 1)
-                jax.lax.cond(due, lambda: jax.debug.callback(report, start + c, ordered=True), lambda: None)
-            return carry, rec
-
-        index = jnp.arange(n_full)
-        carry, rec = jax.lax.scan(outer, carry, (index, k0 + c * index))
+        carry, rec = _scan_chunks(run, _chunk(run, c, keep), carry, k0 + c * jnp.arange(n_full), c)
         if keep:
             records.append(jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), rec))
     if rest:
         carry, rec = _chunk(run, rest, keep)(carry, jnp.asarray(k0 + n_full * c))
         if plan.progress:
-            jax.debug.callback(report, jnp.asarray(k1), ordered=True)
+            jax.debug.callback(functools.partial(_report_steps, total=plan.n_steps), jnp.asarray(k1),
+                               ordered=True)
         if keep:
             records.append(rec)
     return carry, records
+
+
+def _block_chunk(run: _Run, count: int):
+    """The checkpointed body that advances ``count`` blocks (:mod:`wormjax.blocks`) from
+    step ``start``; it also carries the first block whose samples or last state are not
+    finite (its first step and state, or -1), for :func:`_first_nonfinite_in_block`."""
+    plan, op, t = run.plan, run.op, run.tables
+    b = plan.block
+    adjoint = CheckpointAdjoint() if plan.custom_vjp else DirectAdjoint()
+    offsets = b * jnp.arange(count)
+
+    def stepped(z, f):
+        z, Z = steps(op, z, _step.inputs_at(op, f), adjoint=adjoint, unroll=plan.unroll)
+        return z, _channels(run, Z, f[1:])
+
+    def at_level(branch):
+        def block(z, f):
+            return _blocks.advance(t, branch, z), jnp.zeros((b, t.channels))
+        return block
+
+    def one(z, x):
+        branch, f = x
+        z_next, Y = jax.lax.switch(branch, [stepped, at_level(1), at_level(2)], z, f)
+        return z_next, (z, Y)
+
+    def chunk(carry, start):
+        z, red, bad, (bad_start, bad_state) = carry
+        f = _step.levels(run.system, plan.dt, run.k0 + start + jnp.arange(count * b + 1))
+        branch = _blocks.branches(f, t)
+        windows = f[offsets[:, None] + jnp.arange(b + 1)]
+        z, (starts, stepped_samples) = jax.lax.scan(one, z, (branch, windows))
+        Y = _blocks.samples(t, branch, starts, stepped_samples)
+        mask = start + 1 + jnp.arange(count * b) >= plan.k_settle
+        red = _response.reduction_update(red, Y, mask, plan.power)
+        ends = jnp.concatenate([starts[1:], z[None]])
+        block_bad = ~jnp.all(jnp.isfinite(Y).reshape(count, -1), axis=1) | ~jnp.all(jnp.isfinite(ends), axis=1)
+        first = jnp.argmax(block_bad)
+        new = (bad_start < 0) & jnp.any(block_bad)
+        bad_start = jnp.where(new, start + first * b, bad_start)
+        bad_state = jnp.where(new, starts[first], bad_state)
+        return (z, red, bad, (bad_start, bad_state)), None
+
+    return jax.checkpoint(chunk, prevent_cse=False)
+
+
+def _first_nonfinite_in_block(run: _Run, bad, start, state):
+    """The first non-finite step after step ``start`` at ``state`` (start < 0: none), the
+    start of the first block whose samples or last state are not finite, where ``bad`` has
+    none before it: the index the steps give, from two blocks stepped again (a block's
+    product G^b x can overflow a few steps before the steps do); start + 2b where those
+    steps stay finite."""
+    plan = run.plan
+    b = 2 * plan.block
+    f = _step.levels(run.system, plan.dt, run.k0 + jnp.maximum(start, 0) + jnp.arange(b + 1))
+    _, Z = _steps_forward(plan.unroll, run.op, jax.lax.stop_gradient(state), _step.inputs_at(run.op, f))
+    # The displacements, as the steps' check of a run that keeps no velocities.
+    found = _nonfinite(jnp.asarray(-1), Z[:, : run.op.size // 2], start)
+    return jnp.where((bad < 0) & (start >= 0), jnp.where(found >= 0, found, start + b), bad)
+
+
+def _block_segment(run: _Run, carry, k0: int, k1: int):
+    """Steps k0 -> k1 in blocks (no history), the last k1 - k0 mod b steps stepped; the
+    carry after them."""
+    b = run.plan.block
+    blocks = (k1 - k0) // b
+    count = _blocks.chunk_blocks(blocks, b, run.tables.channels)
+    n_full, rest = divmod(blocks, count)
+    z, red, bad = carry
+    carry = (z, red, bad, (jnp.asarray(-1), jnp.zeros_like(z)))
+    carry, _ = _scan_chunks(run, _block_chunk(run, count), carry, k0 + count * b * jnp.arange(n_full),
+                            count * b)
+    if rest:
+        carry, _ = _block_chunk(run, rest)(carry, jnp.asarray(k0 + n_full * count * b))
+    z, red, bad, (bad_start, bad_state) = carry
+    carry = (z, red, _first_nonfinite_in_block(run, bad, bad_start, bad_state))
+    tail = k0 + blocks * b
+    if tail < k1:
+        return _stepped_segment(run, carry, tail, k1, False)[0]
+    if run.plan.progress and rest:
+        jax.debug.callback(functools.partial(_report_steps, total=run.plan.n_steps), jnp.asarray(k1), ordered=True)
+    return carry
 
 
 def _report_steps(done, *, total):
@@ -716,8 +838,24 @@ def _segment_chunk(length: int, target: int, unit: int, fit: bool) -> int:
     return base * unit
 
 
+def _block_tables(run: _Run) -> _blocks.Tables:
+    """The run's block tables: its channels (:func:`_channels`) at each level of f as rows
+    on the augmented state (z, 1), read off the channels of the unit states."""
+    m = run.op.size
+    basis = jnp.concatenate([jnp.eye(m), jnp.zeros((1, m))])
+
+    def rows(f):
+        y = _channels(run, basis, jnp.full(m + 1, f))
+        return jnp.concatenate([(y[:m] - y[m]).T, y[m][:, None]], axis=1)
+
+    low, high = run.system.fluctuation.extremes()
+    return _blocks.tables(run.op, rows, low, high, run.plan.block)
+
+
 def _run_impl(system, op, q0, v0, obs, load, k0, plan: _Plan) -> Response:
     run = _Run(system=system, op=op, obs=obs, load=load, plan=plan, k0=k0)
+    if plan.block:
+        run = run._replace(tables=_block_tables(run))
     n, dt, n_steps = q0.shape[0], plan.dt, plan.n_steps
     # f and g at t = 0, at the first kept sample and at the end, in one evaluation (each
     # evaluation of a shape is compiled code of its own).

@@ -42,14 +42,6 @@ def has_two_levels(system) -> bool:
     return isinstance(system.fluctuation, (_fluctuation.Rectangular, _fluctuation.Constant))
 
 
-def _augmented(op, f_now, f_next):
-    """The step as one (2n + 1, 2n + 1) matrix [[S, b], [0, 1]]."""
-    x = _step.StepInputs(f_now=f_now, weight_next=_step.sherman_morrison_weight(f_next, op.flexibility))
-    S, b = _step.linearise(op, x)
-    m = op.size
-    return jnp.block([[S, b[:, None]], [jnp.zeros((1, m)), jnp.ones((1, 1))]])
-
-
 def squarings(G, bits: int):
     """``G^(2^u)`` for u = 0 .. bits - 1 stacked (bits, d, d): repeated squaring."""
     def body(B, _):
@@ -119,10 +111,10 @@ def two_level(system, op, dt, steps: int) -> TwoLevel:
     # f is f[0] on steps 0 .. n_hi - 1 and f_lo on the rest: one switch, as the shape says.
     contiguous = jnp.all(f[:steps] == jnp.where(k < n_hi, f[0], f_lo))
     bits = max(1, steps.bit_length())
-    high_powers = squarings(_augmented(op, f[0], f[0]), bits)
-    low_powers = squarings(_augmented(op, f_lo, f_lo), bits)
+    high_powers = squarings(_step.augmented(op, f[0], f[0]), bits)
+    low_powers = squarings(_step.augmented(op, f_lo, f_lo), bits)
     return TwoLevel(high_powers=high_powers, low_powers=low_powers,
-                    switch=_augmented(op, f[0], f_lo), last=_augmented(op, f[steps - 1], f[steps]),
+                    switch=_step.augmented(op, f[0], f_lo), last=_step.augmented(op, f[steps - 1], f[steps]),
                     high=power(high_powers, n_hi - 1),
                     low=power(low_powers, jnp.maximum(steps - 1 - n_hi, 0)),
                     n_hi=n_hi, f_hi=f[0], f_lo=f_lo, f_end=f[steps], contiguous=contiguous)

@@ -52,6 +52,7 @@ __all__ = [
     "StepOperator",
     "acceleration",
     "apply",
+    "augmented",
     "build",
     "compose",
     "inputs",
@@ -392,6 +393,15 @@ def linearise(op: StepOperator, x: StepInputs):
            - x.weight_next * jnp.outer(op.mesh_next, h - x.f_now * op.c_mesh * p_row))
     b_k = apply(op, jnp.zeros(m), x)
     return S_k, b_k
+
+
+def augmented(op: StepOperator, f_now, f_next):
+    """The step from level f_now to f_next as one (2n + 1, 2n + 1) matrix ``[[S, b], [0, 1]]``
+    on the augmented state (z, 1) (:func:`linearise`)."""
+    x = StepInputs(f_now=f_now, weight_next=sherman_morrison_weight(f_next, op.flexibility))
+    S, b = linearise(op, x)
+    m = op.size
+    return jnp.block([[S, b[:, None]], [jnp.zeros((1, m)), jnp.ones((1, 1))]])
 
 
 def _require_linear(op, what: str) -> None:

@@ -1,0 +1,207 @@
+"""Runs in blocks (wormjax.blocks): the row tables against matrix powers, the branches of
+a hand-made f, and runs in blocks against a plain numpy Newmark loop, the same runs
+stepped, finite differences and the non-finite index of the steps."""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wormjax
+from wormjax import blocks, fluctuation, mesh, model, newmark, simulation
+from wormjax.newmark import NonFiniteError, Save
+
+import numpy_reference
+
+
+@pytest.fixture(scope="module")
+def drive():
+    p = wormjax.paper_preset()
+    a = model.assemble(p)
+    # Two observables and two DOFs: few channels, the runs go in blocks by default.
+    obs = simulation.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.theta_gx", "F_n"))
+    assert blocks.block_length(a.system, 1e-5, 10_000, 4, 28) == 64
+    return p, a.system, obs
+
+
+def _run(system, obs, block_steps, **kw):
+    kw = dict(t_end=0.1, dt=1e-5, check_dt=False, **kw)
+    save = kw.pop("save", None) or Save(dofs=(0, 3), observables=obs, history=False, settle_time=0.02)
+    return newmark.integrate(system, save=save, block_steps=block_steps, **kw)
+
+
+def test_row_powers_are_the_matrix_powers():
+    rng = np.random.default_rng(1)
+    G = rng.standard_normal((5, 5)) / 3.0
+    rows = rng.standard_normal((2, 5))
+    table, power = blocks.row_powers(jnp.asarray(G), jnp.asarray(rows), 16)
+    for i in range(16):
+        np.testing.assert_allclose(table[i], rows @ np.linalg.matrix_power(G, i + 1), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(power, np.linalg.matrix_power(G, 16), rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="count must be a power of 2, got 12"):
+        blocks.row_powers(jnp.asarray(G), jnp.asarray(rows), 12)
+
+
+def test_branches_mark_the_blocks_with_a_switch():
+    t = blocks.Tables(rows=jnp.zeros((4, 1, 6)), low_power=jnp.eye(3),
+                      high_power=jnp.eye(3), low=jnp.asarray(1.0), high=jnp.asarray(2.0))
+    # blocks of 4 steps: [2 2 2 2 | 2] at the high level; the next holds a switch at its
+    # end (f_n+1 of its last step is low); then low; then one that switches inside.
+    f = jnp.asarray([2, 2, 2, 2, 2, 2, 2, 2, 1, 1, 1, 1, 1, 1, 2, 2, 2], dtype=jnp.float64)
+    assert blocks.branches(f, t).tolist() == [2, blocks.STEPPED, 1, blocks.STEPPED]
+
+
+def test_block_length_follows_the_period_the_stretches_and_the_tables(drive):
+    _, system, _ = drive
+    # 2 channels of a 28-long state. 4000 steps per period at 1e-5 s: 64 (sqrt 63.2), the
+    # stretches 1020 and 2980 steps; 40 000 at 1e-6 s: 256 (sqrt 200).
+    assert blocks.block_length(system, 1e-5, 10_000, 2, 28) == 64
+    assert blocks.block_length(system, 1e-6, 10 ** 6, 2, 28) == 256
+    assert blocks.block_length(system, 1e-7, 10 ** 7, 2, 28) == blocks.MAX_BLOCK
+    # 7 channels: the two tables (2 b 7 29 floats) within TABLE_BYTES: 64; 8: no blocks
+    # (their rows, 8 x 29 a step, would cost more than a quarter of the step's 30 x 28)
+    assert blocks.block_length(system, 1e-6, 10 ** 6, 7, 28) == 64
+    assert blocks.block_length(system, 1e-6, 10 ** 6, 8, 28) == 0
+    assert blocks.block_length(system, 1e-5, 100, 2, 28) == 0                 # shorter than two blocks
+    # a stretch of 40 steps: blocks of 16 (at most half of it)
+    short = dataclasses.replace(system, fluctuation=fluctuation.Rectangular(1.01))
+    assert blocks.block_length(short, 1e-5, 10_000, 2, 28) == 16
+    smooth = dataclasses.replace(system, fluctuation=fluctuation.Smoothed(1.745, 0.02))
+    assert blocks.block_length(smooth, 1e-5, 10_000, 2, 28) == 0
+    # a traced mesh frequency (the steps per period unknown): the default block
+    seen = []
+    jax.jit(lambda f: seen.append(blocks.block_length(dataclasses.replace(system, mesh_frequency=f),
+                                                      1e-5, 10_000, 2, 28)) or f)(25.0)
+    assert seen == [blocks.DEFAULT_BLOCK]
+
+
+def test_a_run_in_blocks_matches_a_numpy_newmark_loop(drive):
+    p, system, obs = drive
+    out = _run(system, obs, None)
+    assert out.n_steps == 10_000
+    ref = numpy_reference.drive_run(p, t_end=0.1, dt=1e-5, settle_time=0.02)
+    q = ref["q"]
+    k = math.ceil(0.02 / 1e-5 - 1e-9)
+    names = list(out.stats.names)
+    # a DOF (its displacement) and a vibration channel (about the static state)
+    for name, y in ((names[1], q[k:, 3]), ("vib.theta_gx", ref["vib"][:, mesh.dof_index("theta_gx")]),
+                    ("F_n", ref["F_n"])):
+        i = names.index(name)
+        assert float(out.stats.peak[i]) == pytest.approx(np.abs(y).max(), rel=1e-8), name
+        assert float(out.stats.max[i]) == pytest.approx(y.max(), rel=1e-8), name
+        assert float(out.stats.min[i]) == pytest.approx(y.min(), rel=1e-8), name
+        assert float(out.stats.rms[i]) == pytest.approx(np.sqrt(np.mean(y ** 2)), rel=1e-8), name
+    np.testing.assert_allclose(out.final.q, q[-1], rtol=0, atol=1e-9 * np.abs(q[-1]).max())
+
+
+@pytest.mark.parametrize("block_steps", [None, 8, 256])
+def test_blocks_give_the_stepped_reductions(drive, block_steps):
+    _, system, obs = drive
+    stepped = _run(system, obs, 0)
+    out = _run(system, obs, block_steps, save=Save(dofs=(0, 3), observables=obs, history=False,
+                                                   settle_time=0.0237, power=8.0))
+    ref = _run(system, obs, 0, save=Save(dofs=(0, 3), observables=obs, history=False,
+                                         settle_time=0.0237, power=8.0))
+    for kind in ("peak", "max", "min", "rms", "mean", "smooth_peak"):
+        a, b = getattr(ref.stats, kind), getattr(out.stats, kind)
+        scale = np.abs(np.asarray(ref.stats.peak))
+        np.testing.assert_array_less(np.abs(a - b), 1e-9 * scale, err_msg=kind)
+    scale = np.abs(np.asarray(stepped.final.q)).max()
+    np.testing.assert_allclose(out.final.q, stepped.final.q, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(out.final.v, stepped.final.v, rtol=0, atol=1e-6 * np.abs(np.asarray(stepped.final.v)).max())
+    assert int(out.first_nonfinite) == -1
+
+
+@pytest.mark.slow
+def test_the_blocks_of_a_history_run_and_of_segments(drive):
+    _, system, obs = drive
+    window = Save(dofs=(3,), observables=obs, every=10, t_start=0.04, t_stop=0.06, settle_time=0.01)
+    a = _run(system, obs, None, save=window)
+    b = _run(system, obs, 0, save=window)
+    scale = np.abs(np.asarray(b.q)).max()
+    np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(a.stats.peak, b.stats.peak, rtol=1e-9)
+    # a run in two segments: the second starts from the first's final state
+    save = Save(dofs=(0, 3), observables=obs, history=False, settle_time=0.0)
+    first = _run(system, obs, None, save=save, stop_step=4321)
+    second = _run(system, obs, None, save=save, start_step=4321, q0=first.final.q, v0=first.final.v)
+    whole = _run(system, obs, 0, save=save)
+    joined = newmark.combine_stats([first.stats, second.stats])
+    np.testing.assert_allclose(joined.peak, whole.stats.peak, rtol=1e-9)
+    np.testing.assert_allclose(joined.rms, whole.stats.rms, rtol=1e-9)
+
+
+def test_the_gradient_through_blocks_matches_finite_differences():
+    def rms(mu, k_g, block_steps):
+        p = wormjax.paper_preset().replace(mu=mu, k_g=k_g)
+        a = model.assemble(p)
+        obs = simulation.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.theta_gx",))
+        out = newmark.integrate(a.system, t_end=0.03, dt=1e-5, check_dt=False, block_steps=block_steps,
+                                save=Save(dofs=(0,), observables=obs, history=False, settle_time=0.01))
+        return out.stats.rms[1]
+
+    value = jax.jit(rms, static_argnums=2)
+    grad = jax.jit(jax.grad(rms, argnums=(0, 1)), static_argnums=2)
+    mu, k_g = 0.05, 3.5e7
+    g, g_stepped = grad(mu, k_g, 64), grad(mu, k_g, 0)
+    # steps well above the round-off of the values (about 1e-10 relative: a vibration about
+    # the static state), well below the curvature
+    for h, i, x in ((1e-5, 0, mu), (1e4, 1, k_g)):
+        up, down = [mu, k_g], [mu, k_g]
+        up[i], down[i] = x + h, x - h
+        fd = (value(*up, 64) - value(*down, 64)) / (2 * h)
+        assert float(g[i]) == pytest.approx(float(fd), rel=1e-5)
+        assert float(g[i]) == pytest.approx(float(g_stepped[i]), rel=1e-8)
+
+
+@pytest.mark.slow
+def test_forward_mode_through_blocks_matches_finite_differences():
+    a = model.assemble(wormjax.paper_preset())
+
+    def final(scale):
+        sysm = dataclasses.replace(a.system, F=a.system.F * scale)
+        return newmark.integrate(sysm, t_end=0.02, dt=1e-5, check_dt=False, adjoint=newmark.DirectAdjoint(),
+                                 block_steps=64, save=Save(dofs=(3,), history=False)).final.q[3]
+
+    tangent = jax.jvp(final, (1.0,), (1.0,))[1]
+    assert float(tangent) == pytest.approx((float(final(1.0 + 1e-6)) - float(final(1.0 - 1e-6))) / 2e-6, rel=1e-5)
+
+
+def test_a_vmapped_run_in_blocks_equals_a_loop(drive):
+    _, system, obs = drive
+
+    def peak(k):
+        sysm = dataclasses.replace(system, Kc=system.Kc * k)
+        return newmark.integrate(sysm, t_end=0.03, dt=1e-5, check_dt=False,
+                                 save=Save(dofs=(0, 3), history=False)).stats.peak
+
+    ks = jnp.asarray([0.9, 1.0, 1.1])
+    batched = jax.jit(jax.vmap(peak))(ks)
+    for i, k in enumerate(ks):
+        np.testing.assert_allclose(batched[i], jax.jit(peak)(k), rtol=1e-12)
+
+
+def test_the_first_nonfinite_step_is_the_one_of_the_steps():
+    # exponential growth e^(1000 t): overflow near t = 0.7 s
+    sysm = wormjax.system.from_matrices(np.eye(1), np.zeros((1, 1)), -1e6 * np.eye(1), np.zeros((1, 1)),
+                                        np.zeros(1), fluctuation.Constant(1.0), mesh_frequency=1.0)
+    kw = dict(t_end=1.0, dt=1e-3, q0=jnp.ones(1), v0=jnp.zeros(1), check_dt=False)
+    run = jax.jit(lambda q0, b: newmark.integrate(sysm, **{**kw, "q0": q0}, block_steps=b,
+                                                  save=Save(history=False)).first_nonfinite,
+                  static_argnums=1)
+    stepped = int(run(jnp.ones(1), 0))
+    assert 600 < stepped < 750
+    for b in (16, 64):
+        assert int(run(jnp.ones(1), b)) == stepped
+    with pytest.raises(NonFiniteError, match=rf"step {stepped} "):
+        newmark.integrate(sysm, save=Save(history=False), block_steps=16, **kw)
+
+
+def test_block_steps_is_checked():
+    sysm = wormjax.system.from_matrices(np.eye(1), np.zeros((1, 1)), np.eye(1), np.zeros((1, 1)), np.zeros(1))
+    for bad in (3, -2, 1, 2.5, "64"):
+        with pytest.raises(ValueError, match=rf"block_steps must be 0 \(no blocks\) or a power of 2 >= 2, got {bad!r}"):
+            newmark.integrate(sysm, t_end=1.0, dt=1e-2, q0=np.ones(1), block_steps=bad)

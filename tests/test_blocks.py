@@ -46,8 +46,8 @@ def test_row_powers_are_the_matrix_powers():
 
 
 def test_branches_mark_the_blocks_with_a_switch():
-    t = blocks.Tables(rows=jnp.zeros((4, 1, 6)), low_power=jnp.eye(3),
-                      high_power=jnp.eye(3), low=jnp.asarray(1.0), high=jnp.asarray(2.0))
+    t = blocks.Tables(rows=jnp.zeros((4, 1, 6)), powers=jnp.stack([jnp.eye(3)] * 2),
+                      level_rows=jnp.zeros((2, 1, 3)), low=jnp.asarray(1.0), high=jnp.asarray(2.0))
     # blocks of 4 steps: [2 2 2 2 | 2] at the high level; the next holds a switch at its
     # end (f_n+1 of its last step is low); then low; then one that switches inside.
     f = jnp.asarray([2, 2, 2, 2, 2, 2, 2, 2, 1, 1, 1, 1, 1, 1, 2, 2, 2], dtype=jnp.float64)

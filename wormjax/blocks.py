@@ -46,7 +46,8 @@ from wormjax import period as _period
 from wormjax import step as _step
 
 __all__ = ["DEFAULT_BLOCK", "MAX_BLOCK", "MIN_BLOCK", "SAMPLE_BYTES", "STEPPED", "TABLE_BYTES", "Tables",
-           "advance", "block_length", "branches", "chunk_blocks", "row_powers", "samples", "tables"]
+           "advance", "block_length", "branches", "chunk_blocks", "row_powers", "samples", "stepped_samples",
+           "tables"]
 
 # The block where the steps per mesh period are not known when the run is traced (the
 # mesh frequency is then traced too): a switch block costs b ordinary steps and a block
@@ -69,13 +70,15 @@ class Tables:
     """The row tables and block powers of the two levels of f (a pytree).
 
     rows: (b, c, 2 (2n + 1)) the rows ``rows_f G_f^i`` for i = 1 .. b on the augmented
-    state (z, 1) of the low level, then of the high level. low_power, high_power:
-    (2n + 1, 2n + 1) ``G_f^b``. low, high: the levels (equal for a constant f).
+    state (z, 1) of the low level, then of the high level. powers: (2, 2n + 1, 2n + 1)
+    ``G_f^b`` of the low and the high level. level_rows: (2, c, 2n + 1) the channels
+    ``rows_f`` of each level (the samples of a stepped block). low, high: the levels (equal
+    for a constant f).
     """
 
     rows: jax.Array
-    low_power: jax.Array
-    high_power: jax.Array
+    powers: jax.Array
+    level_rows: jax.Array
     low: jax.Array
     high: jax.Array
 
@@ -175,13 +178,12 @@ def tables(op, channel_rows, low, high, block: int) -> Tables:
     Returns:
         The :class:`Tables`.
     """
-    def level(f):
-        G = _step.augmented(op, f, f)
-        return row_powers(G, channel_rows(f), block)
-
-    (low_rows, low_power), (high_rows, high_power) = level(low), level(high)
-    return Tables(rows=jnp.concatenate([low_rows, high_rows], axis=-1), low_power=low_power, high_power=high_power,
-                  low=jnp.asarray(low, dtype=jnp.float64), high=jnp.asarray(high, dtype=jnp.float64))
+    level_rows = (channel_rows(low), channel_rows(high))
+    (low_rows, low_power), (high_rows, high_power) = (
+        row_powers(_step.augmented(op, f, f), rows, block) for f, rows in zip((low, high), level_rows))
+    return Tables(rows=jnp.concatenate([low_rows, high_rows], axis=-1), powers=jnp.stack([low_power, high_power]),
+                  level_rows=jnp.stack(level_rows), low=jnp.asarray(low, dtype=jnp.float64),
+                  high=jnp.asarray(high, dtype=jnp.float64))
 
 
 def branches(f, t: Tables):
@@ -203,10 +205,19 @@ def branches(f, t: Tables):
                      jnp.where(level & (first[:, 0] == t.low), 1, STEPPED)).astype(jnp.int32)
 
 
-def advance(t: Tables, branch: int, z):
-    """The state after a block at a level (branch 1 or 2) from its first state z (2n,)."""
-    power = t.low_power if branch == 1 else t.high_power
+def advance(powers, branch: int, z):
+    """The state after a block at a level (branch 1 or 2) from its first state z (2n,);
+    powers: :attr:`Tables.powers`."""
+    power = powers[branch - 1]
     return power[:-1, :-1] @ z + power[:-1, -1]
+
+
+def stepped_samples(level_rows, high, Z, f):
+    """The samples of the states Z (k, 2n) of stepped steps at their levels f (k,):
+    ``rows_f (z, 1)``, the channels the tables are made of; level_rows, high: of
+    :class:`Tables`."""
+    x = jnp.concatenate([Z, jnp.ones(Z.shape[:-1] + (1,))], axis=-1)
+    return jnp.where((f == high)[:, None], x @ level_rows[1].T, x @ level_rows[0].T)
 
 
 def samples(t: Tables, branch, starts, stepped):

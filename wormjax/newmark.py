@@ -38,6 +38,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.ad_checkpoint import checkpoint_name
 
 from wormjax import blocks as _blocks
 from wormjax import checks as _checks
@@ -557,6 +558,8 @@ MIN_BATCH_CHUNK = 16
 PROGRESS_REPORTS = 100
 # The reverse pass's unrolling (see _steps_bwd).
 BACKWARD_UNROLL = 1
+# Names of what a chunk of blocks keeps for its reverse pass (jax.checkpoint's policy).
+BLOCK_STARTS, BLOCK_SAMPLES = "wormjax_block_starts", "wormjax_block_samples"
 
 
 def default_chunk(n_steps: int, designs: int = 1, state_size: int = 28) -> int:
@@ -736,36 +739,107 @@ def _stepped_segment(run: _Run, carry, k0: int, k1: int, keep: bool):
     return carry, records
 
 
-def _block_chunk(run: _Run, count: int):
-    """The checkpointed body that advances ``count`` blocks (:mod:`wormjax.blocks`) from
-    step ``start``; it also carries the first block whose samples or last state are not
-    finite (its first step and state, or -1), for :func:`_first_nonfinite_in_block`."""
-    plan, op, t = run.plan, run.op, run.tables
-    b = plan.block
-    adjoint = CheckpointAdjoint() if plan.custom_vjp else DirectAdjoint()
-    offsets = b * jnp.arange(count)
+def _chain_forward(unroll, op, powers, level_rows, high, z0, branch, windows):
+    """The blocks of a chunk one after another: (the state after the last, the first state
+    of each block (J, 2n), the samples of the stepped blocks (J, b, c), zero elsewhere)."""
+    b, c = windows.shape[-1] - 1, level_rows.shape[-2]
 
     def stepped(z, f):
-        z, Z = steps(op, z, _step.inputs_at(op, f), adjoint=adjoint, unroll=plan.unroll)
-        return z, _channels(run, Z, f[1:])
+        z_end, Z = _steps_forward(unroll, op, z, _step.inputs_at(op, f))
+        return z_end, _blocks.stepped_samples(level_rows, high, Z, f[1:])
 
     def at_level(branch):
-        def block(z, f):
-            return _blocks.advance(t, branch, z), jnp.zeros((b, t.channels))
-        return block
+        return lambda z, f: (_blocks.advance(powers, branch, z), jnp.zeros((b, c)))
 
     def one(z, x):
         branch, f = x
         z_next, Y = jax.lax.switch(branch, [stepped, at_level(1), at_level(2)], z, f)
         return z_next, (z, Y)
 
+    z_end, (starts, Y) = jax.lax.scan(one, z0, (branch, windows))
+    return z_end, starts, Y
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _block_chain(unroll, op, powers, level_rows, high, z0, branch, windows):
+    """:func:`_chain_forward` with a hand-written reverse pass (below)."""
+    return _chain_forward(unroll, op, powers, level_rows, high, z0, branch, windows)
+
+
+def _block_chain_fwd(unroll, op, powers, level_rows, high, z0, branch, windows):
+    out = _chain_forward(unroll, op, powers, level_rows, high, z0, branch, windows)
+    # Named: the chunk's checkpoint keeps the block starts instead of running the blocks again.
+    return out, (op, powers, level_rows, high, checkpoint_name(out[1], BLOCK_STARTS), branch, windows)
+
+
+def _block_chain_bwd(unroll, residuals, cotangents):
+    """Backwards through the blocks: a block at a level is one product with the transposed
+    G^b, a stepped block is stepped again and transposed as a chunk of steps is
+    (:func:`_steps_bwd`). The cotangents of the two G^b follow as matrix products of the
+    block starts and the cotangents after each block; those of op and the level rows from
+    the stepped blocks alone, in a second loop over just those blocks (carried through
+    every block's switch, they would be copied at every block)."""
+    op, powers, level_rows, high, starts, branch, windows = residuals
+    end_bar, starts_bar, Y_bar = cotangents
+    m = op.size
+
+    def stepped_block(lam, f, z, Yb):
+        """The block's (op, level rows, first state) cotangents from the one after it."""
+        xs = _step.inputs_at(op, f)
+        _, Z = _steps_forward(unroll, op, z, xs)
+        _, samples_vjp = jax.vjp(lambda Z, R: _blocks.stepped_samples(R, high, Z, f[1:]), Z, level_rows)
+        Z_bar, R_bar = samples_vjp(Yb)
+        op_steps, z_bar, xs_bar = _steps_bwd(unroll, (op, z, xs, Z), (lam, Z_bar))
+        # the steps' Sherman-Morrison weights read op.flexibility
+        (op_inputs,) = jax.vjp(lambda o: _step.inputs_at(o, f), op)[1](xs_bar)
+        return jax.tree_util.tree_map(jnp.add, op_steps, op_inputs), R_bar, z_bar
+
+    def at_level(branch):
+        return lambda lam, f, z, Yb: powers[branch - 1][:m, :m].T @ lam
+
+    def one(lam, x):
+        branch, f, z, z_bar, Yb = x
+        stepped = lambda *a: stepped_block(*a)[2]   # noqa: E731 (the rest is dead code here)
+        lam_before = jax.lax.switch(branch, [stepped, at_level(1), at_level(2)], lam, f, z, Yb)
+        return lam_before + z_bar, lam
+
+    z0_bar, after = jax.lax.scan(one, end_bar, (branch, windows, starts, starts_bar, Y_bar), reverse=True)
+    x = jnp.concatenate([starts, jnp.ones((starts.shape[0], 1))], axis=1)
+    pad = jnp.zeros((1, m + 1))
+    powers_bar = jnp.stack([jnp.concatenate([(after * (branch == k)[:, None]).T @ x, pad]) for k in (1, 2)])
+    # The stepped blocks again, from the cotangents after them: op's and the rows' parts.
+    count = jnp.sum(branch == _blocks.STEPPED)
+    (which,) = jnp.nonzero(branch == _blocks.STEPPED, size=branch.shape[0], fill_value=0)
+
+    def again(i, acc):
+        j = which[i]
+        op_j, rows_j, _ = stepped_block(after[j], windows[j], starts[j], Y_bar[j])
+        return jax.tree_util.tree_map(jnp.add, acc, (op_j, rows_j))
+
+    zero = (jax.tree_util.tree_map(jnp.zeros_like, op), jnp.zeros_like(level_rows))
+    op_bar, rows_bar = jax.lax.fori_loop(0, count, again, zero)
+    return op_bar, powers_bar, rows_bar, jnp.zeros_like(high), z0_bar, None, jnp.zeros_like(windows)
+
+
+_block_chain.defvjp(_block_chain_fwd, _block_chain_bwd)
+
+
+def _block_chunk(run: _Run, count: int):
+    """The checkpointed body that advances ``count`` blocks (:mod:`wormjax.blocks`) from
+    step ``start``; it also carries the first block whose samples or last state are not
+    finite (its first step and state, or -1), for :func:`_first_nonfinite_in_block`."""
+    plan, op, t = run.plan, run.op, run.tables
+    b = plan.block
+    chain = _block_chain if plan.custom_vjp else _chain_forward
+    offsets = b * jnp.arange(count)
+
     def chunk(carry, start):
         z, red, bad, (bad_start, bad_state) = carry
         f = _step.levels(run.system, plan.dt, run.k0 + start + jnp.arange(count * b + 1))
         branch = _blocks.branches(f, t)
         windows = f[offsets[:, None] + jnp.arange(b + 1)]
-        z, (starts, stepped_samples) = jax.lax.scan(one, z, (branch, windows))
-        Y = _blocks.samples(t, branch, starts, stepped_samples)
+        z, starts, stepped = chain(plan.unroll, op, t.powers, t.level_rows, t.high, z, branch, windows)
+        Y = checkpoint_name(_blocks.samples(t, branch, starts, stepped), BLOCK_SAMPLES)
         mask = start + 1 + jnp.arange(count * b) >= plan.k_settle
         red = _response.reduction_update(red, Y, mask, plan.power)
         ends = jnp.concatenate([starts[1:], z[None]])
@@ -776,7 +850,10 @@ def _block_chunk(run: _Run, count: int):
         bad_state = jnp.where(new, starts[first], bad_state)
         return (z, red, bad, (bad_start, bad_state)), None
 
-    return jax.checkpoint(chunk, prevent_cse=False)
+    # The block starts and samples are kept (about (2n / b + c) floats a step): the reverse
+    # pass then recomputes only what is cheap, not the blocks themselves.
+    keep = jax.checkpoint_policies.save_only_these_names(BLOCK_STARTS, BLOCK_SAMPLES)
+    return jax.checkpoint(chunk, prevent_cse=False, policy=keep)
 
 
 def _first_nonfinite_in_block(run: _Run, bad, start, state):

@@ -11,6 +11,11 @@ paper preset (n = 14 DOFs, m = 30 observables, 44 channels):
   scaling), the five running reductions over the 44 channels (about 7 flops each), and
   f and phi (a few flops).
 
+A run in blocks (:mod:`wormjax.blocks`, the 64-point sweep's two channels) does other work per
+step (``block_flops_per_step``): the samples ``rows G^i x_0`` are 2 c (2n + 1) flops, the block's
+``G^b x_0`` 2 (2n + 1)^2 / b, the reductions 7 c, and the blocks that hold a switch of f (two
+per mesh period of P steps) are stepped: a fraction 2 b / P of the steps at the step's cost.
+
 The peak is ``jnp.matmul`` of (B, 14, 14) by (B, 14, 14) float64 for a large B (best of k).
 One trajectory is a serial chain of small matrix-vector products, so it is bound by the
 latency of one step rather than by this throughput; the bench also times the bare chain
@@ -48,6 +53,19 @@ def flops_per_step(n: int = 14, m: int = 30, channels: int | None = None) -> dic
                 total=step + obs + reductions + scalars)
 
 
+def block_flops_per_step(n: int = 14, channels: int = 2, block: int = 64, steps_per_period: int = 4000) -> dict:
+    """Flops per step of a run in blocks (the 64-point sweep: 2 channels, b = 64, 4000 steps per
+    mesh period at dt = 1e-5 s)."""
+    d = 2 * n + 1
+    samples = 2 * channels * d
+    advance = 2 * d * d / block
+    reductions = 7 * channels
+    stepped = 2 * block / steps_per_period * (flops_per_step(n, channels=channels)["step"] + 2 * channels * d)
+    return dict(n=n, channels=channels, block=block, steps_per_period=steps_per_period, samples=samples,
+                advance=advance, reductions=reductions, stepped=stepped,
+                total=samples + advance + reductions + stepped)
+
+
 def peak_matmul(batch: int = 20_000, n: int = 14, repeats: int = 5) -> dict:
     key = jax.random.PRNGKey(0)
     a = jax.random.normal(key, (batch, n, n), dtype=jnp.float64)
@@ -80,7 +98,10 @@ def bare_chain(n_steps: int = 200_000, n: int = 14, repeats: int = 3) -> dict:
 
 
 def run(quick: bool = False, wormjax_steps_per_s: float | None = None,
-        sweep_param_steps_per_s: float | None = None, sizes: dict | None = None) -> dict:
+        sweep_param_steps_per_s: float | None = None, sizes: dict | None = None,
+        block_sweep_param_steps_per_s: float | None = None) -> dict:
+    """The work per step, the peak and the bare chain, and the given rates against them
+    (``block_sweep_param_steps_per_s``: the 64-point sweep of bench_sweep, in blocks)."""
     s = dict(batch=5_000 if quick else 20_000, chain_steps=50_000 if quick else 400_000,
              t_end=0.2 if quick else 2.0)
     s.update(sizes or {})
@@ -101,6 +122,12 @@ def run(quick: bool = False, wormjax_steps_per_s: float | None = None,
     if sweep_param_steps_per_s is not None:
         out["sweep_param_steps_per_s"] = sweep_param_steps_per_s
         out["sweep_fraction_of_peak"] = sweep_param_steps_per_s * w["total"] / peak_rate
+    blocks = block_flops_per_step()
+    out["block_work"] = blocks
+    out["block_limit_param_steps_per_s"] = peak_rate / blocks["total"]
+    if block_sweep_param_steps_per_s is not None:
+        out["block_sweep_param_steps_per_s"] = block_sweep_param_steps_per_s
+        out["block_sweep_limit_over_achieved"] = out["block_limit_param_steps_per_s"] / block_sweep_param_steps_per_s
     return out
 
 

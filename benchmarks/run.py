@@ -93,6 +93,8 @@ def targets(res: dict) -> list[dict]:
     own = res.get("scaling", {}).get("sweep64_vs_numpy", {}) or {}
     add("64-point sweep vs batched numpy (bench_sweep)", (sw.get("throughput") or {}).get("ratio"), 50.0, ">=")
     add("64-point sweep vs batched numpy (vmap, own loop)", own.get("ratio"), 50.0, ">=")
+    add("64-point sweep (bench_sweep): limit of its blocks / achieved", (res.get("limit") or {}).get(
+        "block_sweep_limit_over_achieved"), 3.0, "<=")
     dev = (res.get("devices") or {}).get("cases", {})
     for case in ("1 device", "2 devices", "2 processes"):
         if case in dev:
@@ -181,6 +183,13 @@ def table(res: dict) -> str:
                      f"(wormjax at {100 * lim['fraction_of_bare_chain']:.0f} % of it)"
                      + (f"; best sweep at {100 * lim['sweep_fraction_of_peak']:.1f} % of peak"
                         if "sweep_fraction_of_peak" in lim else ""))
+        bw = lim.get("block_work")
+        if bw:
+            lines.append(f"  in blocks (b = {bw['block']}, {bw['channels']} channels, {bw['steps_per_period']} steps a period): "
+                         f"{bw['total']:.0f} flops/step -> {lim['block_limit_param_steps_per_s']:.3g} param-steps/s"
+                         + (f"; the 64-point sweep {lim['block_sweep_param_steps_per_s']:.3g}, "
+                            f"{lim['block_sweep_limit_over_achieved']:.1f}x below it"
+                            if "block_sweep_limit_over_achieved" in lim else ""))
     dev = res.get("devices")
     if dev and "cases" in dev:
         lines.append("")
@@ -267,14 +276,16 @@ def main(argv=None) -> int:
                machine=machine())
     res["alternatives"] = bench_alternatives.run(args.quick)
     res["scaling"] = bench_scaling.run(args.quick)
-    done = [r for r in res["scaling"]["sweep"]["rows"] if "param_steps_per_s" in r]
-    res["limit"] = bench_limit.run(args.quick, wormjax_steps_per_s=res["alternatives"]["wormjax"]["steps_per_s"],
-                                   sweep_param_steps_per_s=max(r["param_steps_per_s"] for r in done) if done else None)
     if not args.quick:
         res["bench_trajectory"] = _optional("bench_trajectory", args.quick)
         res["bench_sweep"] = _optional("bench_sweep", args.quick)
     else:
         res["bench_trajectory"] = res["bench_sweep"] = dict(skipped="not run in --quick (time budget)")
+    done = [r for r in res["scaling"]["sweep"]["rows"] if "param_steps_per_s" in r]
+    blocked = (res["bench_sweep"].get("throughput") or {}).get("wormjax_param_steps_per_s")
+    res["limit"] = bench_limit.run(args.quick, wormjax_steps_per_s=res["alternatives"]["wormjax"]["steps_per_s"],
+                                   sweep_param_steps_per_s=max(r["param_steps_per_s"] for r in done) if done else None,
+                                   block_sweep_param_steps_per_s=blocked)
     res["devices"] = bench_devices.run(args.quick)
     res["steady"] = bench_steady.run(args.quick)
     res["contact"] = bench_contact.run(args.quick)

@@ -88,6 +88,9 @@ def test_solve_ivp_case_tightens_the_tolerance(drive):
 def test_limit_pieces():
     w = bench_limit.flops_per_step()
     assert w["step_matvec"] == 2 * 30 * 28 and w["total"] > w["step"]
+    blocks = bench_limit.block_flops_per_step(channels=2, block=64, steps_per_period=4000)
+    assert blocks["samples"] == 2 * 2 * 29 and blocks["advance"] == pytest.approx(2 * 29 ** 2 / 64)
+    assert blocks["total"] < w["step"] / 4   # the two channels' blocks: a quarter of a step's work
     assert bench_limit.peak_matmul(batch=64, repeats=1)["gflops"] > 0
     assert bench_limit.bare_chain(n_steps=100, repeats=1)["steps_per_s"] > 0
 

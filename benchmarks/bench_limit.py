@@ -66,7 +66,12 @@ def block_flops_per_step(n: int = 14, channels: int = 2, block: int = 64, steps_
                 total=samples + advance + reductions + stepped)
 
 
-def peak_matmul(batch: int = 20_000, n: int = 14, repeats: int = 5) -> dict:
+# Runs of the peak's product, best taken: one takes about 9 ms, and on the shared machine a
+# run of five once came out 10 times slower than the others (1.3 against 12.8 GFLOP/s).
+PEAK_RUNS = 25
+
+
+def peak_matmul(batch: int = 20_000, n: int = 14, repeats: int = PEAK_RUNS) -> dict:
     key = jax.random.PRNGKey(0)
     a = jax.random.normal(key, (batch, n, n), dtype=jnp.float64)
     b = jax.random.normal(jax.random.PRNGKey(1), (batch, n, n), dtype=jnp.float64)

@@ -15,6 +15,11 @@ How a run is differentiated is chosen by ``adjoint=`` (as in diffrax):
 - :class:`DirectAdjoint`: the plain scan, differentiated by JAX itself: forward mode
   (``jax.jvp``, ``jax.jacfwd``), reverse mode and higher derivatives (hessians).
 
+Where f is piecewise constant and a stretch of a run keeps no history, a linear mesh with
+few channels goes in blocks (:mod:`wormjax.blocks`): one state per block of b steps, the
+samples from row tables; blocks have their own reverse pass (one transposed product a
+block) under :class:`CheckpointAdjoint`.
+
 Units: SI throughout (s, m, rad, kg, N, N m); f is dimensionless.
 
 Example:
@@ -416,7 +421,7 @@ def integrate(
             of this many steps (:mod:`wormjax.blocks`: one state per block, the samples from
             row tables; the same reductions up to round-off, at a fraction of the cost).
             None: :func:`wormjax.blocks.block_length`; 0: every step stepped; else a power
-            of 2.
+            of 2 (ignored where the run is shorter than two blocks).
         check_dt: issue the :func:`check_time_step` warnings.
         adjoint: :class:`CheckpointAdjoint` (default, reverse mode) or
             :class:`DirectAdjoint` (forward mode and hessians too).
@@ -797,10 +802,12 @@ def _block_chain_bwd(unroll, residuals, cotangents):
     def at_level(branch):
         return lambda lam, f, z, Yb: powers[branch - 1][:m, :m].T @ lam
 
+    def stepped_start(lam, f, z, Yb):
+        return stepped_block(lam, f, z, Yb)[2]   # the other cotangents: in the second loop
+
     def one(lam, x):
         branch, f, z, z_bar, Yb = x
-        stepped = lambda *a: stepped_block(*a)[2]   # noqa: E731 (the rest is dead code here)
-        lam_before = jax.lax.switch(branch, [stepped, at_level(1), at_level(2)], lam, f, z, Yb)
+        lam_before = jax.lax.switch(branch, [stepped_start, at_level(1), at_level(2)], lam, f, z, Yb)
         return lam_before + z_bar, lam
 
     z0_bar, after = jax.lax.scan(one, end_bar, (branch, windows, starts, starts_bar, Y_bar), reverse=True)
@@ -857,11 +864,11 @@ def _block_chunk(run: _Run, count: int):
 
 
 def _first_nonfinite_in_block(run: _Run, bad, start, state):
-    """The first non-finite step after step ``start`` at ``state`` (start < 0: none), the
-    start of the first block whose samples or last state are not finite, where ``bad`` has
-    none before it: the index the steps give, from two blocks stepped again (a block's
-    product G^b x can overflow a few steps before the steps do); start + 2b where those
-    steps stay finite."""
+    """``bad``, or where it is -1 the first step after ``start`` (the first block whose
+    samples or last state are not finite; -1: none) with non-finite displacements, as the
+    steps of a run without blocks find it: two blocks from ``state`` stepped again (a
+    block's product G^b x can overflow a few steps before the steps do); start + 2b where
+    those steps stay finite."""
     plan = run.plan
     b = 2 * plan.block
     f = _step.levels(run.system, plan.dt, run.k0 + jnp.maximum(start, 0) + jnp.arange(b + 1))

@@ -170,18 +170,24 @@ def test_forward_mode_through_blocks_matches_finite_differences():
     assert float(tangent) == pytest.approx((float(final(1.0 + 1e-6)) - float(final(1.0 - 1e-6))) / 2e-6, rel=1e-5)
 
 
-def test_a_vmapped_run_in_blocks_equals_a_loop(drive):
-    _, system, obs = drive
+def test_a_vmapped_run_in_blocks_equals_a_loop_to_the_bit():
+    def stats(mu):
+        p = wormjax.paper_preset().replace(mu=mu)
+        a = model.assemble(p)
+        obs = simulation.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.y2", "vib.theta_gx"))
+        out = newmark.integrate(a.system, t_end=0.004, dt=1e-5, check_dt=False,
+                                save=Save(dofs=(0,), observables=obs, history=False, settle_time=0.001))
+        return out.stats.peak, out.stats.rms
 
-    def peak(k):
-        sysm = dataclasses.replace(system, Kc=system.Kc * k)
-        return newmark.integrate(sysm, t_end=0.03, dt=1e-5, check_dt=False,
-                                 save=Save(dofs=(0, 3), history=False)).stats.peak
-
-    ks = jnp.asarray([0.9, 1.0, 1.1])
-    batched = jax.jit(jax.vmap(peak))(ks)
-    for i, k in enumerate(ks):
-        np.testing.assert_allclose(batched[i], jax.jit(peak)(k), rtol=1e-12)
+    mus = jnp.asarray([0.03, 0.05, 0.07, 0.04])
+    four, two = jax.jit(jax.vmap(stats))(mus), jax.jit(jax.vmap(stats))(mus[:2])
+    # bit for bit whatever the number of designs vmapped together (a sweep's results do not
+    # depend on how its points are spread over devices and processes)
+    for i, mu in enumerate(mus):
+        one = jax.jit(stats)(mu)
+        for batch in (four, two) if i < 2 else (four,):
+            for a, b in zip(batch, one):
+                np.testing.assert_array_equal(np.asarray(a[i]).view(np.int64), np.asarray(b).view(np.int64))
 
 
 def test_the_first_nonfinite_step_is_the_one_of_the_steps():

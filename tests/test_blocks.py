@@ -211,3 +211,23 @@ def test_block_steps_is_checked():
     for bad in (3, -2, 1, 2.5, "64"):
         with pytest.raises(ValueError, match=rf"block_steps must be 0 \(no blocks\) or a power of 2 >= 2, got {bad!r}"):
             newmark.integrate(sysm, t_end=1.0, dt=1e-2, q0=np.ones(1), block_steps=bad)
+
+
+@pytest.mark.parametrize("power", [None, 6.0])
+def test_reductions_of_blocks_are_those_of_one_block_after_another(power):
+    from wormjax import response
+
+    rng = np.random.default_rng(3)
+    y = jnp.asarray(rng.standard_normal((5, 16, 3)))
+    mask = jnp.asarray(rng.random((5, 16)) > 0.3)
+    start = response.reduction_update(response.reduction_init(3, power), y[0, :4], mask[0, :4], power)
+    blocked = response.reduction_update_blocks(start, y, mask, power)
+    one_by_one = start
+    for j in range(5):
+        one_by_one = response.reduction_update(one_by_one, y[j], mask[j], power)
+    for a, b in zip(blocked, one_by_one):
+        if b is not None:   # the power mean's fields, with a power
+            np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
+    flat = np.concatenate([np.asarray(y[0, :4])[np.asarray(mask[0, :4])], np.asarray(y)[np.asarray(mask)]])
+    np.testing.assert_allclose(blocked.sum_sq, np.sum(flat ** 2, axis=0), rtol=1e-13)
+    np.testing.assert_allclose(blocked.peak, np.abs(flat).max(axis=0), rtol=0)

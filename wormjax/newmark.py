@@ -849,13 +849,10 @@ def _block_chunk(run: _Run, count: int):
         Y = checkpoint_name(_blocks.samples(t, branch, starts, stepped), BLOCK_SAMPLES)
         mask = start + 1 + jnp.arange(count * b) >= plan.k_settle
 
-        def fold(red, block):
-            return _response.reduction_update(red, *block, plan.power), None
-
-        # Block by block, as a run's chunks of steps are: one reduction over the whole chunk
-        # summed in another order for another number of designs vmapped together (the RMS of
-        # a sweep moved by 1 ulp between 4 designs on one device and 2 on each of two).
-        red, _ = jax.lax.scan(fold, red, (Y.reshape(count, b, -1), mask.reshape(count, b)))
+        # Summed block by block, as a run's chunks of steps are: one reduction over the whole
+        # chunk summed in another order for another number of designs vmapped together (the
+        # RMS of a sweep moved by 1 ulp between 4 designs on one device and 2 on each of two).
+        red = _response.reduction_update_blocks(red, Y.reshape(count, b, -1), mask.reshape(count, b), plan.power)
         ends = jnp.concatenate([starts[1:], z[None]])
         block_bad = ~jnp.all(jnp.isfinite(Y).reshape(count, -1), axis=1) | ~jnp.all(jnp.isfinite(ends), axis=1)
         first = jnp.argmax(block_bad)

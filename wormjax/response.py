@@ -358,6 +358,33 @@ def reduction_update(red: Reduction, y, mask, power: float | None = None) -> Red
     return out._replace(shift=shift, acc=acc)
 
 
+def reduction_update_blocks(red: Reduction, y, mask, power: float | None = None) -> Reduction:
+    """:func:`reduction_update` of the samples of J blocks, y (J, b, n_channels) with mask
+    (J, b), summed as J updates of one block each would sum them (each block's sums, then
+    the blocks in order), so that the result does not depend on how XLA splits one
+    reduction over all of them (which changes with the number of runs vmapped together)."""
+    if power is not None:
+        def fold(red, block):
+            return reduction_update(red, *block, power), None
+
+        return jax.lax.scan(fold, red, (y, mask))[0]
+    m = mask[..., None]
+
+    def add(sums, block):
+        # one block's sums inside the loop: a reduction over the blocks of all at once is
+        # split differently by XLA for different batches
+        yb, mb = block[0], block[1][:, None]
+        return sums + jnp.stack([jnp.sum(jnp.where(mb, yb * yb, 0.0), axis=0),
+                                 jnp.sum(jnp.where(mb, yb, 0.0), axis=0)]), None
+
+    (sum_sq, total), _ = jax.lax.scan(add, jnp.stack([red.sum_sq, red.sum]), (y, mask))
+    return Reduction(
+        peak=jnp.maximum(red.peak, jnp.max(jnp.where(m, jnp.abs(y), 0.0), axis=(0, 1))),
+        max=jnp.maximum(red.max, jnp.max(jnp.where(m, y, -jnp.inf), axis=(0, 1))),
+        min=jnp.minimum(red.min, jnp.min(jnp.where(m, y, jnp.inf), axis=(0, 1))),
+        sum_sq=sum_sq, sum=total)
+
+
 def reduction_finalise(red: Reduction, count, names: tuple, power: float | None = None) -> Stats:
     """The :class:`Stats` of ``count`` samples folded into ``red``."""
     smooth = None

@@ -134,19 +134,22 @@ def test_the_blocks_of_a_history_run_and_of_segments(drive):
     np.testing.assert_allclose(joined.rms, whole.stats.rms, rtol=1e-9)
 
 
-def test_the_gradient_through_blocks_matches_finite_differences():
-    def rms(mu, k_g, block_steps):
-        p = wormjax.paper_preset().replace(mu=mu, k_g=k_g)
-        a = model.assemble(p)
-        obs = simulation.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.theta_gx",))
-        out = newmark.integrate(a.system, t_end=0.03, dt=1e-5, check_dt=False, block_steps=block_steps,
-                                save=Save(dofs=(0,), observables=obs, history=False, settle_time=0.01))
-        return out.stats.rms[1]
+def _rms(mu, k_g, block_steps):
+    p = wormjax.paper_preset().replace(mu=mu, k_g=k_g)
+    a = model.assemble(p)
+    obs = simulation.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.theta_gx",))
+    out = newmark.integrate(a.system, t_end=0.03, dt=1e-5, check_dt=False, block_steps=block_steps,
+                            save=Save(dofs=(0,), observables=obs, history=False, settle_time=0.01))
+    return out.stats.rms[1]
 
-    value = jax.jit(rms, static_argnums=2)
-    grad = jax.jit(jax.grad(rms, argnums=(0, 1)), static_argnums=2)
+
+_GRAD_RMS = jax.jit(jax.grad(_rms, argnums=(0, 1)), static_argnums=2)
+
+
+def test_the_gradient_through_blocks_matches_finite_differences():
+    value = jax.jit(_rms, static_argnums=2)
     mu, k_g = 0.05, 3.5e7
-    g, g_stepped = grad(mu, k_g, 64), grad(mu, k_g, 0)
+    g = _GRAD_RMS(mu, k_g, 64)
     # steps well above the round-off of the values (about 1e-10 relative: a vibration about
     # the static state), well below the curvature
     for h, i, x in ((1e-5, 0, mu), (1e4, 1, k_g)):
@@ -154,7 +157,13 @@ def test_the_gradient_through_blocks_matches_finite_differences():
         up[i], down[i] = x + h, x - h
         fd = (value(*up, 64) - value(*down, 64)) / (2 * h)
         assert float(g[i]) == pytest.approx(float(fd), rel=1e-5)
-        assert float(g[i]) == pytest.approx(float(g_stepped[i]), rel=1e-8)
+
+
+@pytest.mark.slow
+def test_the_gradient_through_blocks_is_the_stepped_runs():
+    g, g_stepped = _GRAD_RMS(0.05, 3.5e7, 64), _GRAD_RMS(0.05, 3.5e7, 0)
+    for a, b in zip(g, g_stepped):
+        assert float(a) == pytest.approx(float(b), rel=1e-8)
 
 
 @pytest.mark.slow

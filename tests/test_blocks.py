@@ -240,3 +240,22 @@ def test_reductions_of_blocks_are_those_of_one_block_after_another(power):
     flat = np.concatenate([np.asarray(y[0, :4])[np.asarray(mask[0, :4])], np.asarray(y)[np.asarray(mask)]])
     np.testing.assert_allclose(blocked.sum_sq, np.sum(flat ** 2, axis=0), rtol=1e-13)
     np.testing.assert_allclose(blocked.peak, np.abs(flat).max(axis=0), rtol=0)
+
+
+@pytest.mark.slow
+def test_a_sweep_that_changes_the_schedule_of_f_is_stepped():
+    # Swept worm speeds give each design its own switches of f: blocks would switch apart
+    # (a vmapped switch runs every branch), so such a transient sweep is stepped; a sweep of
+    # mu keeps one schedule and its blocks. Both agree with runs alone.
+    from wormjax import metrics, sweep
+
+    p = wormjax.paper_preset()
+    kw = dict(metrics=("rms:theta_gx",), response="transient", t_end=0.004, dt=1e-5, settle_time=0.001)
+    speeds = sweep.sweep(p, {"worm_speed": [0.95 * p.worm_speed, 1.05 * p.worm_speed]}, **kw)
+    mus = sweep.sweep(p, {"mu": [0.03, 0.07]}, **kw)
+    assert speeds.settings["block_steps"] == 0 and "block_steps" not in mus.settings
+    for result, name in ((speeds, "worm_speed"), (mus, "mu")):
+        for i, x in enumerate(result.points[:, 0]):
+            alone = metrics.metric(p.replace(**{name: float(x)}), "rms:theta_gx", response="transient",
+                                   t_end=0.004, dt=1e-5, settle_time=0.001)
+            assert float(result.metrics["rms:theta_gx"][i]) == pytest.approx(float(alone), rel=1e-10)

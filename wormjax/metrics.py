@@ -101,7 +101,7 @@ def check_response(response, *, t_end=None, settle_time=None, chunk_steps=None) 
 def run_stats(params, *, response: str = "steady", t_end=None, dt=_defaults.DT, settle_time=None,
               formulation="consistent", power=None, chunk_steps=None, channels=None,
               steps_per_period=None, gamma=_defaults.GAMMA, beta=_defaults.BETA,
-              contact: str = "linear") -> _newmark.Stats:
+              contact: str = "linear", block_steps: int | None = None) -> _newmark.Stats:
     """The reductions (:class:`wormjax.newmark.Stats`) of the drive's channels.
 
     Args:
@@ -115,6 +115,8 @@ def run_stats(params, *, response: str = "steady", t_end=None, dt=_defaults.DT, 
             channel; fewer is cheaper per step). steps_per_period: for the steady state,
             the steps per period instead of dt (needed where the worm speed is traced).
         t_end, settle_time, chunk_steps: of the transient run (s, s, steps).
+        block_steps: of the transient run, as :func:`wormjax.newmark.integrate` (None: its
+            rule; 0: every step stepped).
         contact: the mesh's contact law (:mod:`wormjax.contact`). With ``"one_sided"`` or
             ``"backlash"`` the steady state is the orbit Newton shooting finds from the
             linear orbit (:func:`wormjax.shooting.shoot`, one mesh period; NaN where it is
@@ -151,7 +153,7 @@ def run_stats(params, *, response: str = "steady", t_end=None, dt=_defaults.DT, 
         settle_time=_defaults.settle_time(t_end, settle_time),
     )
     out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,
-                             save=save, chunk_steps=chunk_steps, check_dt=False)
+                             save=save, chunk_steps=chunk_steps, check_dt=False, block_steps=block_steps)
     return out.stats
 
 
@@ -268,11 +270,12 @@ def metric(params, name: str, **kwargs):
 def metrics(params, names, *, response: str = "steady", dt: float = _defaults.DT,
             formulation: str = "consistent", contact: str = "linear", sharpness: float = DEFAULT_SHARPNESS,
             steps_per_period: int | None = None, t_end: float | None = None,
-            settle_time: float | None = None, chunk_steps: int | None = None) -> tuple:
+            settle_time: float | None = None, chunk_steps: int | None = None,
+            block_steps: int | None = None) -> tuple:
     """Several metrics from at most one response (shared by every run metric).
 
     ``response``, ``dt``, ``steps_per_period``, ``t_end``, ``settle_time``,
-    ``chunk_steps``, ``contact``: as :func:`run_stats`; dt and steps_per_period also fix the Floquet
+    ``chunk_steps``, ``block_steps``, ``contact``: as :func:`run_stats`; dt and steps_per_period also fix the Floquet
     radius's step (:func:`wormjax.floquet_radius`).
     """
     check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
@@ -285,7 +288,8 @@ def metrics(params, names, *, response: str = "steady", dt: float = _defaults.DT
                   if k in METRIC_KINDS or k in EXTRA_METRICS]
         stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
                           formulation=formulation, power=power, chunk_steps=chunk_steps,
-                          channels=needed, steps_per_period=steps_per_period, contact=contact)
+                          channels=needed, steps_per_period=steps_per_period, contact=contact,
+                          block_steps=block_steps)
     out = []
     for kind, ch in parsed:
         if kind in METRIC_KINDS:

@@ -252,6 +252,13 @@ def _modal_damping_jvp(primals, tangents):
     return jax.lax.cond(ratio == 0.0, at_zero, elsewhere)
 
 
+def mesh_schedule(params) -> tuple:
+    """What f(t) of the assembled drive is made of: the mesh frequency (Hz) and the leaves of
+    the fluctuation shape (floats), concrete."""
+    return (float(mesh_frequency(params)),) + tuple(
+        float(x) for x in jax.tree_util.tree_leaves(params.fluctuation))
+
+
 def mesh_frequency(params):
     """Tooth-pair passing frequency (Hz): worm starts times worm revolutions per second."""
     return params.worm_starts * params.worm_speed / (2.0 * jnp.pi)

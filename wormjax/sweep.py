@@ -362,10 +362,12 @@ def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
 
 
 def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
-              designs=1):
+              designs=1, schedule_varies=False):
     """The metric settings of a sweep as a hashable tuple (the compiled function's key).
     A transient run's chunk defaults to one that keeps the states of a chunk of the
-    ``designs`` a device runs at once in the cache (:func:`wormjax.newmark.default_chunk`)."""
+    ``designs`` a device runs at once in the cache (:func:`wormjax.newmark.default_chunk`);
+    where the swept values change f's schedule (``schedule_varies``) it is stepped without
+    blocks (each design's blocks would switch apart, and a vmapped switch runs every branch)."""
     _metrics.check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
     items = (("response", response), ("dt", float(dt)), ("formulation", str(formulation)),
              ("contact", _contact.check_law(contact)),
@@ -376,7 +378,21 @@ def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_st
             chunk_steps = _newmark.default_chunk(_newmark.step_count(t_end, dt), designs=designs)
         items += (("t_end", t_end), ("settle_time", _defaults.settle_time(t_end, settle_time)),
                   ("chunk_steps", None if chunk_steps is None else int(chunk_steps)))
+        if schedule_varies:
+            items += (("block_steps", 0),)
     return items
+
+
+def _schedule_varies(params, names, points) -> bool:
+    """Whether the swept values change f(t)'s schedule (:func:`wormjax.model.mesh_schedule`):
+    each name's smallest and largest value against the base set's."""
+    from wormjax import model as _model
+    base = _model.mesh_schedule(params)
+    for j, name in enumerate(names):
+        for x in (points[:, j].min(), points[:, j].max()):
+            if _model.mesh_schedule(params.replace(**{name: float(x)})) != base:
+                return True
+    return False
 
 
 def _devices(shard):
@@ -421,7 +437,7 @@ def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
     names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, dt)
     designs = _designs_per_device(batch_size, points.shape[0], shard)
     kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
-                    designs)
+                    designs, response == "transient" and _schedule_varies(params, names, points))
     vfn = _compiled("metrics", metric_names, kw, (), _serial_floquet(shard))
     out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress)
     return SweepResult(names=names, points=points, metrics=dict(zip(metric_names, out)), mode=mode,
@@ -445,7 +461,7 @@ def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"),
         if f not in _params.SCALAR_FIELDS:
             raise ValueError(f"wrt: {f!r} is not a scalar field of Params")
     kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
-                    designs)
+                    designs, response == "transient" and _schedule_varies(params, names, points))
     vfn = _compiled("grad", (metric,), kw, wrt, _serial_floquet(shard))
     value, grads = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard,
                              progress=progress)

@@ -46,7 +46,7 @@ from wormjax import period as _period
 from wormjax import step as _step
 
 __all__ = ["DEFAULT_BLOCK", "MAX_BLOCK", "MIN_BLOCK", "SAMPLE_BYTES", "STEPPED", "TABLE_BYTES", "Tables",
-           "advance", "block_length", "branches", "chunk_blocks", "row_powers", "samples", "stepped_samples",
+           "advance", "augment", "block_length", "branches", "chunk_blocks", "row_powers", "samples", "stepped_samples",
            "tables"]
 
 # The block where the steps per mesh period are not known when the run is traced (the
@@ -161,7 +161,8 @@ def row_powers(G, rows, count: int):
     table, power = (rows @ G)[None], G
     while table.shape[0] < count:
         # Products, not a scan: under vmap their batch axis comes first, the layout the
-        # block products read fastest (a scan's stacked output puts it second: 6x slower).
+        # block products read fastest (a scan's stacked output puts it second: several
+        # times slower).
         table = jnp.concatenate([table, jnp.einsum("icd,de->ice", table, power)])
         power = power @ power
     return table, power
@@ -212,11 +213,16 @@ def advance(powers, branch: int, z):
     return power[:-1, :-1] @ z + power[:-1, -1]
 
 
+def augment(Z):
+    """The augmented states (z, 1) of states Z (..., 2n)."""
+    return jnp.concatenate([Z, jnp.ones(Z.shape[:-1] + (1,))], axis=-1)
+
+
 def stepped_samples(level_rows, high, Z, f):
     """The samples of the states Z (k, 2n) of stepped steps at their levels f (k,):
     ``rows_f (z, 1)``, the channels the tables are made of; level_rows, high: of
     :class:`Tables`."""
-    x = jnp.concatenate([Z, jnp.ones(Z.shape[:-1] + (1,))], axis=-1)
+    x = augment(Z)
     return jnp.where((f == high)[:, None], x @ level_rows[1].T, x @ level_rows[0].T)
 
 
@@ -231,7 +237,7 @@ def samples(t: Tables, branch, starts, stepped):
     Returns:
         (J b, c): the samples after each step of the blocks.
     """
-    x = jnp.concatenate([starts, jnp.ones(starts.shape[:-1] + (1,))], axis=-1)
+    x = augment(starts)
     # One product for both levels: each block's start sits in its level's half of the
     # columns (zero in the other, and in both for a stepped block).
     halves = jnp.concatenate([x * (branch == 1)[:, None], x * (branch == 2)[:, None]], axis=-1)

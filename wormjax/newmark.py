@@ -811,7 +811,7 @@ def _block_chain_bwd(unroll, residuals, cotangents):
         return lam_before + z_bar, lam
 
     z0_bar, after = jax.lax.scan(one, end_bar, (branch, windows, starts, starts_bar, Y_bar), reverse=True)
-    x = jnp.concatenate([starts, jnp.ones((starts.shape[0], 1))], axis=1)
+    x = _blocks.augment(starts)
     pad = jnp.zeros((1, m + 1))
     powers_bar = jnp.stack([jnp.concatenate([(after * (branch == k)[:, None]).T @ x, pad]) for k in (1, 2)])
     # The stepped blocks again, from the cotangents after them: op's and the rows' parts.

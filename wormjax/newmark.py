@@ -561,8 +561,8 @@ BATCH_CHUNK_BYTES = 256 * 1024
 MIN_BATCH_CHUNK = 16
 # Progress reports per segment of a run, at most about (between chunks).
 PROGRESS_REPORTS = 100
-# The reverse pass's unrolling (see _steps_bwd).
-BACKWARD_UNROLL = 1
+# The reverse pass's unrolling (see _steps_bwd; 4 ran slower than 2).
+BACKWARD_UNROLL = 2
 # Names of what a chunk of blocks keeps for its reverse pass (jax.checkpoint's policy).
 BLOCK_STARTS, BLOCK_SAMPLES = "wormjax_block_starts", "wormjax_block_samples"
 
@@ -618,14 +618,19 @@ def _steps_bwd(unroll, residuals, cotangents):
 
     rows = _step.transposed(op)                  # once for the whole chunk
 
-    def back(z_bar, x):
-        ct_out, x_k = x
-        g = z_bar + ct_out                       # cotangent of the step's result
-        return _step.transpose(op, g, x_k, rows), g
+    # The carry is g_k, the cotangent of step k's result: step k passes S_k^T g_k plus the
+    # direct cotangent of z_k-1 (zero for z_0) to step k - 1. So the addition joins the
+    # transposed step's own output, one operation of XLA's loop fewer a step, and the loop
+    # pays for unrolling (carrying S^T g instead, unrolled by 2, it ran at half speed).
+    # The loop emits g alone (fewer writes per step); the rest follows vectorised.
+    ct_before = jnp.concatenate([jnp.zeros_like(ct_Z[:1]), ct_Z[:-1]])
 
-    # The loop emits g alone (fewer writes per step); the rest follows vectorised. Not
-    # unrolled: unrolled by 2, XLA's reverse loop costs twice the rolled one per step.
-    z0_bar, G = jax.lax.scan(back, ct_end, (ct_Z, xs), reverse=True, unroll=BACKWARD_UNROLL)
+    def back(g, x):
+        ct_prev, x_k = x
+        return _step.transpose(op, g, x_k, rows) + ct_prev, g
+
+    g_last = ct_end + ct_Z[-1]
+    z0_bar, G = jax.lax.scan(back, g_last, (ct_before, xs), reverse=True, unroll=BACKWARD_UNROLL)
     before = jnp.concatenate([z0[None], Z[:-1]])   # state entering each step
     op_bar, xs_bar = _step.cotangents(op, before, G, xs)
     return op_bar, z0_bar, xs_bar

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation, newmark, statics
+from wormjax import fluctuation, newmark, response, statics
 from wormjax.newmark import Cosine, Load, NonFiniteError, Save, integrate, observables
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
@@ -304,6 +304,96 @@ def test_gradient_of_reductions_matches_finite_differences():
         fd = (value(hi) - value(lo)) / (2.0 * size)
         assert float(grad[key]) == pytest.approx(float(fd), rel=2e-5, abs=1e-9), key
         assert abs(float(fd)) > 1e-8, key   # the check is not trivially zero
+
+
+def _reduction_loss(weights, dofs=(0, 2)):
+    """A run of a random 4-DOF system reduced over scaled and unscaled channels after a
+    settling time, and a loss of every reduction of every channel (weights: (5,) of peak,
+    max, min, RMS, mean)."""
+    rng = np.random.default_rng(5)
+    obs = (observables(["Fn"], 300.0 * rng.standard_normal((1, 4)), ref=np.array([0.02]), scaled=True)
+           + observables(["a", "b"], rng.standard_normal((2, 4)), ref=np.array([0.01, -0.03])))
+
+    def loss(system, q0, obs, adjoint):
+        out = integrate(system, t_end=0.3, dt=2e-3, q0=q0, v0=jnp.ones(4) * 0.1, chunk_steps=40,
+                        adjoint=adjoint, save=Save(history=False, observables=obs, dofs=dofs, settle_time=0.05))
+        s = out.stats
+        parts = [s.peak, s.max, s.min, s.rms, s.mean]
+        return sum(w * jnp.sum(jnp.arange(1.0, 1.0 + p.shape[0]) * p) for w, p in zip(weights, parts))
+
+    return loss, random_system(n=4, seed=3), jnp.asarray(rng.standard_normal(4) * 0.01), obs
+
+
+@pytest.mark.parametrize("weights", [(1.0, 0.5, -0.7, 2.0, 0.3), (1.0, 0, 0, 0, 0), (0, 0, 0, 1.0, -2.0)],
+                         ids=["all", "peaks", "sums"])
+def test_folded_reverse_pass_equals_autodiff_of_the_plain_chunks(weights):
+    # CheckpointAdjoint takes the chunks' channels and reductions back by hand (the sums as
+    # matrix products of the states' moments, the extremes only in the chunks holding one);
+    # DirectAdjoint is JAX's autodiff of the plain chunks: the same gradient of the system
+    # (matrices, f's parameters and mesh frequency), the initial state and the channels.
+    loss, system, q0, obs = _reduction_loss(weights)
+    args = (system, q0, obs)
+    assert "_fold" in str(jax.make_jaxpr(lambda *a: loss(*a, newmark.CheckpointAdjoint()))(*args))
+    folded = jax.jit(jax.grad(lambda *a: loss(*a, newmark.CheckpointAdjoint()), argnums=(0, 1, 2)))(*args)
+    direct = jax.jit(jax.grad(lambda *a: loss(*a, newmark.DirectAdjoint()), argnums=(0, 1, 2)))(*args)
+    leaves_f, leaves_d = jax.tree_util.tree_leaves(folded), jax.tree_util.tree_leaves(direct)
+    assert len(leaves_f) == len(leaves_d)
+    for a, b in zip(leaves_f, leaves_d):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, float(np.max(np.abs(b)))))
+    assert float(jnp.max(jnp.abs(folded[1]))) > 0.0   # q0 moves the loss
+
+
+def test_folded_reverse_pass_splits_ties_as_autodiff_does():
+    # A channel that is 0 at every step and one that is 1 at every step: every sample ties
+    # for its peak, max and min, and autodiff shares the cotangent among them.
+    obs = observables(["zero", "one"], np.zeros((2, 4)), ref=np.array([0.0, -1.0]))
+    system = random_system(n=4, seed=3)
+
+    def loss(obs, adjoint):
+        out = integrate(system, t_end=0.1, dt=2e-3, chunk_steps=16, adjoint=adjoint,
+                        save=Save(history=False, observables=obs, dofs=(1,), settle_time=0.02))
+        return jnp.sum((out.stats.peak + 2.0 * out.stats.max - 5.0 * out.stats.min)[1:])
+
+    folded = jax.grad(lambda o: loss(o, newmark.CheckpointAdjoint()))(obs)
+    direct = jax.grad(lambda o: loss(o, newmark.DirectAdjoint()))(obs)
+    np.testing.assert_allclose(folded.matrix, direct.matrix, rtol=1e-12, atol=1e-15)
+    assert float(jnp.max(jnp.abs(folded.matrix))) > 0.0
+    np.testing.assert_allclose(folded.ref, direct.ref, rtol=1e-12)
+    # the constant channel's shares reach its ref whole: -1 (peak) - 2 (max) + 5 (min); the
+    # zero channel's peak also ties with the empty reductions' 0 and the masked samples
+    assert float(folded.ref[1]) == pytest.approx(2.0, rel=1e-12)
+    assert float(folded.ref[0]) != pytest.approx(2.0, rel=1e-3)
+
+
+def test_folded_gradient_under_vmap_equals_each_run_alone():
+    loss, system, q0, obs = _reduction_loss((1.0, 0.5, -0.7, 2.0, 0.3))
+    q0s = jnp.stack([q0, 2.0 * q0, -q0])
+    grad = jax.grad(lambda q: loss(system, q, obs, newmark.CheckpointAdjoint()))
+    batched = jax.jit(jax.vmap(grad))(q0s)
+    for i in range(3):
+        np.testing.assert_allclose(batched[i], jax.jit(grad)(q0s[i]), rtol=1e-11, atol=1e-14)
+
+
+def test_sums_cotangents_equal_autodiff_of_the_sums():
+    rng = np.random.default_rng(8)
+    k, n, c = 37, 5, 6
+    matrix, ref = jnp.asarray(rng.standard_normal((c, n))), jnp.asarray(rng.standard_normal(c))
+    scaled = np.array([True, False, False, True, False, True])
+    q, f = jnp.asarray(rng.standard_normal((k, n))), jnp.asarray(rng.uniform(1.0, 2.0, k))
+    mask = jnp.asarray(rng.uniform(size=k) > 0.3)
+    ct_sq, ct_sum = jnp.asarray(rng.standard_normal(c)), jnp.asarray(rng.standard_normal(c))
+
+    def sums(matrix, ref, q, f):
+        y = q @ matrix.T - ref
+        y = jnp.where(scaled, y * f[:, None], y)
+        m = mask[:, None]
+        return jnp.sum(jnp.where(m, y * y, 0.0), axis=0), jnp.sum(jnp.where(m, y, 0.0), axis=0)
+
+    _, pull = jax.vjp(sums, matrix, ref, q, f)
+    expected = pull((ct_sq, ct_sum))
+    got = response.sums_cotangents(matrix, ref, scaled, q, f, mask, ct_sq, ct_sum)
+    for name, a, b in zip(["q", "matrix", "ref", "f"], got, (expected[2], expected[0], expected[1], expected[3])):
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12, err_msg=name)
 
 
 def _stack(systems):

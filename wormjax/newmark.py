@@ -11,7 +11,9 @@ How a run is differentiated is chosen by ``adjoint=`` (as in diffrax):
 - :class:`CheckpointAdjoint` (default): reverse mode only. Each chunk without a
   time-dependent load is its own differentiable primitive whose reverse pass is one
   ``step.transpose`` per step, with the operator cotangents taken afterwards as matrix
-  products (``step.cotangents``); about twice as cheap as autodiff of the scan.
+  products (``step.cotangents``); about twice as cheap as autodiff of the scan. A chunk that
+  keeps no history (linear mesh, no power mean) also takes its channels and reductions back
+  by hand (``_fold``): the sums from the states' moments, the extremes only where one is.
 - :class:`DirectAdjoint`: the plain scan, differentiated by JAX itself: forward mode
   (``jax.jvp``, ``jax.jacfwd``), reverse mode and higher derivatives (hessians).
 
@@ -119,9 +121,9 @@ class NonFiniteError(FloatingPointError):
 class CheckpointAdjoint:
     """Reverse mode through checkpointed chunks with a hand-written reverse pass (default).
 
-    Memory about ``n_steps / chunk_steps + chunk_steps`` states; no forward mode (a
-    ``jax.jvp`` raises). Runs with a time-dependent :class:`Load` are differentiated by
-    autodiff of the same checkpointed scan.
+    Memory about ``n_steps / chunk_steps + chunk_steps`` states (and 3 floats a channel a
+    chunk); no forward mode (a ``jax.jvp`` raises). Runs with a time-dependent
+    :class:`Load` are differentiated by autodiff of the same checkpointed scan.
     """
 
 
@@ -513,9 +515,13 @@ class _Run(NamedTuple):
 _progress_sink: list = []   # progress callables of the runs in flight (innermost last)
 
 
-def _kept(run: _Run, n: int):
+def _kept_index(dofs: tuple, n: int):
     # All DOFs kept: plain slicing, no gather.
-    return slice(None) if run.plan.dofs == tuple(range(n)) else np.asarray(run.plan.dofs)
+    return slice(None) if dofs == tuple(range(n)) else np.asarray(dofs, dtype=int)
+
+
+def _kept(run: _Run, n: int):
+    return _kept_index(run.plan.dofs, n)
 
 
 def _has_contact(run: _Run) -> bool:
@@ -526,12 +532,33 @@ def _channels(run: _Run, Z, f):
     """The reduced channels (kept DOFs, then observables) of states Z (k, n or 2n) at levels
     f (k,); a mesh with a contact law needs the velocities too (its dampers)."""
     n = run.system.M.shape[0]
+    if not _has_contact(run):
+        return _linear_channels(run.plan.dofs, run.obs, Z[..., :n], f)
     q = Z[..., :n]
     parts = [q[..., _kept(run, n)]]
     if run.obs is not None:
-        loads = _step.mesh_loads(run.op, Z, f) if _has_contact(run) else None
-        parts.append(run.obs.values(q, f, loads))
+        parts.append(run.obs.values(q, f, _step.mesh_loads(run.op, Z, f)))
     return jnp.concatenate(parts, axis=-1)
+
+
+def _linear_channels(dofs: tuple, obs: Observables | None, q, f):
+    """The reduced channels of displacements q (k, n) at levels f (k,) of a linear mesh."""
+    parts = [q[..., _kept_index(dofs, q.shape[-1])]]
+    if obs is not None:
+        parts.append(obs.values(q, f))
+    return jnp.concatenate(parts, axis=-1)
+
+
+def _channel_rows(dofs: tuple, obs: Observables | None, n: int):
+    """(matrix, ref, scaled) with the channels ``s (q @ matrix.T - ref)`` of
+    :func:`_linear_channels`: rows of the identity for the kept DOFs, then the observables."""
+    eye = jnp.eye(n)[np.asarray(dofs, dtype=int)]
+    kept = np.zeros(len(dofs), dtype=bool)
+    if obs is None:
+        return eye, jnp.zeros(len(dofs)), kept
+    scaled = np.broadcast_to(np.asarray(obs.scaled, dtype=bool), (obs.size,))
+    return (jnp.concatenate([eye, obs.matrix]), jnp.concatenate([jnp.zeros(len(dofs)), obs.ref]),
+            np.concatenate([kept, scaled]))
 
 
 def _sample(run: _Run, q, v, f, g):
@@ -565,6 +592,8 @@ PROGRESS_REPORTS = 100
 BACKWARD_UNROLL = 2
 # Names of what a chunk of blocks keeps for its reverse pass (jax.checkpoint's policy).
 BLOCK_STARTS, BLOCK_SAMPLES = "wormjax_block_starts", "wormjax_block_samples"
+# Name of what a folded chunk (_fold) keeps for its reverse pass: its samples' extremes.
+CHUNK_REDUCTIONS = "wormjax_chunk_reductions"
 
 
 def default_chunk(n_steps: int, designs: int = 1, state_size: int = 28) -> int:
@@ -639,6 +668,75 @@ def _steps_bwd(unroll, residuals, cotangents):
 _steps.defvjp(_steps_fwd, _steps_bwd)
 
 
+def _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
+    z_end, Z = _steps_forward(unroll, op, z0, xs)
+    q = Z[:, :op.size // 2]
+    y = _linear_channels(dofs, obs, q, f_next)
+    # one evaluation of the extremes for both (the checkpoint keeps these very values)
+    extremes = _response.sample_extremes(y, mask)
+    red_out = _response.reduction_update(red, y, mask, extremes=extremes)
+    row_bad = ~jnp.all(jnp.isfinite(q), axis=1)
+    first_bad = jnp.where(jnp.any(row_bad), jnp.argmax(row_bad), -1)
+    return (z_end, red_out, first_bad), extremes
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
+def _fold(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
+    """A chunk's steps from z0 and its channels folded into the reductions red (no power
+    mean): (the last state, the reductions, the first non-finite step of the chunk or -1)."""
+    return _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask)[0]
+
+
+def _fold_fwd(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
+    out, extremes = _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask)
+    # Named: the chunk's checkpoint keeps them (3 floats a channel), so the reverse pass
+    # runs the steps alone.
+    return out, (op, obs, z0, red, checkpoint_name(extremes, CHUNK_REDUCTIONS), xs, f_next, mask)
+
+
+def _fold_bwd(unroll, dofs, residuals, cotangents):
+    """The reverse pass of :func:`_fold`: the steps once more, the sums' cotangents as
+    matrix products of the states (:func:`wormjax.response.sums_cotangents`), the extremes'
+    only in a chunk that holds one of them, then :func:`_steps_bwd`."""
+    op, obs, z0, red, extremes, xs, f_next, mask = residuals
+    ct_end, ct_red, _ = cotangents
+    _, Z = _steps_forward(unroll, op, z0, xs)
+    n = op.size // 2
+    q = Z[:, :n]
+    matrix, ref, scaled = _channel_rows(dofs, obs, n)
+
+    def sums():
+        return _response.sums_cotangents(matrix, ref, scaled, q, f_next, mask, ct_red.sum_sq, ct_red.sum)
+
+    def no_sums():
+        return jnp.zeros_like(q), jnp.zeros_like(matrix), jnp.zeros_like(ref), jnp.zeros_like(f_next)
+
+    # The sums' cotangents are the run's own, the same in every chunk (often zero: a peak).
+    busy = jnp.any(ct_red.sum_sq != 0.0) | jnp.any(ct_red.sum != 0.0)
+    q_bar, matrix_bar, ref_bar, f_bar = jax.lax.cond(busy, sums, no_sums)
+    red_bar, extremes_bar = _response.extremes_cotangents(red, extremes, ct_red)
+
+    def extremes_pullback():
+        _, pull = jax.vjp(lambda o, qq, ff: _response.sample_extremes(_linear_channels(dofs, o, qq, ff), mask),
+                          obs, q, f_next)
+        return pull(extremes_bar)
+
+    def no_extremes():
+        return jax.tree_util.tree_map(jnp.zeros_like, (obs, q, f_next))
+
+    holds = jnp.any(jnp.stack([jnp.any(c != 0.0) for c in extremes_bar]))
+    obs_bar, q_bar_ext, f_bar_ext = jax.lax.cond(holds, extremes_pullback, no_extremes)
+    if obs is not None:
+        k = len(dofs)
+        obs_bar = dataclasses.replace(obs_bar, matrix=obs_bar.matrix + matrix_bar[k:], ref=obs_bar.ref + ref_bar[k:])
+    Z_bar = jnp.concatenate([q_bar + q_bar_ext, jnp.zeros_like(q)], axis=1)
+    op_bar, z0_bar, xs_bar = _steps_bwd(unroll, (op, z0, xs, Z), (ct_end, Z_bar))
+    return op_bar, obs_bar, z0_bar, red_bar, xs_bar, f_bar + f_bar_ext, None
+
+
+_fold.defvjp(_fold_fwd, _fold_bwd)
+
+
 def steps(op: _step.StepOperator, z0, xs: _step.StepInputs, *, adjoint=CheckpointAdjoint(),
           unroll: int | None = None):
     """The states after each of a sequence of steps, differentiated as ``adjoint`` says.
@@ -672,6 +770,21 @@ def _chunk(run: _Run, length: int, keep: bool):
     plan, op, n = run.plan, run.op, run.system.M.shape[0]
     # a needs all of q and v, and so do a contact law's loads (its dampers).
     keep_full = (plan.history and plan.accelerations) or _has_contact(run)
+
+    # The reverse pass of steps, channels and reductions in one (_fold), where it is written.
+    fold = (not keep and plan.custom_vjp and plan.power is None and run.load is None
+            and not _has_contact(run))
+
+    def folded(carry, start):
+        z, red, bad = carry
+        f = _step.levels(run.system, plan.dt, run.k0 + start + jnp.arange(length + 1))
+        mask = start + 1 + jnp.arange(length) >= plan.k_settle
+        z, red, first = _fold(plan.unroll, plan.dofs, op, run.obs, z, red, _step.inputs_at(op, f), f[1:], mask)
+        return (z, red, jnp.where((bad < 0) & (first >= 0), start + 1 + first, bad)), None
+
+    if fold:
+        keep_reductions = jax.checkpoint_policies.save_only_these_names(CHUNK_REDUCTIONS)
+        return jax.checkpoint(folded, prevent_cse=False, policy=keep_reductions)
 
     def chunk(carry, start):
         z, red, bad = carry

@@ -34,6 +34,9 @@ __all__ = [
     "reduction_finalise",
     "reduction_init",
     "reduction_update",
+    "sample_extremes",
+    "sums_cotangents",
+    "extremes_cotangents",
 ]
 
 
@@ -335,13 +338,23 @@ def reduction_init(n_channels: int, power: float | None = None) -> Reduction:
     return Reduction(empty, empty - jnp.inf, empty + jnp.inf, empty, empty, empty - jnp.inf, empty)
 
 
-def reduction_update(red: Reduction, y, mask, power: float | None = None) -> Reduction:
-    """Fold the samples y (k, n_channels) whose mask (k,) is True into the reductions."""
+def sample_extremes(y, mask):
+    """(peak, max, min) of the samples y (k, n_channels) whose mask (k,) is True, each
+    (n_channels,): 0, -inf and inf where none is."""
     m = mask[:, None]
+    return (jnp.max(jnp.where(m, jnp.abs(y), 0.0), axis=0), jnp.max(jnp.where(m, y, -jnp.inf), axis=0),
+            jnp.min(jnp.where(m, y, jnp.inf), axis=0))
+
+
+def reduction_update(red: Reduction, y, mask, power: float | None = None, extremes=None) -> Reduction:
+    """Fold the samples y (k, n_channels) whose mask (k,) is True into the reductions
+    (``extremes``: their :func:`sample_extremes`, where already taken)."""
+    m = mask[:, None]
+    peak, high, low = sample_extremes(y, mask) if extremes is None else extremes
     out = Reduction(
-        peak=jnp.maximum(red.peak, jnp.max(jnp.where(m, jnp.abs(y), 0.0), axis=0)),
-        max=jnp.maximum(red.max, jnp.max(jnp.where(m, y, -jnp.inf), axis=0)),
-        min=jnp.minimum(red.min, jnp.min(jnp.where(m, y, jnp.inf), axis=0)),
+        peak=jnp.maximum(red.peak, peak),
+        max=jnp.maximum(red.max, high),
+        min=jnp.minimum(red.min, low),
         sum_sq=red.sum_sq + jnp.sum(jnp.where(m, y * y, 0.0), axis=0),
         sum=red.sum + jnp.sum(jnp.where(m, y, 0.0), axis=0),
     )
@@ -356,6 +369,82 @@ def reduction_update(red: Reduction, y, mask, power: float | None = None) -> Red
     acc = red.acc * jnp.exp(jnp.where(jnp.isfinite(red.shift), red.shift - base, -jnp.inf)) \
         + jnp.sum(jnp.exp(z - base), axis=0)
     return out._replace(shift=shift, acc=acc)
+
+
+def _share(a, b, result):
+    # d max(a, b) / da as jnp.maximum (and minimum) take it: 1 where a is the result, a
+    # half where b is too
+    return jnp.where(a == result, 1.0, 0.0) / jnp.where(b == result, 2.0, 1.0)
+
+
+def extremes_cotangents(red: Reduction, extremes, ct: Reduction):
+    """How :func:`reduction_update` passes the cotangents of its extremes back.
+
+    Args:
+        red: the reductions before the update. extremes: :func:`sample_extremes` of the
+        update's samples. ct: the cotangents of the reductions after it.
+
+    Returns:
+        (red_bar, extremes_bar): the cotangents of ``red`` (its sums' are those after the
+        update) and of the three extremes, split between the two on a tie as JAX's
+        derivative of ``jnp.maximum`` splits them.
+    """
+    peak, high, low = extremes
+    out = (jnp.maximum(red.peak, peak), jnp.maximum(red.max, high), jnp.minimum(red.min, low))
+    red_bar = red._replace(
+        peak=ct.peak * _share(red.peak, peak, out[0]), max=ct.max * _share(red.max, high, out[1]),
+        min=ct.min * _share(red.min, low, out[2]), sum_sq=ct.sum_sq, sum=ct.sum)
+    extremes_bar = (ct.peak * _share(peak, red.peak, out[0]), ct.max * _share(high, red.max, out[1]),
+                    ct.min * _share(low, red.min, out[2]))
+    return red_bar, extremes_bar
+
+
+def sums_cotangents(matrix, ref, scaled, q, f, mask, ct_sum_sq, ct_sum):
+    """Cotangents of the sums of y^2 and y over the samples whose mask is True, for linear
+    channels ``y = s (q @ matrix.T - ref)`` (s = f for a scaled channel, 1 otherwise).
+
+    Each sum of squares is a quadratic form in q, so the cotangents are matrix products
+    with the samples' moments (``sum q q^T``, ``sum f^2 q q^T``, ...) instead of a pass over
+    every channel of every sample: the reverse pass needs no channel but the scaled ones
+    (for f's cotangent).
+
+    Args:
+        matrix: (c, n). ref: (c,). scaled: (c,) bools (concrete).
+        q: (k, n) the samples' displacements. f: (k,) their levels of f. mask: (k,) bools.
+        ct_sum_sq, ct_sum: (c,) the cotangents of the two sums.
+
+    Returns:
+        (q_bar (k, n), matrix_bar (c, n), ref_bar (c,), f_bar (k,)).
+    """
+    scaled = np.asarray(scaled, dtype=bool)
+    on = mask.astype(q.dtype)
+    f2 = f * f
+    w2, w1 = 2.0 * ct_sum_sq, ct_sum
+    w2_u, w2_s = jnp.where(scaled, 0.0, w2), jnp.where(scaled, w2, 0.0)
+    w1_u, w1_s = jnp.where(scaled, 0.0, w1), jnp.where(scaled, w1, 0.0)
+    n = q.shape[-1]
+    forms = matrix.T @ jnp.concatenate([w2_u[:, None] * matrix, w2_s[:, None] * matrix], axis=1)
+    qQ = q @ forms                                          # (k, 2n): q Q_u and q Q_s
+    const_u = matrix.T @ (w1_u - w2_u * ref)
+    const_s2, const_s1 = -(matrix.T @ (w2_s * ref)), matrix.T @ w1_s
+    q_bar = on[:, None] * (qQ[:, :n] + f2[:, None] * (qQ[:, n:] + const_s2) + const_u
+                           + f[:, None] * const_s1)
+    q_on = q * on[:, None]
+    moments = jnp.concatenate([q_on, f2[:, None] * q_on], axis=1).T @ q   # (2n, n)
+    m_u, m_s2, m_s1 = jnp.sum(q_on, axis=0), f2 @ q_on, f @ q_on
+    n_u, n_s2, n_s1 = jnp.sum(on), f2 @ on, f @ on
+    col = scaled[:, None]
+    matrix_bar = (w2[:, None] * (jnp.where(col, matrix @ moments[n:], matrix @ moments[:n])
+                                 - ref[:, None] * jnp.where(col, m_s2, m_u))
+                  + w1[:, None] * jnp.where(col, m_s1, m_u))
+    ref_bar = -(w2 * (jnp.where(scaled, matrix @ m_s2, matrix @ m_u) - ref * jnp.where(scaled, n_s2, n_u))
+                + w1 * jnp.where(scaled, n_s1, n_u))
+    f_bar = jnp.zeros_like(f)
+    if scaled.any():
+        pick = np.flatnonzero(scaled)
+        u = q @ matrix[pick].T - ref[pick]
+        f_bar = on * (f * ((u * u) @ w2[pick]) + u @ w1[pick])
+    return q_bar, matrix_bar, ref_bar, f_bar
 
 
 def reduction_update_blocks(red: Reduction, y, mask, power: float | None = None) -> Reduction:

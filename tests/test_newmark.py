@@ -324,7 +324,9 @@ def _reduction_loss(weights, dofs=(0, 2)):
     return loss, random_system(n=4, seed=3), jnp.asarray(rng.standard_normal(4) * 0.01), obs
 
 
-@pytest.mark.parametrize("weights", [(1.0, 0.5, -0.7, 2.0, 0.3), (1.0, 0, 0, 0, 0), (0, 0, 0, 1.0, -2.0)],
+@pytest.mark.parametrize("weights", [(1.0, 0.5, -0.7, 2.0, 0.3),
+                                     pytest.param((1.0, 0, 0, 0, 0), marks=pytest.mark.slow),
+                                     pytest.param((0, 0, 0, 1.0, -2.0), marks=pytest.mark.slow)],
                          ids=["all", "peaks", "sums"])
 def test_folded_reverse_pass_equals_autodiff_of_the_plain_chunks(weights):
     # CheckpointAdjoint takes the chunks' channels and reductions back by hand (the sums as
@@ -389,9 +391,8 @@ def test_sums_cotangents_equal_autodiff_of_the_sums():
         m = mask[:, None]
         return jnp.sum(jnp.where(m, y * y, 0.0), axis=0), jnp.sum(jnp.where(m, y, 0.0), axis=0)
 
-    _, pull = jax.vjp(sums, matrix, ref, q, f)
-    expected = pull((ct_sq, ct_sum))
-    got = response.sums_cotangents(matrix, ref, scaled, q, f, mask, ct_sq, ct_sum)
+    expected = jax.jit(lambda *a: jax.vjp(sums, *a)[1]((ct_sq, ct_sum)))(matrix, ref, q, f)
+    got = jax.jit(lambda *a: response.sums_cotangents(matrix, ref, scaled, *a, mask, ct_sq, ct_sum))(q, f)
     for name, a, b in zip(["q", "matrix", "ref", "f"], got, (expected[2], expected[0], expected[1], expected[3])):
         np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12, err_msg=name)
 

@@ -345,6 +345,7 @@ def test_folded_reverse_pass_equals_autodiff_of_the_plain_chunks(weights):
     assert float(jnp.max(jnp.abs(folded[1]))) > 0.0   # q0 moves the loss
 
 
+@pytest.mark.slow
 def test_folded_reverse_pass_splits_ties_as_autodiff_does():
     # A channel that is 0 at every step and one that is 1 at every step: every sample ties
     # for its peak, max and min, and autodiff shares the cotangent among them.

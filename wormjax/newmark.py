@@ -11,9 +11,10 @@ How a run is differentiated is chosen by ``adjoint=`` (as in diffrax):
 - :class:`CheckpointAdjoint` (default): reverse mode only. Each chunk without a
   time-dependent load is its own differentiable primitive whose reverse pass is one
   ``step.transpose`` per step, with the operator cotangents taken afterwards as matrix
-  products (``step.cotangents``); about twice as cheap as autodiff of the scan. A chunk that
-  keeps no history (linear mesh, no power mean) also takes its channels and reductions back
-  by hand (``_fold``): the sums from the states' moments, the extremes only where one is.
+  products (``step.cotangents``); about twice as cheap as autodiff of the scan. A chunk of a
+  stepped run that keeps no history (linear mesh, no power mean) also takes its channels and
+  reductions back by hand (``_fold``): the sums from the states' moments, the extremes only
+  where one is.
 - :class:`DirectAdjoint`: the plain scan, differentiated by JAX itself: forward mode
   (``jax.jvp``, ``jax.jacfwd``), reverse mode and higher derivatives (hessians).
 
@@ -771,9 +772,11 @@ def _chunk(run: _Run, length: int, keep: bool):
     # a needs all of q and v, and so do a contact law's loads (its dampers).
     keep_full = (plan.history and plan.accelerations) or _has_contact(run)
 
-    # The reverse pass of steps, channels and reductions in one (_fold), where it is written.
-    fold = (not keep and plan.custom_vjp and plan.power is None and run.load is None
-            and not _has_contact(run))
+    # The reverse pass of steps, channels and reductions in one (_fold), where it is written;
+    # not in a run in blocks, whose stepped stretches are short: folded, they slowed its
+    # whole program (bench_sweep's one-channel gradient, 12 -> 16 ms).
+    fold = (not plan.block and not keep and plan.custom_vjp and plan.power is None
+            and run.load is None and not _has_contact(run))
 
     def folded(carry, start):
         z, red, bad = carry

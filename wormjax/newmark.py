@@ -521,10 +521,6 @@ def _kept_index(dofs: tuple, n: int):
     return slice(None) if dofs == tuple(range(n)) else np.asarray(dofs, dtype=int)
 
 
-def _kept(run: _Run, n: int):
-    return _kept_index(run.plan.dofs, n)
-
-
 def _has_contact(run: _Run) -> bool:
     return isinstance(run.op, _step.ContactOperator)
 
@@ -533,26 +529,22 @@ def _channels(run: _Run, Z, f):
     """The reduced channels (kept DOFs, then observables) of states Z (k, n or 2n) at levels
     f (k,); a mesh with a contact law needs the velocities too (its dampers)."""
     n = run.system.M.shape[0]
-    if not _has_contact(run):
-        return _linear_channels(run.plan.dofs, run.obs, Z[..., :n], f)
-    q = Z[..., :n]
-    parts = [q[..., _kept(run, n)]]
-    if run.obs is not None:
-        parts.append(run.obs.values(q, f, _step.mesh_loads(run.op, Z, f)))
-    return jnp.concatenate(parts, axis=-1)
+    loads = _step.mesh_loads(run.op, Z, f) if _has_contact(run) and run.obs is not None else None
+    return _channels_of(run.plan.dofs, run.obs, Z[..., :n], f, loads)
 
 
-def _linear_channels(dofs: tuple, obs: Observables | None, q, f):
-    """The reduced channels of displacements q (k, n) at levels f (k,) of a linear mesh."""
+def _channels_of(dofs: tuple, obs: Observables | None, q, f, loads=None):
+    """The reduced channels of displacements q (k, n) at levels f (k,): those of a linear
+    mesh, or with a contact law's mesh loads (:meth:`Observables.values`)."""
     parts = [q[..., _kept_index(dofs, q.shape[-1])]]
     if obs is not None:
-        parts.append(obs.values(q, f))
+        parts.append(obs.values(q, f, loads))
     return jnp.concatenate(parts, axis=-1)
 
 
 def _channel_rows(dofs: tuple, obs: Observables | None, n: int):
     """(matrix, ref, scaled) with the channels ``s (q @ matrix.T - ref)`` of
-    :func:`_linear_channels`: rows of the identity for the kept DOFs, then the observables."""
+    :func:`_channels_of`: rows of the identity for the kept DOFs, then the observables."""
     eye = jnp.eye(n)[np.asarray(dofs, dtype=int)]
     kept = np.zeros(len(dofs), dtype=bool)
     if obs is None:
@@ -564,7 +556,7 @@ def _channel_rows(dofs: tuple, obs: Observables | None, n: int):
 
 def _sample(run: _Run, q, v, f, g):
     """History record of a block of states (k, n)."""
-    dofs = _kept(run, q.shape[-1])
+    dofs = _kept_index(run.plan.dofs, q.shape[-1])
     rec = {"q": q[..., dofs]}
     if run.plan.velocities:
         rec["v"] = v[..., dofs]
@@ -672,12 +664,11 @@ _steps.defvjp(_steps_fwd, _steps_bwd)
 def _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
     z_end, Z = _steps_forward(unroll, op, z0, xs)
     q = Z[:, :op.size // 2]
-    y = _linear_channels(dofs, obs, q, f_next)
+    y = _channels_of(dofs, obs, q, f_next)
     # one evaluation of the extremes for both (the checkpoint keeps these very values)
     extremes = _response.sample_extremes(y, mask)
     red_out = _response.reduction_update(red, y, mask, extremes=extremes)
-    row_bad = ~jnp.all(jnp.isfinite(q), axis=1)
-    first_bad = jnp.where(jnp.any(row_bad), jnp.argmax(row_bad), -1)
+    first_bad = _nonfinite(jnp.asarray(-1), q, -1)   # the chunk's own index, or -1
     return (z_end, red_out, first_bad), extremes
 
 
@@ -718,7 +709,7 @@ def _fold_bwd(unroll, dofs, residuals, cotangents):
     red_bar, extremes_bar = _response.extremes_cotangents(red, extremes, ct_red)
 
     def extremes_pullback():
-        _, pull = jax.vjp(lambda o, qq, ff: _response.sample_extremes(_linear_channels(dofs, o, qq, ff), mask),
+        _, pull = jax.vjp(lambda o, qq, ff: _response.sample_extremes(_channels_of(dofs, o, qq, ff), mask),
                           obs, q, f_next)
         return pull(extremes_bar)
 

@@ -15,6 +15,7 @@ from wormjax import blocks, fluctuation, mesh, model, newmark, simulation
 from wormjax.newmark import NonFiniteError, Save
 
 import numpy_reference
+from gradient_checks import assert_ties_split_as_autodiff_does, hand_and_autodiff_gradients
 
 
 @pytest.fixture(scope="module")
@@ -164,6 +165,73 @@ def test_the_gradient_through_blocks_is_the_stepped_runs():
     g, g_stepped = _GRAD_RMS(0.05, 3.5e7, 64), _GRAD_RMS(0.05, 3.5e7, 0)
     for a, b in zip(g, g_stepped):
         assert float(a) == pytest.approx(float(b), rel=1e-8)
+
+
+def _rectangular_system(seed=3, n=4):
+    """A random n-DOF system, modes 1..10 Hz, a rank-one mesh stiffness under a rectangular
+    f: 100 steps a mesh period at dt = 2e-3 s, stretches of 60 and 40 steps."""
+    rng = np.random.default_rng(seed)
+    masses = rng.uniform(0.5, 2.0, n)
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    root = np.diag(np.sqrt(masses))
+    Kc = root @ Q @ np.diag((2.0 * np.pi * np.linspace(1.0, 10.0, n)) ** 2) @ Q.T @ root
+    Kc = 0.5 * (Kc + Kc.T)
+    w = rng.standard_normal(n) / 3.0
+    M = np.diag(masses)
+    return wormjax.system.from_matrices(M, 0.2 * M + 1e-4 * Kc, Kc, 400.0 * np.outer(w, w), 10.0 * rng.standard_normal(n),
+                                        fluctuation.Rectangular(1.6), mesh_frequency=5.0)
+
+
+def _blocks_loss(weights, obs):
+    """A loss of every reduction (weights: peak, max, min, RMS, mean) of a 4000-step run in
+    blocks of 8 (three chunks of blocks: 204, 204 and 92), settled for 250 steps."""
+    def loss(system, q0, obs, adjoint):
+        out = newmark.integrate(system, t_end=8.0, dt=2e-3, q0=q0, v0=jnp.ones(4) * 0.1, block_steps=8,
+                                adjoint=adjoint, save=Save(history=False, observables=obs, dofs=(0, 2),
+                                                           settle_time=0.5))
+        s = out.stats
+        parts = [s.peak, s.max, s.min, s.rms, s.mean]
+        return sum(w * jnp.sum(jnp.arange(1.0, 1.0 + p.shape[0]) * p) for w, p in zip(weights, parts))
+
+    return loss
+
+
+def _random_observables():
+    rng = np.random.default_rng(5)
+    return (newmark.observables(["Fn"], 300.0 * rng.standard_normal((1, 4)), ref=np.array([0.02]), scaled=True)
+            + newmark.observables(["a", "b"], rng.standard_normal((2, 4)), ref=np.array([0.01, -0.03])))
+
+
+@pytest.mark.parametrize("weights", [(1.0, 0.5, -0.7, 2.0, 0.3),
+                                     pytest.param((1.0, 0, 0, 0, 0), marks=pytest.mark.slow),
+                                     pytest.param((0, 0, 0, 1.0, -2.0), marks=pytest.mark.slow)],
+                         ids=["all", "peaks", "sums"])
+def test_the_samples_reverse_pass_equals_autodiff_of_the_plain_blocks(weights):
+    # CheckpointAdjoint takes the samples of a chunk of blocks back by hand, nothing where
+    # their cotangents are zero (a peak's outside the chunk that holds it); DirectAdjoint is
+    # JAX's autodiff of the plain blocks: the same gradient of the system, q0 and channels.
+    system, obs = _rectangular_system(), _random_observables()
+    q0 = jnp.asarray(np.random.default_rng(6).standard_normal(4) * 0.01)
+    loss = _blocks_loss(weights, obs)
+    by_hand = hand_and_autodiff_gradients(loss, (system, q0, obs), "_block_samples")
+    assert float(jnp.max(jnp.abs(by_hand[1]))) > 0.0        # q0 moves the loss
+    assert float(jnp.max(jnp.abs(by_hand[2].matrix))) > 0.0  # and so do the channels
+
+
+@pytest.mark.slow
+def test_the_samples_reverse_pass_splits_ties_as_autodiff_does():
+    assert_ties_split_as_autodiff_does(_rectangular_system(), t_end=2.0, dt=2e-3, block_steps=8)
+
+
+def test_the_samples_reverse_pass_under_vmap_equals_each_run_alone():
+    system, obs = _rectangular_system(), _random_observables()
+    loss = _blocks_loss((1.0, 0.0, -0.7, 0.0, 0.0), obs)
+    q0 = jnp.asarray(np.random.default_rng(6).standard_normal(4) * 0.01)
+    q0s = jnp.stack([q0, 2.0 * q0, -q0])
+    grad = jax.grad(lambda q: loss(system, q, obs, newmark.CheckpointAdjoint()))
+    batched = jax.jit(jax.vmap(grad))(q0s)
+    for i in range(3):
+        np.testing.assert_allclose(batched[i], jax.jit(grad)(q0s[i]), rtol=1e-11, atol=1e-14)
 
 
 @pytest.mark.slow

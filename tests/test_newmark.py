@@ -18,6 +18,7 @@ from wormjax.newmark import Cosine, Load, NonFiniteError, Save, integrate, obser
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from benchmarks import baselines  # noqa: E402
+from gradient_checks import assert_ties_split_as_autodiff_does, hand_and_autodiff_gradients  # noqa: E402
 
 
 def random_system(n=14, seed=0, *, f=None, mesh_frequency=5.0, damping=(0.2, 1e-4),
@@ -334,38 +335,13 @@ def test_folded_reverse_pass_equals_autodiff_of_the_plain_chunks(weights):
     # DirectAdjoint is JAX's autodiff of the plain chunks: the same gradient of the system
     # (matrices, f's parameters and mesh frequency), the initial state and the channels.
     loss, system, q0, obs = _reduction_loss(weights)
-    args = (system, q0, obs)
-    assert "_fold" in str(jax.make_jaxpr(lambda *a: loss(*a, newmark.CheckpointAdjoint()))(*args))
-    folded = jax.jit(jax.grad(lambda *a: loss(*a, newmark.CheckpointAdjoint()), argnums=(0, 1, 2)))(*args)
-    direct = jax.jit(jax.grad(lambda *a: loss(*a, newmark.DirectAdjoint()), argnums=(0, 1, 2)))(*args)
-    leaves_f, leaves_d = jax.tree_util.tree_leaves(folded), jax.tree_util.tree_leaves(direct)
-    assert len(leaves_f) == len(leaves_d)
-    for a, b in zip(leaves_f, leaves_d):
-        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, float(np.max(np.abs(b)))))
+    folded = hand_and_autodiff_gradients(loss, (system, q0, obs), "_fold")
     assert float(jnp.max(jnp.abs(folded[1]))) > 0.0   # q0 moves the loss
 
 
 @pytest.mark.slow
 def test_folded_reverse_pass_splits_ties_as_autodiff_does():
-    # A channel that is 0 at every step and one that is 1 at every step: every sample ties
-    # for its peak, max and min, and autodiff shares the cotangent among them.
-    obs = observables(["zero", "one"], np.zeros((2, 4)), ref=np.array([0.0, -1.0]))
-    system = random_system(n=4, seed=3)
-
-    def loss(obs, adjoint):
-        out = integrate(system, t_end=0.1, dt=2e-3, chunk_steps=16, adjoint=adjoint,
-                        save=Save(history=False, observables=obs, dofs=(1,), settle_time=0.02))
-        return jnp.sum((out.stats.peak + 2.0 * out.stats.max - 5.0 * out.stats.min)[1:])
-
-    folded = jax.grad(lambda o: loss(o, newmark.CheckpointAdjoint()))(obs)
-    direct = jax.grad(lambda o: loss(o, newmark.DirectAdjoint()))(obs)
-    np.testing.assert_allclose(folded.matrix, direct.matrix, rtol=1e-12, atol=1e-15)
-    assert float(jnp.max(jnp.abs(folded.matrix))) > 0.0
-    np.testing.assert_allclose(folded.ref, direct.ref, rtol=1e-12)
-    # the constant channel's shares reach its ref whole: -1 (peak) - 2 (max) + 5 (min); the
-    # zero channel's peak also ties with the empty reductions' 0 and the masked samples
-    assert float(folded.ref[1]) == pytest.approx(2.0, rel=1e-12)
-    assert float(folded.ref[0]) != pytest.approx(2.0, rel=1e-3)
+    assert_ties_split_as_autodiff_does(random_system(n=4, seed=3), t_end=0.1, dt=2e-3, chunk_steps=16)
 
 
 def test_folded_gradient_under_vmap_equals_each_run_alone():

@@ -223,6 +223,7 @@ def test_the_samples_reverse_pass_splits_ties_as_autodiff_does():
     assert_ties_split_as_autodiff_does(_rectangular_system(), t_end=2.0, dt=2e-3, block_steps=8)
 
 
+@pytest.mark.slow
 def test_the_samples_reverse_pass_under_vmap_equals_each_run_alone():
     system, obs = _rectangular_system(), _random_observables()
     loss = _blocks_loss((1.0, 0.0, -0.7, 0.0, 0.0), obs)

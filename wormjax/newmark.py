@@ -21,9 +21,9 @@ How a run is differentiated is chosen by ``adjoint=`` (as in diffrax):
 Where f is piecewise constant and a stretch of a run keeps no history, a linear mesh with
 few channels goes in blocks (:mod:`wormjax.blocks`): one state per block of b steps, the
 samples from row tables; blocks have their own reverse pass (one transposed product a
-block) under :class:`CheckpointAdjoint`, and their samples' (``_block_samples``) does
-nothing in a chunk of blocks where the samples' cotangents are zero (a peak's, outside
-the chunk that holds it).
+block) under :class:`CheckpointAdjoint`, and the samples of a chunk of blocks go back
+(``_block_samples``) only where their cotangents are not zero (a peak's reaches the chunk
+that holds it).
 
 Units: SI throughout (s, m, rad, kg, N, N m); f is dimensionless.
 

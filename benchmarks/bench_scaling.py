@@ -8,7 +8,8 @@
 - sweeps: ``jax.vmap`` over B values of mu of the same forward function, B = 1 .. 512:
   parameter-steps per second and the speed-up over B = 1.
 - gradient cost: ``jax.value_and_grad`` against the forward run, compiled, measured side
-  by side (alternating, best of k).
+  by side (alternating, best of k), at each horizon point and for a vmapped sweep of
+  gradients over 8 values of mu.
 - the 64-point sweep against a batched numpy Newmark loop (one batched dense solve per
   step), unless benchmarks/bench_sweep.py provides it.
 
@@ -148,20 +149,23 @@ def sweep(quick: bool, batches=(1, 8, 64, 512), t_end=None, repeats=None, timeou
     return dict(t_end=t_end, n_steps=n_steps, rows=rows)
 
 
-def gradient_cost(quick: bool, t_end=None, repeats=None) -> dict:
+def gradient_sweep(quick: bool, designs: int = 8, t_end=None, repeats=None) -> dict:
+    """``jax.vmap`` of ``jax.value_and_grad`` of the peak over ``designs`` values of mu
+    against the vmapped forward run (stepped, every channel reduced), compiled, timed
+    alternately (best of k): what a sweep of gradients costs over the sweep."""
     params, _ = alt.paper()
-    t_end = (0.05 if quick else 0.5) if t_end is None else t_end
-    repeats = (3 if quick else 5) if repeats is None else repeats
-    fn = alt.peak_function(params, t_end)
-    mu = jnp.asarray(params.mu)
-    fwd, c_fwd, _, _ = alt.compile_and_time(fn, mu, repeats=1)
-    vg, c_vg, _, _ = alt.compile_and_time(jax.value_and_grad(fn), mu, repeats=1)
-    best = alt.side_by_side(dict(forward=lambda: jax.block_until_ready(fwd(mu)),
-                                 gradient=lambda: jax.block_until_ready(vg(mu))), repeats)
-    best_f, best_g = best["forward"], best["gradient"]
-    return dict(t_end=t_end, n_steps=math.ceil(t_end / DEFAULT_DT - 1e-9), forward_s=best_f,
-                value_and_grad_s=best_g, ratio=best_g / best_f, forward_compile_s=c_fwd,
-                value_and_grad_compile_s=c_vg)
+    t_end = (0.02 if quick else 0.1) if t_end is None else t_end
+    repeats = (3 if quick else 7) if repeats is None else repeats
+    n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
+    fn = alt.peak_function(params, t_end, chunk_steps=wormjax.newmark.default_chunk(n_steps, designs=designs))
+    mus = jnp.linspace(0.05, 0.08, designs)
+    fwd, c_fwd, _, _ = alt.compile_and_time(jax.vmap(fn), mus, repeats=1)
+    vg, c_vg, _, _ = alt.compile_and_time(jax.vmap(jax.value_and_grad(fn)), mus, repeats=1)
+    best = alt.side_by_side(dict(forward=lambda: jax.block_until_ready(fwd(mus)),
+                                 gradient=lambda: jax.block_until_ready(vg(mus))), repeats)
+    return dict(designs=designs, t_end=t_end, n_steps=n_steps, forward_s=best["forward"],
+                value_and_grad_s=best["gradient"], ratio=best["gradient"] / best["forward"],
+                forward_compile_s=c_fwd, value_and_grad_compile_s=c_vg)
 
 
 def numpy_batched(n_batch=64, n_steps=1000, dt=DEFAULT_DT):
@@ -212,6 +216,7 @@ def run(quick: bool = False, sizes: dict | None = None) -> dict:
                                      for r in grads],
                                ratio=grads[-1]["grad_over_forward"] if grads else None,
                                n_steps=grads[-1]["n_steps"] if grads else None)
+        out["gradient_sweep"] = gradient_sweep(quick)
         if 64 in s["batches"]:
             nb = numpy_batched(64, s["numpy_batch_steps"])
             w64 = next(r for r in out["sweep"]["rows"] if r["B"] == 64)

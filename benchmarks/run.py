@@ -171,6 +171,10 @@ def table(res: dict) -> str:
     if nb:
         lines.append(f"64-point batched numpy: {nb['param_steps_per_s']:.3g} param-steps/s ({nb['n_steps']} steps); "
                      f"wormjax {_fmt(nb['wormjax_param_steps_per_s'])}: {_fmt(nb['ratio'], '.1f')}x")
+    gs = sc.get("gradient_sweep")
+    if gs:
+        lines.append(f"vmapped sweep of gradients, {gs['designs']} mu x {gs['n_steps']} steps: value_and_grad "
+                     f"{gs['value_and_grad_s'] * 1e3:.1f} ms / forward {gs['forward_s'] * 1e3:.1f} ms = {gs['ratio']:.2f}x")
     lim = res.get("limit", {})
     if lim:
         w = lim["work"]

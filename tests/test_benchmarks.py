@@ -100,6 +100,8 @@ def test_scaling_pieces():
     assert r["run_s"] > 0 and r["value"] > 0
     nb = bench_scaling.numpy_batched(n_batch=2, n_steps=5)
     assert nb["param_steps_per_s"] > 0
+    gs = bench_scaling.gradient_sweep(True, designs=2, t_end=0.002, repeats=1)
+    assert gs["n_steps"] == 400 and gs["value_and_grad_s"] > 0 and gs["ratio"] > 0
 
 
 def test_table_and_targets_from_a_result():
@@ -113,7 +115,8 @@ def test_table_and_targets_from_a_result():
                     "sweep": {"n_steps": 10, "rows": [dict(B=1, param_steps_per_s=1.0, speedup_vs_B1=1.0,
                                                            run_s=1.0, compile_s=1.0),
                                                       dict(B=64, error="did not finish")]},
-                    "gradient": {"ratio": 3.0}},
+                    "gradient": {"ratio": 3.0},
+                    "gradient_sweep": dict(designs=8, n_steps=20_000, forward_s=0.1, value_and_grad_s=0.3, ratio=3.0)},
     }
     res["targets"] = suite.targets(res)
     by_name = {t["target"]: t for t in res["targets"]}
@@ -121,7 +124,7 @@ def test_table_and_targets_from_a_result():
     assert by_name["gradient / forward (largest N)"]["met"] is True
     assert by_name["peak memory of the 2M-step gradient"]["met"] is True
     text = suite.table(res)
-    assert "Targets" in text and "did not finish" in text
+    assert "Targets" in text and "did not finish" in text and "= 3.00x" in text
 
 
 def test_quick_run_never_writes_over_the_committed_results(monkeypatch, capsys):

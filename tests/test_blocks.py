@@ -228,11 +228,20 @@ def test_the_samples_reverse_pass_under_vmap_equals_each_run_alone():
     system, obs = _rectangular_system(), _random_observables()
     loss = _blocks_loss((1.0, 0.0, -0.7, 0.0, 0.0), obs)
     q0 = jnp.asarray(np.random.default_rng(6).standard_normal(4) * 0.01)
-    q0s = jnp.stack([q0, 2.0 * q0, -q0])
-    grad = jax.grad(lambda q: loss(system, q, obs, newmark.CheckpointAdjoint()))
-    batched = jax.jit(jax.vmap(grad))(q0s)
+
+    def designed(q0, damping):
+        return loss(dataclasses.replace(system, C=damping * system.C), q0, obs, newmark.CheckpointAdjoint())
+
+    # Damped, the runs peak in their first chunk of blocks; with the damping reversed they
+    # grow and peak in the last: vmapped, each design's cotangents reach chunks the others'
+    # do not.
+    q0s, dampings = jnp.stack([q0, 2.0 * q0, -q0]), jnp.array([1.0, -1.0, 0.5])
+    grad = jax.grad(designed, argnums=(0, 1))
+    batched = jax.jit(jax.vmap(grad))(q0s, dampings)
     for i in range(3):
-        np.testing.assert_allclose(batched[i], jax.jit(grad)(q0s[i]), rtol=1e-11, atol=1e-14)
+        alone = jax.jit(grad)(q0s[i], dampings[i])
+        for a, b in zip(batched, alone):
+            np.testing.assert_allclose(a[i], b, rtol=1e-11, atol=1e-14 * max(1.0, float(np.max(np.abs(b)))))
 
 
 @pytest.mark.slow

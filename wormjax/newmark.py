@@ -664,6 +664,21 @@ def _steps_bwd(unroll, residuals, cotangents):
 _steps.defvjp(_steps_fwd, _steps_bwd)
 
 
+@jax.custom_batching.custom_vmap
+def _anywhere(flag):
+    """``flag`` (a bool), and under ``jax.vmap`` whether it holds for any design, unbatched:
+    the condition of a reverse pass's ``lax.cond`` that skips work whose cotangents are zero.
+    A batched condition would turn the cond into a select that runs both branches for every
+    design; with this one the branch runs for all designs where any needs it (its
+    cotangents are zero for the others) and is skipped where none does."""
+    return flag
+
+
+@_anywhere.def_vmap
+def _anywhere_vmap(axis_size, in_batched, flag):
+    return (jnp.any(flag) if in_batched[0] else flag), False
+
+
 def _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
     z_end, Z = _steps_forward(unroll, op, z0, xs)
     q = Z[:, :op.size // 2]
@@ -708,7 +723,7 @@ def _fold_bwd(unroll, dofs, residuals, cotangents):
 
     # The sums' cotangents are the run's own, the same in every chunk (often zero: a peak).
     busy = jnp.any(ct_red.sum_sq != 0.0) | jnp.any(ct_red.sum != 0.0)
-    q_bar, matrix_bar, ref_bar, f_bar = jax.lax.cond(busy, sums, no_sums)
+    q_bar, matrix_bar, ref_bar, f_bar = jax.lax.cond(_anywhere(busy), sums, no_sums)
     red_bar, extremes_bar = _response.extremes_cotangents(red, extremes, ct_red)
 
     def extremes_pullback():
@@ -720,7 +735,7 @@ def _fold_bwd(unroll, dofs, residuals, cotangents):
         return jax.tree_util.tree_map(jnp.zeros_like, (obs, q, f_next))
 
     holds = jnp.any(jnp.stack([jnp.any(c != 0.0) for c in extremes_bar]))
-    obs_bar, q_bar_ext, f_bar_ext = jax.lax.cond(holds, extremes_pullback, no_extremes)
+    obs_bar, q_bar_ext, f_bar_ext = jax.lax.cond(_anywhere(holds), extremes_pullback, no_extremes)
     if obs is not None:
         k = len(dofs)
         obs_bar = dataclasses.replace(obs_bar, matrix=obs_bar.matrix + matrix_bar[k:], ref=obs_bar.ref + ref_bar[k:])
@@ -996,7 +1011,7 @@ def _block_samples_bwd(residuals, cotangents):
         return (jax.tree_util.tree_map(jnp.zeros_like, t), jnp.zeros_like(starts),
                 jnp.zeros(mask.shape + Y.shape[-1:]))
 
-    t_bar, starts_bar, stepped_bar = jax.lax.cond(live, pullback, nothing)
+    t_bar, starts_bar, stepped_bar = jax.lax.cond(_anywhere(live), pullback, nothing)
     return t_bar, None, starts_bar, stepped_bar, None
 
 

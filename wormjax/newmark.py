@@ -679,6 +679,11 @@ def _anywhere_vmap(axis_size, in_batched, flag):
     return (jnp.any(flag) if in_batched[0] else flag), False
 
 
+def _any_nonzero(*cotangents):
+    """Whether an entry of the cotangents is not zero (:func:`_anywhere` under vmap)."""
+    return _anywhere(jnp.any(jnp.stack([jnp.any(c != 0.0) for c in cotangents])))
+
+
 def _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
     z_end, Z = _steps_forward(unroll, op, z0, xs)
     q = Z[:, :op.size // 2]
@@ -722,8 +727,7 @@ def _fold_bwd(unroll, dofs, residuals, cotangents):
         return jnp.zeros_like(q), jnp.zeros_like(matrix), jnp.zeros_like(ref), jnp.zeros_like(f_next)
 
     # The sums' cotangents are the run's own, the same in every chunk (often zero: a peak).
-    busy = jnp.any(ct_red.sum_sq != 0.0) | jnp.any(ct_red.sum != 0.0)
-    q_bar, matrix_bar, ref_bar, f_bar = jax.lax.cond(_anywhere(busy), sums, no_sums)
+    q_bar, matrix_bar, ref_bar, f_bar = jax.lax.cond(_any_nonzero(ct_red.sum_sq, ct_red.sum), sums, no_sums)
     red_bar, extremes_bar = _response.extremes_cotangents(red, extremes, ct_red)
 
     def extremes_pullback():
@@ -734,8 +738,7 @@ def _fold_bwd(unroll, dofs, residuals, cotangents):
     def no_extremes():
         return jax.tree_util.tree_map(jnp.zeros_like, (obs, q, f_next))
 
-    holds = jnp.any(jnp.stack([jnp.any(c != 0.0) for c in extremes_bar]))
-    obs_bar, q_bar_ext, f_bar_ext = jax.lax.cond(_anywhere(holds), extremes_pullback, no_extremes)
+    obs_bar, q_bar_ext, f_bar_ext = jax.lax.cond(_any_nonzero(*extremes_bar), extremes_pullback, no_extremes)
     if obs is not None:
         k = len(dofs)
         obs_bar = dataclasses.replace(obs_bar, matrix=obs_bar.matrix + matrix_bar[k:], ref=obs_bar.ref + ref_bar[k:])
@@ -996,13 +999,11 @@ def _block_samples_bwd(residuals, cotangents):
     Y_bar, extremes_bar = cotangents
     is_zero = lambda ct: isinstance(ct, jax.custom_derivatives.SymbolicZero)
     extremes_bar = tuple(jnp.zeros_like(e) if is_zero(ct) else ct for ct, e in zip(extremes_bar, extremes))
-    live = jnp.any(jnp.stack([jnp.any(ct != 0.0) for ct in extremes_bar]))
-    if not is_zero(Y_bar):
-        live = live | jnp.any(Y_bar != 0.0)
+    given = () if is_zero(Y_bar) else (Y_bar,)
 
     def pullback():
         (Y_all,) = jax.vjp(lambda y: _response.sample_extremes(y, mask.reshape(-1)), Y)[1](extremes_bar)
-        if not is_zero(Y_bar):
+        if given:
             Y_all = Y_all + Y_bar
         t_bar, starts_bar = jax.vjp(lambda tt, s: _blocks.samples(tt, branch, s, 0.0), t, starts)[1](Y_all)
         return t_bar, starts_bar, Y_all.reshape(mask.shape + Y.shape[-1:])
@@ -1011,7 +1012,7 @@ def _block_samples_bwd(residuals, cotangents):
         return (jax.tree_util.tree_map(jnp.zeros_like, t), jnp.zeros_like(starts),
                 jnp.zeros(mask.shape + Y.shape[-1:]))
 
-    t_bar, starts_bar, stepped_bar = jax.lax.cond(_anywhere(live), pullback, nothing)
+    t_bar, starts_bar, stepped_bar = jax.lax.cond(_any_nonzero(*extremes_bar, *given), pullback, nothing)
     return t_bar, None, starts_bar, stepped_bar, None
 
 

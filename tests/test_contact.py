@@ -126,7 +126,7 @@ def test_energy_balance_over_impacts():
 
 def _linear_orbit_state(p):
     a = model.assemble(p, contact="one_sided")
-    orbit = steady.periodic_orbit(shooting.linear_system(a.system), steps=2000)
+    orbit = steady.periodic_orbit(shooting.linear_system(a.system), steps_per_period=2000)
     return a, orbit
 
 
@@ -356,7 +356,7 @@ def test_subharmonic_orbit_where_the_periodic_one_is_unstable():
                                 mesh_frequency=2.0 * f_n, contact=law)
     N = 100
     dt = 1.0 / (2.0 * f_n * N)
-    linear = steady.periodic_orbit(shooting.linear_system(sys_), steps=N)
+    linear = steady.periodic_orbit(shooting.linear_system(sys_), steps_per_period=N)
     assert float(linear.radius) > 1.2
     one = shooting.shoot(sys_, dt, linear.z0, steps=N, periods=1)
     assert float(one.residual) < 1e-10 and float(one.orbit.radius) > 1.0     # exists, unstable

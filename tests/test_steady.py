@@ -124,7 +124,7 @@ def test_orbit_stats_equal_a_numpy_loop_from_the_orbit(shape, steps):
     elif shape == "switch on the last step":
         # f at the two levels with the switch on the period's last sample
         sysm = dataclasses.replace(sysm, fluctuation=fluctuation.Rectangular(1.0 + (steps - 1.5) / steps))
-    orbit = steady.periodic_orbit(sysm, steps=steps)
+    orbit = steady.periodic_orbit(sysm, steps_per_period=steps)
     assert float(orbit.radius) < 1.0
     rows = np.array([[1.0, -2.0, 0.5], [0.0, 3.0, 1.0]])
     ref = np.array([0.1, -0.2])
@@ -161,7 +161,7 @@ def rigid_chain_system(alpha=0.0):
 def test_long_time_stepping_converges_to_the_orbit():
     sysm = rigid_chain_system()
     steps = 200
-    orbit = steady.periodic_orbit(sysm, steps=steps)
+    orbit = steady.periodic_orbit(sysm, steps_per_period=steps)
     assert float(orbit.radius) < 0.9
     periods = 60
     dt = float(orbit.dt)
@@ -202,7 +202,7 @@ def test_mathieu_orbit_converges_to_the_harmonic_series_at_second_order(fm):
                                         np.full((1, 1), eps * w0**2), np.full(1, F), f, mesh_frequency=fm)
     errors = []
     for steps in (200, 400, 800):
-        orbit = steady.periodic_orbit(sysm, steps=steps)
+        orbit = steady.periodic_orbit(sysm, steps_per_period=steps)
         q = np.asarray(steady.orbit_response(sysm, orbit).q)[:, 0]
         t = np.arange(1, steps + 1) / (fm * steps)
         exact = mathieu_periodic_solution(t, w0=w0, zeta=zeta, eps=eps, fm=fm, F=F)

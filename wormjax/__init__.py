@@ -31,11 +31,13 @@ def _version() -> str:
 
 __version__ = _version()
 
-from wormjax import fluctuation, mesh, system  # noqa: E402
+# The public API: everything a user reaches is here; the modules behind it are internal.
+from wormjax.contact import LAWS as CONTACT_LAWS  # noqa: E402
+from wormjax.fluctuation import Constant, Harmonic, Rectangular, Smoothed, Table  # noqa: E402
 from wormjax.geometry import check as check_geometry  # noqa: E402
 from wormjax.mesh import DOF_NAMES  # noqa: E402
-from wormjax.metrics import peak_amplitude  # noqa: E402
-from wormjax.modal import modes  # noqa: E402
+from wormjax.metrics import metrics, peak_amplitude, rms_amplitude  # noqa: E402
+from wormjax.modal import Modes, modes  # noqa: E402
 from wormjax.model import (  # noqa: E402
     Assembly,
     assemble,
@@ -46,12 +48,30 @@ from wormjax.model import (  # noqa: E402
     self_locking_friction,
     static_equilibrium,
 )
+from wormjax.newmark import CheckpointAdjoint, DirectAdjoint  # noqa: E402
 from wormjax.params import Params  # noqa: E402
 from wormjax.presets import consistent_preset, paper_preset, preset  # noqa: E402
-from wormjax.simulation import DriveResponse, floquet_radius, simulate, steady_state  # noqa: E402
+from wormjax.simulation import CHANNEL_UNITS, DriveResponse, channel_names, floquet_radius, simulate, steady_state  # noqa: E402
+from wormjax.speed import ContactSpeedResponse, SpeedResponse, contact_speed_response, speed_response  # noqa: E402
+from wormjax.sweep import SweepResult, sweep, sweep_gradients  # noqa: E402
+from wormjax.tune import TuneResult, tune  # noqa: E402
+from wormjax.devices import use_cpu_devices  # noqa: E402
 
 __all__ = [
-    "__version__", "Assembly", "DOF_NAMES", "DriveResponse", "floquet_radius", "simulate", "Params", "assemble", "back_driving_efficiency", "check_geometry",
-    "consistent_preset", "efficiency", "fluctuation", "load_report", "mesh", "mesh_fluctuation", "modes",
-    "paper_preset", "peak_amplitude", "preset", "self_locking_friction", "static_equilibrium", "steady_state", "system",
+    "__version__",
+    # parameters and presets
+    "Params", "paper_preset", "consistent_preset", "preset", "check_geometry",
+    "Rectangular", "Smoothed", "Harmonic", "Table", "Constant",
+    # the drive's matrices and statics
+    "Assembly", "assemble", "static_equilibrium", "efficiency", "back_driving_efficiency",
+    "self_locking_friction", "load_report", "mesh_fluctuation", "DOF_NAMES", "CONTACT_LAWS",
+    # responses
+    "simulate", "steady_state", "DriveResponse", "channel_names", "CHANNEL_UNITS",
+    "CheckpointAdjoint", "DirectAdjoint",
+    # analysis and metrics
+    "modes", "Modes", "floquet_radius", "peak_amplitude", "rms_amplitude", "metrics",
+    # design
+    "sweep", "sweep_gradients", "SweepResult", "tune", "TuneResult",
+    "speed_response", "SpeedResponse", "contact_speed_response", "ContactSpeedResponse",
+    "use_cpu_devices",
 ]

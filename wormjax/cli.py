@@ -605,7 +605,7 @@ def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     mean = m.states["mean"]
     natural = sorted(float(f) for i, f in enumerate(mean.frequencies) if i not in mean.rigid and np.isfinite(f))
     resonances = speed.resonances(cfg.params, harmonics=harmonics, formulation=cfg.formulation)
-    radius = float(simulation.floquet_radius(cfg.params, cfg.simulation.dt, formulation=cfg.formulation))
+    radius = float(simulation.floquet_radius(cfg.params, dt=cfg.simulation.dt, formulation=cfg.formulation))
     return dict(modes=m, natural=natural, mesh_frequency=f_mesh, operating_rpm=rpm0, per_rpm=per_rpm,
                 rpm=np.linspace(rpm_range[0] * rpm0, rpm_range[1] * rpm0, 200), resonances=resonances,
                 floquet_radius=radius, harmonics=harmonics)
@@ -801,19 +801,19 @@ def cmd_tune(args) -> int:
     from wormjax.output import summary_table
 
     tune_table = {}
-    if args.objective:
-        tune_table["objective"] = args.objective
+    if args.channel:
+        tune_table["channel"] = args.channel
     if args.parameters:
         tune_table["parameters"] = [p.strip() for p in args.parameters.split(",") if p.strip()]
-    if args.steps is not None:
-        tune_table["steps"] = args.steps
+    if args.iterations is not None:
+        tune_table["iterations"] = args.iterations
     if args.learning_rate is not None:
         tune_table["learning_rate"] = args.learning_rate
     if args.response:
         tune_table["response"] = args.response
     cfg = build_config(args, tune=tune_table, tune_defaults={
-        "objective": tune.DEFAULT_OBJECTIVE, "parameters": list(tune.DEFAULT_PARAMETERS),
-        "learning_rate": tune.DEFAULT_LEARNING_RATE, "steps": tune.DEFAULT_STEPS})
+        "channel": tune.DEFAULT_CHANNEL, "parameters": list(tune.DEFAULT_PARAMETERS),
+        "learning_rate": tune.DEFAULT_LEARNING_RATE, "iterations": tune.DEFAULT_ITERATIONS})
     tc = cfg.tune
     bounds = tune.default_bounds(cfg.params, tc.parameters)
     bounds.update(tc.bounds_dict())
@@ -822,29 +822,29 @@ def cmd_tune(args) -> int:
         tune.check_margin(args.margin)
     except ValueError as err:
         raise _config.ConfigError(f"config error: {err}") from None
-    if tc.steps < 1:
-        raise UsageError(f"--steps {tc.steps}: must be >= 1")
+    if tc.iterations < 1:
+        raise UsageError(f"--iterations {tc.iterations}: must be >= 1")
     check_response_flags(args, tc.response)
-    est = check_resources(args, cfg, "tune", history=False, iterations=tc.steps, response=tc.response)
+    est = check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
     folder = _folder(args, "results/tune")
-    progress = _progress(args, f"tune ({tc.steps} steps)")
-    result = tune.tune(cfg.params, tc.parameters, objective=tc.objective, bounds=bounds, steps=tc.steps,
+    progress = _progress(args, f"tune ({tc.iterations} iterations)")
+    result = tune.tune(cfg.params, tc.parameters, channel=tc.channel, bounds=bounds, iterations=tc.iterations,
                        learning_rate=tc.learning_rate, formulation=cfg.formulation, contact=cfg.contact,
                        margin=args.margin,
                        **response_options(cfg, tc.response),
                        progress=None if progress is None else (lambda i, n, rec: progress(i / n, i, n)))
     from wormjax.simulation import CHANNEL_UNITS, VIBRATION_PREFIX
 
-    unit = CHANNEL_UNITS[VIBRATION_PREFIX + tc.objective]
+    unit = CHANNEL_UNITS[VIBRATION_PREFIX + tc.channel]
     keys = ["loss", "peak", "floquet_radius", *tc.parameters]
     header = ["iteration", "loss", "smooth_peak", "floquet_radius", *tc.parameters]
     folder.write_csv("path.csv", header, [[i] + [rec[k] for k in keys] for i, rec in enumerate(result.path)])
     folder.write_json(SUMMARY_JSON, dict(result.to_dict(), peak_is="smooth peak (soft maximum of |vibration|) "
-                                                                 f"of {tc.objective}, {unit}, in the "
+                                                                 f"of {tc.channel}, {unit}, in the "
                                                                  f"{response_text(cfg, tc.response)}"))
-    fig = plots.tuning_path(result.path, tc.parameters, objective=f"smooth peak of {tc.objective} [{unit}]",
+    fig = plots.tuning_path(result.path, tc.parameters, peak_label=f"smooth peak of {tc.channel} [{unit}]",
                             units={p: param_label(p) for p in tc.parameters},
-                            title=f"tuning of {', '.join(tc.parameters)}: smooth peak of {tc.objective} "
+                            title=f"tuning of {', '.join(tc.parameters)}: smooth peak of {tc.channel} "
                                   f"({response_text(cfg, tc.response)})")
     folder.write_figure("path.png", fig)
     plots.close(fig)
@@ -852,7 +852,7 @@ def cmd_tune(args) -> int:
              **{param_label(p): p for p in tc.parameters}}
     rows = [{"": "start", **{k: result.path[0][v] for k, v in shown.items()}},
             {"": "best", **{k: result.best[v] for k, v in shown.items()}}]
-    text = summary_table(rows, title=f"tuning: smooth peak (soft maximum) of {tc.objective} over "
+    text = summary_table(rows, title=f"tuning: smooth peak (soft maximum) of {tc.channel} over "
                                      f"{', '.join(tc.parameters)}")
     folder.write_text(TABLE_TXT, text + "\n")
     _say(args, text)
@@ -970,13 +970,13 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     est = check_resources(args, slowest, "response", history=False,
                           points=2 * len(speeds) * periods + CONTINUATION_PERIODS, response="steady")
     folder = _folder(args, "results/response")
-    # the branch options given on the command line; speed_response's defaults for the rest
+    # the branch options given on the command line; contact_speed_response's defaults for the rest
     branch = {name: value for name, value in (("max_points", args.max_points), ("periods", args.periods),
                                               ("accept_residual", args.accept_residual)) if value is not None}
     try:
-        result = speed.speed_response(
-            cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt, formulation=cfg.formulation,
-            contact=cfg.contact, sweep_periods=periods, **branch,
+        result = speed.contact_speed_response(
+            cfg.params, speeds, contact=cfg.contact, channels=tuple(channels), dt=cfg.simulation.dt,
+            formulation=cfg.formulation, sweep_periods=periods, **branch,
             progress=_progress(args, f"continuation and sweeps ({len(speeds)} speeds)"))
     except speed.StartOrbitError as err:
         raise UsageError(f"--periods {args.periods}: {err}") from None
@@ -1146,9 +1146,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("tune", help="gradient-based design tuning (optax) subject to Floquet stability")
     common(p, "results/tune")
-    p.add_argument("--objective", help="DOF whose peak amplitude is minimised (default theta_gy)")
+    p.add_argument("--channel", help="DOF whose peak amplitude is minimised (default theta_gy)")
     p.add_argument("--parameters", help="comma-separated Params fields (default k_w,k_g)")
-    p.add_argument("--steps", type=int, help="optimiser iterations")
+    p.add_argument("--iterations", type=int, help="optimiser iterations (default 10)")
     p.add_argument("--learning-rate", type=float)
     p.add_argument("--margin", type=float, default=None, help="required Floquet margin: radius <= 1 - margin")
     p.add_argument("--response", choices=("steady", "transient"),

@@ -38,9 +38,9 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
     mu = [0.05, 0.06]
 
     [tune]
-    objective = "theta_gy"      # required: DOF whose (smooth) peak is minimised
+    channel = "theta_gy"        # required: DOF whose (smooth) peak is minimised
     parameters = ["k_w", "k_g"] # required: Params scalar fields, in SI
-    steps = 10                  # integer >= 1
+    iterations = 10             # optimiser iterations, integer >= 1
     learning_rate = 0.2         # > 0
     response = "steady"         # "steady" | "transient": the peak minimised
     [tune.bounds]               # optional, [low, high] per tuned parameter (or _deg/_rpm)
@@ -120,9 +120,9 @@ DEFAULT_BETA = _defaults.BETA
 
 DEFAULT_RESPONSE = "steady"  # design metrics: the operating state (wormjax.metrics)
 DEFAULT_SWEEP_MODE = "grid"
-DEFAULT_SWEEP_METRICS = ("efficiency", "floquet_radius")
+DEFAULT_SWEEP_METRICS = _defaults.SWEEP_METRICS
 
-DEFAULT_TUNE_STEPS = _defaults.TUNE_STEPS
+DEFAULT_TUNE_ITERATIONS = _defaults.TUNE_ITERATIONS
 DEFAULT_LEARNING_RATE = _defaults.TUNE_LEARNING_RATE
 
 # --- vocabularies -----------------------------------------------------------------------
@@ -139,7 +139,7 @@ TOP_LEVEL_KEYS = ("preset", "wheel", "formulation", "contact")
 SECTIONS = ("params", "fluctuation", "simulation", "sweep", "tune")
 SIMULATION_KEYS = ("t_end", "dt", "settle_time", "dofs", "every", "gamma", "beta")
 SWEEP_KEYS = ("mode", "metrics", "values", "response")
-TUNE_KEYS = ("objective", "parameters", "steps", "learning_rate", "bounds", "response")
+TUNE_KEYS = ("channel", "parameters", "iterations", "learning_rate", "bounds", "response")
 
 _FIELD_INFO = {info["name"]: info for info in _params.field_info()}
 # Fields of the shapes whose default is the preset's contact ratio.
@@ -235,9 +235,9 @@ class SweepConfig:
 class TuneConfig:
     """[tune]: ``bounds`` is a tuple of (Params field, (low, high)) in SI, in file order."""
 
-    objective: str
+    channel: str
     parameters: tuple[str, ...]
-    steps: int = DEFAULT_TUNE_STEPS
+    iterations: int = DEFAULT_TUNE_ITERATIONS
     learning_rate: float = DEFAULT_LEARNING_RATE
     bounds: tuple[tuple[str, tuple[float, float]], ...] = ()
     response: str = DEFAULT_RESPONSE
@@ -246,7 +246,7 @@ class TuneConfig:
         return dict(self.bounds)
 
     def to_dict(self) -> dict:
-        return dict(objective=self.objective, parameters=list(self.parameters), steps=self.steps,
+        return dict(channel=self.channel, parameters=list(self.parameters), iterations=self.iterations,
                     learning_rate=self.learning_rate, response=self.response,
                     bounds={name: [lo, hi] for name, (lo, hi) in self.bounds})
 
@@ -660,16 +660,17 @@ def _read_tune(reader: _Reader, table, params: Params) -> TuneConfig:
     s = "tune"
     table = reader.table(s, table)
     reader.keys(s, table, TUNE_KEYS)
-    if "objective" not in table:
-        reader.fail(s, "objective", _MISSING, "missing (required): the DOF whose peak is minimised, "
-                                              f"one of {', '.join(DOF_NAMES)}")
-    objective = reader.string(s, "objective", table["objective"], DOF_NAMES, what="DOF")
+    if "channel" not in table:
+        reader.fail(s, "channel", _MISSING, "missing (required): the DOF whose peak is minimised, "
+                                            f"one of {', '.join(DOF_NAMES)}")
+    channel = reader.string(s, "channel", table["channel"], DOF_NAMES, what="DOF")
     if "parameters" not in table:
         reader.fail(s, "parameters", _MISSING, 'missing (required): the Params fields to tune, e.g. ["k_w"]')
     parameters = reader.strings(s, "parameters", table["parameters"], SCALAR_FIELDS, what="parameter")
-    steps = reader.integer(s, "steps", table["steps"]) if "steps" in table else DEFAULT_TUNE_STEPS
-    if not steps >= 1:
-        reader.fail(s, "steps", table["steps"], "must be >= 1")
+    iterations = (reader.integer(s, "iterations", table["iterations"]) if "iterations" in table
+                  else DEFAULT_TUNE_ITERATIONS)
+    if not iterations >= 1:
+        reader.fail(s, "iterations", table["iterations"], "must be >= 1")
     lr = reader.finite(s, "learning_rate", table["learning_rate"]) if "learning_rate" in table \
         else DEFAULT_LEARNING_RATE
     if not lr > 0.0:
@@ -700,7 +701,7 @@ def _read_tune(reader: _Reader, table, params: Params) -> TuneConfig:
             bounds.append((field, (low, high)))
     response = reader.string(s, "response", table["response"], _metrics.RESPONSES, what="response") \
         if "response" in table else DEFAULT_RESPONSE
-    return TuneConfig(objective=objective, parameters=parameters, steps=steps, learning_rate=lr,
+    return TuneConfig(channel=channel, parameters=parameters, iterations=iterations, learning_rate=lr,
                       bounds=tuple(bounds), response=response)
 
 

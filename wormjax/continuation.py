@@ -259,7 +259,7 @@ def follow(system, start: float, stop: float, *, steps: int, frequency_per_unit:
     if z_start is None:
         linear = _steady.periodic_orbit(_shooting.linear_system(_system_at(system, jnp.asarray(start),
                                                                            frequency_per_unit)),
-                                        gamma=gamma, beta=beta, steps=int(steps))
+                                        gamma=gamma, beta=beta, steps_per_period=int(steps))
         z_start = linear.z0
     x0 = _start_coordinates(system, jnp.asarray(z_start, dtype=jnp.float64), jnp.asarray(start),
                             frequency_per_unit=opts["frequency_per_unit"], steps=opts["steps"])
@@ -518,7 +518,7 @@ def sweep_up_down(system, values, *, steps: int, periods: int, frequency_per_uni
     if z_start is None:
         z_start = _steady.periodic_orbit(
             _shooting.linear_system(_system_at(system, jnp.asarray(values[0]), frequency_per_unit)),
-            gamma=gamma, beta=beta, steps=int(steps)).z0
+            gamma=gamma, beta=beta, steps_per_period=int(steps)).z0
     z = jnp.asarray(z_start, dtype=jnp.float64)
     n2 = z.shape[0]
     out = {d: (np.empty((values.size, n2)), np.empty((values.size, n2))) for d in ("up", "down")}

@@ -26,9 +26,17 @@ SETTLE_TIME = 0.5
 SETTLE_FRACTION = 0.25
 GAMMA = 0.5    # Newmark average acceleration: unconditionally stable, second order
 BETA = 0.25
+# The operating state (a periodic orbit) is computed at this many steps per mesh period
+# unless a dt is asked for: a number that does not depend on the worm speed, so that it is
+# known under jax.jit with the parameters traced. At the presets' 25 Hz mesh it is T / DT.
+STEPS_PER_PERIOD = 8000
+
+# Sweeps: the operating peaks of the wheel's and worm's main rotations, then efficiency
+# and stability.
+SWEEP_METRICS = ("peak:theta_gy", "peak:theta_wy", "peak:theta_gx", "efficiency", "floquet_radius")
 
 # Design tuning (wormjax.tune): Adam on the bounded log reparametrisation.
-TUNE_STEPS = 10
+TUNE_ITERATIONS = 10
 TUNE_LEARNING_RATE = 0.2
 
 

@@ -3,10 +3,10 @@
 - :func:`peak_amplitude`: peak |y| of a DOF's vibration about the static equilibrium
   (channel ``vib.<dof>``) or of any other channel (``"F_n"``, ...), exact
   (``smooth=None``) or smooth (``smooth="lse"``).
-- :func:`rms_amplitude`, :func:`mesh_force_extremes`: RMS of a channel, (min, max) of F_n.
-- :func:`metric`: the metric names of a configuration file (``"peak:theta_gx"``,
-  ``"rms:x1"``, ``"efficiency"``, ``"back_driving_efficiency"``, ``"floquet_radius"``)
-  and ``"min_mesh_force"``.
+- :func:`rms_amplitude`: RMS of a channel.
+- :func:`metrics`: metrics by name, the names of a configuration file (``"peak:theta_gx"``,
+  ``"rms:x1"``, ``"efficiency"``, ``"back_driving_efficiency"``, ``"floquet_radius"``,
+  ``"min_mesh_force"``, ``"max_mesh_force"``).
 
 Every metric is taken from one of two responses (``response=``):
 
@@ -98,30 +98,53 @@ def check_response(response, *, t_end=None, settle_time=None, chunk_steps=None) 
     return response
 
 
-def run_stats(params, *, response: str = "steady", t_end=None, dt=_defaults.DT, settle_time=None,
-              formulation="consistent", power=None, chunk_steps=None, channels=None,
-              steps_per_period=None, gamma=_defaults.GAMMA, beta=_defaults.BETA,
-              contact: str = "linear", block_steps: int | None = None) -> _newmark.Stats:
+def _options(response, dt, steps_per_period, t_end, settle_time, chunk_steps, block_steps):
+    """The run options checked against the response they belong to; dt defaults to
+    :data:`wormjax.defaults.DT` for a run from rest."""
+    check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
+    if response == "transient":
+        if steps_per_period is not None:
+            raise ValueError(f"steps_per_period applies to response='steady' (one mesh period of the orbit); "
+                             f"a run from rest takes dt, got steps_per_period = {steps_per_period!r}")
+        if block_steps is not None and not (isinstance(block_steps, int) and block_steps >= 0):
+            raise ValueError(f"block_steps must be an integer >= 0, got {block_steps!r}")
+        return _defaults.DT if dt is None else dt
+    if block_steps is not None:
+        raise ValueError(f"block_steps applies to response='transient', got block_steps = {block_steps!r}")
+    return dt
+
+
+def run_stats(params, *, channels=None, response: str = "steady", dt: float | None = None,
+              steps_per_period: int | None = None, t_end: float | None = None,
+              settle_time: float | None = None, formulation: str = "consistent",
+              contact: str = "linear", gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
+              power=None, chunk_steps: int | None = None, block_steps: int | None = None,
+              adjoint=_newmark.CheckpointAdjoint()) -> _newmark.Stats:
     """The reductions (:class:`wormjax.newmark.Stats`) of the drive's channels.
 
     Args:
         params: a :class:`wormjax.Params`.
+        channels: names to reduce (default every channel; fewer is cheaper per step).
         response: ``"steady"`` (default): one period of the periodic steady state
-            (:func:`wormjax.steady_state`; NaN where the drive is Floquet-unstable);
-            ``"transient"``: a run of ``t_end`` from rest in static equilibrium, reduced
-            after ``settle_time`` (:func:`wormjax.simulate`).
-        dt: the step (s); for the steady state, the period is round(T / dt) steps.
-        power: order of the smooth peak, or None. channels: names to reduce (default every
-            channel; fewer is cheaper per step). steps_per_period: for the steady state,
-            the steps per period instead of dt (needed where the worm speed is traced).
-        t_end, settle_time, chunk_steps: of the transient run (s, s, steps).
-        block_steps: of the transient run, as :func:`wormjax.newmark.integrate` (None: its
-            rule; 0: every step stepped).
-        contact: the mesh's contact law (:mod:`wormjax.contact`). With ``"one_sided"`` or
+            (:func:`wormjax.steady_state`; NaN where the drive is Floquet-unstable, with NaN
+            derivatives); ``"transient"``: a run of ``t_end`` from rest in static
+            equilibrium, reduced after ``settle_time`` (:func:`wormjax.simulate`).
+        dt: the step (s). Transient: default :data:`wormjax.defaults.DT`. Steady: a requested
+            step, the period then round(T / dt) steps (instead of steps_per_period).
+        steps_per_period: steady only: the steps of one mesh period (default
+            :data:`wormjax.defaults.STEPS_PER_PERIOD`; known under jit with Params traced).
+        t_end, settle_time, chunk_steps: transient only (s, s, steps per checkpointed chunk).
+        block_steps: transient only, as :func:`wormjax.newmark.integrate` (None: its rule;
+            0: every step stepped).
+        formulation, contact, gamma, beta: the drive's mesh formulation, its contact law
+            (:mod:`wormjax.contact`) and the Newmark parameters. With ``"one_sided"`` or
             ``"backlash"`` the steady state is the orbit Newton shooting finds from the
             linear orbit (:func:`wormjax.shooting.shoot`, one mesh period; NaN where it is
             unstable or Newton does not converge; :func:`wormjax.steady_state` searches
             further, warm-up and subharmonics, outside jit and vmap).
+        power: order of the smooth peak, or None.
+        adjoint: :class:`wormjax.CheckpointAdjoint` (default, reverse mode) or
+            :class:`wormjax.DirectAdjoint` (forward and reverse mode) for the time stepping.
 
     Returns:
         The :class:`wormjax.newmark.Stats`, without histories (memory independent of the
@@ -129,7 +152,7 @@ def run_stats(params, *, response: str = "steady", t_end=None, dt=_defaults.DT, 
         (:func:`wormjax.steady.orbit_stats`), for the transient of the first DOF and the
         observables.
     """
-    check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
+    dt = _options(response, dt, steps_per_period, t_end, settle_time, chunk_steps, block_steps)
     assembly = _model.assemble(params, formulation, contact)
     static = _model.static_equilibrium(assembly)
     obs = _simulation.drive_observables(params, assembly, static)
@@ -140,54 +163,58 @@ def run_stats(params, *, response: str = "steady", t_end=None, dt=_defaults.DT, 
             raise ValueError(f"channel {missing[0]!r} needs a contact law (contact = one_sided or "
                              f"backlash), got contact = {contact!r}")
         obs = obs.select(keys)
-    if response == "steady" and contact != "linear":
-        return _shot_stats(assembly.system, obs, dt, steps_per_period, gamma, beta, power)
-    if response == "steady":
-        orbit = _steady.periodic_orbit(assembly.system, None if steps_per_period is not None else dt,
-                                       gamma=gamma, beta=beta, steps=steps_per_period)
-        # Stats of the channels alone: no states of the period are formed.
-        return _steady.orbit_stats(assembly.system, orbit, obs, power=power)
-    t_end = _defaults.T_END if t_end is None else t_end
-    save = _newmark.Save(
-        dofs=(0,), observables=obs, history=False, power=power,
-        settle_time=_defaults.settle_time(t_end, settle_time),
-    )
-    out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,
-                             save=save, chunk_steps=chunk_steps, check_dt=False, block_steps=block_steps)
+    with _simulation.forward_mode_hint():
+        if response == "steady" and contact != "linear":
+            return _shot_stats(assembly.system, obs, dt, steps_per_period, gamma, beta, power)
+        if response == "steady":
+            orbit = _steady.periodic_orbit(assembly.system, dt, gamma=gamma, beta=beta,
+                                           steps_per_period=steps_per_period)
+            # Stats of the channels alone: no states of the period are formed.
+            return _steady.orbit_stats(assembly.system, orbit, obs, power=power, adjoint=adjoint)
+        t_end = _defaults.T_END if t_end is None else t_end
+        save = _newmark.Save(
+            dofs=(0,), observables=obs, history=False, power=power,
+            settle_time=_defaults.settle_time(t_end, settle_time),
+        )
+        out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta, save=save,
+                                 chunk_steps=chunk_steps, check_dt=False, block_steps=block_steps,
+                                 adjoint=adjoint)
     return out.stats
 
 
 def _shot_stats(system, obs, dt, steps_per_period, gamma, beta, power):
     """The stats of the contact law's orbit shot from the linear orbit (NaN unless accepted)."""
-    linear = _steady.periodic_orbit(_shooting.linear_system(system), None if steps_per_period is not None else dt,
-                                    gamma=gamma, beta=beta, steps=steps_per_period)
+    linear = _steady.periodic_orbit(_shooting.linear_system(system), dt, gamma=gamma, beta=beta,
+                                    steps_per_period=steps_per_period)
     shot = _shooting.shoot(system, linear.dt, linear.z0, gamma=gamma, beta=beta, steps=linear.steps)
     stats = _steady.orbit_stats(system, shot.orbit, obs, power=power)
-    converged = shot.residual < _shooting.ACCEPT_RESIDUAL
-    return jax.tree_util.tree_map(lambda x: jnp.where(converged, x, jnp.nan), stats)
+    return _steady.nan_unless(shot.residual < _shooting.ACCEPT_RESIDUAL, stats)
 
 
 def _stat(stats, name, kind):
     return getattr(stats, kind)[..., stats.names.index(channel_key(name))]
 
 
-def peak_amplitude(params, dof: str, *, response: str = "steady", dt: float = _defaults.DT,
-                   formulation: str = "consistent", contact: str = "linear", smooth=None, sharpness: float = DEFAULT_SHARPNESS,
+def peak_amplitude(params, channel: str, *, response: str = "steady", smooth=None,
+                   sharpness: float = DEFAULT_SHARPNESS, dt: float | None = None,
                    steps_per_period: int | None = None, t_end: float | None = None,
-                   settle_time: float | None = None, chunk_steps: int | None = None):
-    """Peak |vibration| of ``dof`` about the static equilibrium (or of a channel such as
+                   settle_time: float | None = None, formulation: str = "consistent",
+                   contact: str = "linear", gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
+                   chunk_steps: int | None = None, adjoint=_newmark.CheckpointAdjoint()):
+    """Peak |vibration| of a DOF about the static equilibrium (or of a channel such as
     ``"F_n"``), a scalar differentiable in every leaf of params.
 
     Args:
-        params: a :class:`wormjax.Params`. dof: a DOF or channel name.
+        params: a :class:`wormjax.Params`. channel: a DOF name (its vibration) or a channel
+            name (``"F_n"``, ``"transmission_error"``, ...).
         response: ``"steady"`` (default, the operating state: one period of the periodic
             orbit, NaN for a Floquet-unstable drive) or ``"transient"`` (a run of t_end
             from rest, peaks after settle_time; :func:`run_stats`).
         smooth: None for the exact max (its gradient is that of the sample attaining it);
             ``"lse"`` for the power mean of order ``sharpness`` (see the module
             docstring), smooth and <= the exact peak, converging to it as sharpness grows.
-        dt, formulation, steps_per_period, t_end, settle_time, chunk_steps, contact: see
-            :func:`run_stats`.
+        dt, steps_per_period, t_end, settle_time, formulation, contact, gamma, beta,
+            chunk_steps, adjoint: see :func:`run_stats`.
 
     Returns:
         The peak (unit of the channel).
@@ -195,41 +222,36 @@ def peak_amplitude(params, dof: str, *, response: str = "steady", dt: float = _d
     Example:
         >>> import jax, wormjax
         >>> p = wormjax.paper_preset()
-        >>> g = jax.grad(lambda q: peak_amplitude(q, "theta_gx", dt=2e-5))(p)
+        >>> g = jax.grad(lambda q: wormjax.peak_amplitude(q, "theta_gx", steps_per_period=2000))(p)
         >>> bool(jax.numpy.isfinite(g.mu))
         True
     """
-    channel_key(dof)
+    channel_key(channel)
     power = _check_smooth(smooth, sharpness)
-    stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
-                      formulation=formulation, power=power, chunk_steps=chunk_steps, channels=(dof,),
-                      steps_per_period=steps_per_period, contact=contact)
-    return _stat(stats, dof, "peak" if power is None else "smooth_peak")
+    stats = run_stats(params, channels=(channel,), response=response, dt=dt, steps_per_period=steps_per_period,
+                      t_end=t_end, settle_time=settle_time, formulation=formulation, contact=contact,
+                      gamma=gamma, beta=beta, power=power, chunk_steps=chunk_steps, adjoint=adjoint)
+    return _stat(stats, channel, "peak" if power is None else "smooth_peak")
 
 
-def rms_amplitude(params, dof: str, *, response: str = "steady", dt: float = _defaults.DT,
-                  formulation: str = "consistent", contact: str = "linear", steps_per_period: int | None = None,
-                  t_end: float | None = None, settle_time: float | None = None,
-                  chunk_steps: int | None = None):
-    """RMS of a DOF's vibration about equilibrium (or of a channel); arguments as
-    :func:`peak_amplitude`."""
-    channel_key(dof)
-    stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
-                      formulation=formulation, chunk_steps=chunk_steps, channels=(dof,),
-                      steps_per_period=steps_per_period, contact=contact)
-    return _stat(stats, dof, "rms")
+def rms_amplitude(params, channel: str, *, response: str = "steady", dt: float | None = None,
+                  steps_per_period: int | None = None, t_end: float | None = None,
+                  settle_time: float | None = None, formulation: str = "consistent",
+                  contact: str = "linear", gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
+                  chunk_steps: int | None = None, adjoint=_newmark.CheckpointAdjoint()):
+    """RMS of a DOF's vibration about equilibrium (or of a channel).
 
+    Args:
+        params, channel: as :func:`peak_amplitude`; the other arguments: :func:`run_stats`.
 
-def mesh_force_extremes(params, *, response: str = "steady", dt: float = _defaults.DT,
-                        formulation: str = "consistent", contact: str = "linear", steps_per_period: int | None = None,
-                        t_end: float | None = None, settle_time: float | None = None,
-                        chunk_steps: int | None = None):
-    """(min, max) of the normal mesh load F_n (N); min < 0 means the flanks would separate.
-    Arguments as :func:`peak_amplitude`."""
-    stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
-                      formulation=formulation, chunk_steps=chunk_steps, channels=("F_n",),
-                      steps_per_period=steps_per_period, contact=contact)
-    return _stat(stats, "F_n", "min"), _stat(stats, "F_n", "max")
+    Returns:
+        The RMS over the period (steady) or after the settling time (transient).
+    """
+    channel_key(channel)
+    stats = run_stats(params, channels=(channel,), response=response, dt=dt, steps_per_period=steps_per_period,
+                      t_end=t_end, settle_time=settle_time, formulation=formulation, contact=contact,
+                      gamma=gamma, beta=beta, chunk_steps=chunk_steps, adjoint=adjoint)
+    return _stat(stats, channel, "rms")
 
 
 def parse(name: str) -> tuple[str, str | None]:
@@ -267,18 +289,34 @@ def metric(params, name: str, **kwargs):
     return metrics(params, (name,), **kwargs)[0]
 
 
-def metrics(params, names, *, response: str = "steady", dt: float = _defaults.DT,
-            formulation: str = "consistent", contact: str = "linear", sharpness: float = DEFAULT_SHARPNESS,
+def metrics(params, names, *, response: str = "steady", dt: float | None = None,
             steps_per_period: int | None = None, t_end: float | None = None,
-            settle_time: float | None = None, chunk_steps: int | None = None,
-            block_steps: int | None = None) -> tuple:
-    """Several metrics from at most one response (shared by every run metric).
+            settle_time: float | None = None, formulation: str = "consistent", contact: str = "linear",
+            gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
+            sharpness: float = DEFAULT_SHARPNESS, chunk_steps: int | None = None,
+            block_steps: int | None = None, adjoint=_newmark.CheckpointAdjoint()) -> tuple:
+    """Several metrics by name from at most one response.
 
-    ``response``, ``dt``, ``steps_per_period``, ``t_end``, ``settle_time``,
-    ``chunk_steps``, ``block_steps``, ``contact``: as :func:`run_stats`; dt and steps_per_period also fix the Floquet
-    radius's step (:func:`wormjax.floquet_radius`).
+    Args:
+        params: a :class:`wormjax.Params`.
+        names: metric names (:func:`parse`): ``"peak:<channel>"``, ``"rms:<channel>"``,
+            ``"smooth_peak:<channel>"`` (power mean of order ``sharpness``),
+            ``"min_mesh_force"``, ``"max_mesh_force"``, ``"efficiency"``,
+            ``"back_driving_efficiency"``, ``"floquet_radius"``.
+        The other arguments: :func:`run_stats`. The Floquet radius takes the steady
+        state's steps per period (from dt or steps_per_period, as the steady state).
+
+    Returns:
+        A tuple of scalars, in the order of ``names``.
+
+    Example:
+        >>> import wormjax
+        >>> eff, peak = wormjax.metrics(wormjax.paper_preset(), ["efficiency", "peak:theta_gy"],
+        ...                             steps_per_period=2000)
+        >>> bool(0 < eff < 1 and peak > 0)
+        True
     """
-    check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
+    _options(response, dt, steps_per_period, t_end, settle_time, chunk_steps, block_steps)
     parsed = [parse(n) for n in names]
     stats = None
     if any(k in METRIC_KINDS or k in EXTRA_METRICS for k, _ in parsed):
@@ -286,10 +324,10 @@ def metrics(params, names, *, response: str = "steady", dt: float = _defaults.DT
         power = _check_smooth("lse", sharpness) if smooth else None
         needed = [ch if k in METRIC_KINDS else "F_n" for k, ch in parsed
                   if k in METRIC_KINDS or k in EXTRA_METRICS]
-        stats = run_stats(params, response=response, t_end=t_end, dt=dt, settle_time=settle_time,
-                          formulation=formulation, power=power, chunk_steps=chunk_steps,
-                          channels=needed, steps_per_period=steps_per_period, contact=contact,
-                          block_steps=block_steps)
+        stats = run_stats(params, channels=needed, response=response, dt=dt, steps_per_period=steps_per_period,
+                          t_end=t_end, settle_time=settle_time, formulation=formulation, contact=contact,
+                          gamma=gamma, beta=beta, power=power, chunk_steps=chunk_steps,
+                          block_steps=block_steps, adjoint=adjoint)
     out = []
     for kind, ch in parsed:
         if kind in METRIC_KINDS:
@@ -299,17 +337,12 @@ def metrics(params, names, *, response: str = "steady", dt: float = _defaults.DT
         elif kind == "max_mesh_force":
             out.append(_stat(stats, "F_n", "max"))
         elif kind == "efficiency":
-            out.append(jnp.asarray(_model.efficiency(params, formulation)))
+            out.append(jnp.asarray(_model.efficiency(params, formulation=formulation)))
         elif kind == "back_driving_efficiency":
-            out.append(jnp.asarray(_model.back_driving_efficiency(params, formulation)))
+            out.append(jnp.asarray(_model.back_driving_efficiency(params, formulation=formulation)))
         elif kind == "floquet_radius":
-            out.append(_simulation.floquet_radius(params, dt, formulation=formulation,
-                                                  steps_per_period=steps_per_period))
+            out.append(_simulation.floquet_radius(params, dt=dt, steps_per_period=steps_per_period,
+                                                  formulation=formulation, gamma=gamma, beta=beta))
         else:  # pragma: no cover - parse() only returns the kinds above
             raise ValueError(f"unknown metric {kind!r}")
     return tuple(out)
-
-
-def value_and_grad(params, name: str, **kwargs):
-    """``jax.value_and_grad`` of :func:`metric`: (value, Params of gradients)."""
-    return jax.value_and_grad(lambda p: metric(p, name, **kwargs))(params)

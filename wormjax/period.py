@@ -24,7 +24,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import jax
@@ -138,21 +137,8 @@ def block_size(steps: int) -> int:
     return 1 << max(0, math.ceil(math.log2(max(1.0, math.sqrt(steps)))))
 
 
-def _powers_of_rows_fwd_only(A, X0, count: int):
-    def body(X, _):
-        return X @ A, X
-
-    _, Xs = jax.lax.scan(body, X0, None, length=count)
-    return Xs
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
 def powers_of_rows(A, X0, count: int):
     """``X0 A^i`` for i = 0 .. count - 1 stacked (count, c, d): a scan of row products.
-
-    Differentiated by hand: the reverse pass is one scan of ``L_i = Xbar_i + L_(i+1) A^T``
-    (one product a step) and the cotangent of A is one product of the stacked rows and
-    L's afterwards, instead of an outer product accumulated at every step.
 
     Args:
         A: (d, d). X0: (c, d) the first rows. count: number of rows (static).
@@ -160,27 +146,11 @@ def powers_of_rows(A, X0, count: int):
     Returns:
         (count, c, d).
     """
-    return _powers_of_rows_fwd_only(A, X0, count)
+    def body(X, _):
+        return X @ A, X
 
-
-def _powers_of_rows_fwd(A, X0, count):
-    Xs = _powers_of_rows_fwd_only(A, X0, count)
-    return Xs, (A, Xs)
-
-
-def _powers_of_rows_bwd(count, residuals, Xs_bar):
-    A, Xs = residuals
-
-    def back(L, X_bar):
-        L = X_bar + L @ A.T
-        return L, L
-
-    L0, Ls = jax.lax.scan(back, jnp.zeros_like(Xs[0]), Xs_bar, reverse=True)
-    A_bar = jnp.einsum("icd,ice->de", Xs[:-1], Ls[1:])
-    return A_bar, L0
-
-
-powers_of_rows.defvjp(_powers_of_rows_fwd, _powers_of_rows_bwd)
+    _, Xs = jax.lax.scan(body, X0, None, length=count)
+    return Xs
 
 
 def level_samples(powers, x0, rows, count: int, block: int):

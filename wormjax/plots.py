@@ -190,17 +190,17 @@ def sensitivity_bars(names, autodiff, finite_difference=None, *, title: str | No
     return fig
 
 
-def tuning_path(path, names, *, objective: str = "smooth peak amplitude", units=None,
+def tuning_path(path, names, *, peak_label: str = "smooth peak amplitude", units=None,
                 title: str | None = None):
     """Objective, Floquet radius and normalised parameters per iteration of a tuning run
     (``path``: list of dicts with 'peak' (the smooth peak), 'floquet_radius' and the
-    parameter values). objective: its axis label with unit; units: name -> legend label
+    parameter values). peak_label: its axis label with unit; units: name -> legend label
     (e.g. ``{"k_g": "k_g [N/m]"}``)."""
     units = units or {}
     it = np.arange(len(path))
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     axes[0].semilogy(it, [p["peak"] for p in path], "o-", ms=3)
-    axes[0].set_ylabel(objective, fontsize=8)
+    axes[0].set_ylabel(peak_label, fontsize=8)
     axes[1].plot(it, [p["floquet_radius"] for p in path], "o-", ms=3)
     axes[1].axhline(1.0, color="C3", ls="--", lw=0.8, label="radius 1: stability limit")
     axes[1].set_ylabel("Floquet radius [-]", fontsize=8)

@@ -34,6 +34,7 @@ the operating state, one period of the periodic orbit the time stepping converge
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import warnings
@@ -53,7 +54,6 @@ from wormjax import shooting as _shooting
 from wormjax import stability as _stability
 from wormjax import statics as _statics
 from wormjax import steady as _steady
-from wormjax import step as _step
 
 
 VIBRATION_PREFIX = "vib."
@@ -225,6 +225,30 @@ jax.tree_util.register_dataclass(
 )
 
 
+def _drive_response(out, static, **fields) -> DriveResponse:
+    """The :class:`DriveResponse` of an integrator or orbit output ``out`` (a
+    :class:`wormjax.response.Response`): every DriveResponse is made here."""
+    fields = dict(dict(t=out.t, q=out.q, v=out.v, a=out.a, y=out.y, channels=out.stats,
+                       final=out.final, first_nonfinite=out.first_nonfinite,
+                       envelope=getattr(out, "envelope", None), dof_names=out.dof_names,
+                       channel_names=out.observable_names, dt=out.dt, n_steps=out.n_steps), **fields)
+    return DriveResponse(static=static, **fields)
+
+
+@contextlib.contextmanager
+def forward_mode_hint():
+    """Turns JAX's error for forward mode through the reverse-only adjoint into one line
+    naming the option that supports it."""
+    try:
+        yield
+    except TypeError as err:
+        if "forward-mode" in str(err) and "custom_vjp" in str(err):
+            raise TypeError("forward-mode differentiation (jax.jvp, jax.jacfwd, jax.hessian) of a run needs "
+                            "adjoint=wormjax.DirectAdjoint(); the default wormjax.CheckpointAdjoint() is "
+                            "reverse mode only") from None
+        raise
+
+
 def _with_warnings(response: DriveResponse, found: list, where: str, backlash: float) -> DriveResponse:
     """The response with its warnings, each also issued as a Python warning: for the linear
     mesh a flank separation where F_n < 0, for the one-sided law a back flank that would
@@ -246,7 +270,7 @@ def _with_warnings(response: DriveResponse, found: list, where: str, backlash: f
 
 
 @functools.partial(jax.jit, static_argnames=("formulation", "contact"))
-def _drive_parts(params, *, formulation, contact="linear"):
+def drive_parts(params, *, formulation, contact="linear"):
     """The assembled drive, its static equilibrium and its channels, in one compiled call."""
     assembly = _model.assemble(params, formulation, contact)
     static = _model.static_equilibrium(assembly)
@@ -260,7 +284,8 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
              envelope: bool = False,
              gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA, q0=None, v0=None,
              floquet: bool = True, progress=None, chunk_steps: int | None = None,
-             segment_steps: int | None = None, on_segment=None) -> DriveResponse:
+             segment_steps: int | None = None, on_segment=None,
+             adjoint=_newmark.CheckpointAdjoint()) -> DriveResponse:
     """Simulate the drive from rest in static equilibrium (or from q0, v0).
 
     t_end, dt: horizon and step (s). contact: the mesh's contact law, ``"linear"`` (the
@@ -290,6 +315,9 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
     reductions of the whole run (:func:`wormjax.newmark.combine_stats`): the same states,
     histories and peaks as the one-shot run, RMS and mean to round-off. Not with t_start,
     t_stop, or traced arguments.
+    adjoint: how the run is differentiated: :class:`wormjax.CheckpointAdjoint` (default,
+    reverse mode in bounded memory) or :class:`wormjax.DirectAdjoint` (forward and reverse
+    mode: ``jax.jvp``, ``jax.jacfwd``, ``jax.hessian``).
 
     Example:
         >>> import wormjax
@@ -301,25 +329,26 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
     _model.check_formulation(formulation)
     _contact.check_law(contact)
     _params.validate(params)
-    assembly, static, observables = _drive_parts(params, formulation=formulation, contact=contact)
+    assembly, static, observables = drive_parts(params, formulation=formulation, contact=contact)
     save = _newmark.Save(
         dofs=dofs, observables=observables, history=history,
         every=every, t_start=t_start, t_stop=t_stop, velocities=velocities,
         accelerations=accelerations, settle_time=settle_time, envelope=envelope,
     )
     concrete = not _checks.is_traced(params, q0, v0)
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, forward_mode_hint():
         warnings.simplefilter("always")
         if segment_steps is None:
             out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta,
-                                     q0=q0, v0=v0, save=save, progress=progress, chunk_steps=chunk_steps)
+                                     q0=q0, v0=v0, save=save, progress=progress, chunk_steps=chunk_steps,
+                                     adjoint=adjoint)
         else:
             if not concrete or t_start != 0.0 or t_stop is not None:
                 raise ValueError("segment_steps needs concrete arguments and the whole run's history "
                                  "(t_start = 0, t_stop = None)")
             out = _segments(assembly, static, save, t_end=t_end, dt=dt, gamma=gamma, beta=beta, q0=q0,
                             v0=v0, progress=progress, chunk_steps=chunk_steps, segment_steps=segment_steps,
-                            on_segment=on_segment, meta=dict(formulation=formulation,
+                            on_segment=on_segment, meta=dict(formulation=formulation, contact=contact,
                                                               settle_time=float(settle_time)))
     found = [str(w.message) for w in caught]
     report = None
@@ -330,12 +359,8 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
         found += [str(w.message) for w in caught]
         if not report.stable:
             found.append(f"Floquet: {report.message}; peak amplitudes of this run are not meaningful")
-    response = DriveResponse(
-        t=out.t, q=out.q, v=out.v, a=out.a, y=out.y, channels=out.stats, static=static,
-        final=out.final, first_nonfinite=out.first_nonfinite, envelope=out.envelope, dof_names=out.dof_names,
-        channel_names=out.observable_names, formulation=formulation, contact=contact, dt=out.dt,
-        n_steps=out.n_steps, settle_time=float(settle_time), floquet=report,
-    )
+    response = _drive_response(out, static, formulation=formulation, contact=contact,
+                               settle_time=float(settle_time), floquet=report)
     return _with_warnings(response, found, "", float(params.backlash)) if concrete else response
 
 
@@ -370,31 +395,29 @@ def _segments(assembly, static, save, *, t_end, dt, gamma, beta, q0, v0, progres
                                  stop_step=stop, check_dt=k == 0)
         parts.append(out.stats)
         if on_segment is not None:
-            on_segment(DriveResponse(
-                t=out.t, q=out.q, v=out.v, a=out.a, y=out.y, channels=out.stats, static=static,
-                final=out.final, first_nonfinite=out.first_nonfinite, envelope=out.envelope,
-                dof_names=out.dof_names, channel_names=out.observable_names, dt=out.dt, n_steps=out.n_steps,
-                **meta))
+            on_segment(_drive_response(out, static, **meta))
         q0, v0, k = out.final.q, out.final.v, stop
     return dataclasses.replace(out, t=None, q=None, v=None, a=None, y=None, envelope=None,
                                stats=_newmark.combine_stats(parts), n_steps=n_total)
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "formulation", "gamma", "beta"))
-def _steady_parts(params, dt, *, steps, formulation, gamma, beta):
+@functools.partial(jax.jit, static_argnames=("steps", "formulation", "gamma", "beta", "adjoint"))
+def _steady_parts(params, *, steps, formulation, gamma, beta, adjoint):
     """The orbit, its period response with the drive's channels, the static state, closure."""
     assembly = _model.assemble(params, formulation)
     static = _model.static_equilibrium(assembly)
-    orbit = _steady.periodic_orbit(assembly.system, gamma=gamma, beta=beta, steps=steps)
-    out = _steady.orbit_response(assembly.system, orbit, drive_observables(params, assembly, static))
+    orbit = _steady.periodic_orbit(assembly.system, gamma=gamma, beta=beta, steps_per_period=steps)
+    out = _steady.orbit_response(assembly.system, orbit, drive_observables(params, assembly, static),
+                                 adjoint=adjoint)
     return orbit, out, static, _steady.closure(assembly.system, orbit, out.final)
 
 
-def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | None = None,
+def steady_state(params, *, steps_per_period: int | None = None, dt: float | None = None,
                  formulation: str = "consistent", contact: str = "linear",
                  gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
                  warmup_periods: int = _defaults.WARMUP_PERIODS,
-                 max_periods: int = _defaults.MAX_ORBIT_PERIODS) -> DriveResponse:
+                 max_periods: int = _defaults.MAX_ORBIT_PERIODS,
+                 adjoint=_newmark.CheckpointAdjoint()) -> DriveResponse:
     """The operating state: one mesh period of the drive's periodic steady state.
 
     The T-periodic orbit of the discretised drive under its constant load
@@ -407,9 +430,10 @@ def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | No
 
     Args:
         params: a :class:`wormjax.Params`.
-        dt: requested step (s); the period is round(T / dt) steps of T / steps.
-        steps_per_period: the number of steps per mesh period instead of dt (needed where
-            the worm speed is traced, e.g. vmapped).
+        steps_per_period: the steps of one mesh period T, each T / steps long (default
+            :data:`wormjax.defaults.STEPS_PER_PERIOD`, 8000: T / 5e-6 s at the presets).
+        dt: instead of steps_per_period, a requested step (s): the period is then
+            round(T / dt) steps of T / steps (the worm speed must not be traced).
         formulation: ``"consistent"`` or ``"paper"``. gamma, beta: Newmark parameters.
         contact: the mesh's contact law (:mod:`wormjax.contact`). With ``"one_sided"`` or
             ``"backlash"`` the orbit is found by Newton shooting (:mod:`wormjax.shooting`),
@@ -418,8 +442,9 @@ def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | No
             linear orbit nudged along its most unstable Floquet mode, trying orbits of
             1 .. ``max_periods`` mesh periods (subharmonics) in turn. Where none is stable
             the drive has no periodic operating state within that bound: NaN peaks and a
-            warning (``orbit_periods`` 0).
+            warning (``orbit_periods`` 0). That search runs outside jit and vmap.
         warmup_periods, max_periods: the bounds of that search (contact laws only).
+        adjoint: how the period's steps are differentiated (as :func:`simulate`).
 
     Returns:
         A :class:`DriveResponse` of one period, or of k periods for a subharmonic orbit
@@ -427,7 +452,7 @@ def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | No
 
     Example:
         >>> import wormjax
-        >>> r = wormjax.steady_state(wormjax.paper_preset(), dt=1e-5)
+        >>> r = wormjax.steady_state(wormjax.paper_preset(), steps_per_period=4000)
         >>> r.n_steps, bool(r.extremes("F_n")[0] > 0)   # in operation the flanks stay loaded
         (4000, True)
     """
@@ -438,14 +463,15 @@ def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | No
     concrete = not _checks.is_traced(params)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        steps, dt_used = _step.steps_per_period(_model.mesh_frequency(params), dt, steps_per_period)
+        steps, dt_used = _steady.resolve_steps(_model.mesh_frequency(params), dt, steps_per_period)
     found = [str(w.message) for w in caught]
     if contact != "linear":
         return _contact_steady_state(params, dt_used, steps=steps, formulation=formulation, contact=contact,
                                      gamma=gamma, beta=beta, warmup_periods=warmup_periods,
                                      max_periods=max_periods, found=found, concrete=concrete)
-    orbit, out, static, closure = _steady_parts(params, dt_used, steps=steps, formulation=formulation,
-                                                gamma=gamma, beta=beta)
+    with forward_mode_hint():
+        orbit, out, static, closure = _steady_parts(params, steps=steps, formulation=formulation,
+                                                    gamma=gamma, beta=beta, adjoint=adjoint)
     report = None
     if concrete:
         lam = np.linalg.eigvals(np.asarray(orbit.elastic))
@@ -455,21 +481,19 @@ def steady_state(params, *, dt: float = _defaults.DT, steps_per_period: int | No
         if not report.stable:
             found.append(f"Floquet: {report.message}; the drive has no operating state, its steady "
                          f"peaks are NaN")
-    response = DriveResponse(
-        t=out.t, q=out.q, v=out.v, a=None, y=out.y, channels=out.stats, static=static,
-        final=out.final, first_nonfinite=out.first_nonfinite, closure=closure,
-        dof_names=out.dof_names, channel_names=out.observable_names, formulation=formulation,
-        dt=float(dt_used) if concrete else 0.0, n_steps=steps, settle_time=0.0, floquet=report,
-    )
+    response = _drive_response(out, static, a=None, closure=closure, formulation=formulation,
+                               dt=float(dt_used) if concrete else 0.0, n_steps=steps, settle_time=0.0,
+                               floquet=report)
     return (_with_warnings(response, found, " in the operating state", float(params.backlash)) if concrete
             else response)
 
 
 @functools.partial(jax.jit, static_argnames=("steps", "formulation", "contact", "gamma", "beta"))
-def _linear_start(params, dt, *, steps, formulation, contact, gamma, beta):
+def _linear_start(params, *, steps, formulation, contact, gamma, beta):
     """The drive with its contact law, its channels, and the linear orbit that starts the search."""
-    assembly, static, obs = _drive_parts(params, formulation=formulation, contact=contact)
-    linear = _steady.periodic_orbit(_shooting.linear_system(assembly.system), gamma=gamma, beta=beta, steps=steps)
+    assembly, static, obs = drive_parts(params, formulation=formulation, contact=contact)
+    linear = _steady.periodic_orbit(_shooting.linear_system(assembly.system), gamma=gamma, beta=beta,
+                                    steps_per_period=steps)
     return assembly, static, obs, linear
 
 
@@ -507,7 +531,7 @@ def _contact_steady_state(params, dt, *, steps, formulation, contact, gamma, bet
     for name, value in (("warmup_periods", warmup_periods), ("max_periods", max_periods)):
         if not _checks.is_integer(value) or value < (0 if name == "warmup_periods" else 1):
             raise ValueError(f"{name} must be an integer >= {0 if name == 'warmup_periods' else 1}, got {value!r}")
-    assembly, static, obs, linear = _linear_start(params, dt, steps=steps, formulation=formulation,
+    assembly, static, obs, linear = _linear_start(params, steps=steps, formulation=formulation,
                                                   contact=contact, gamma=gamma, beta=beta)
     system = assembly.system
     shoot = functools.partial(_shooting.shoot, system, dt, gamma=gamma, beta=beta, steps=steps)
@@ -540,24 +564,25 @@ def _contact_steady_state(params, dt, *, steps, formulation, contact, gamma, bet
     elif result.periods > 1:
         found = found + [f"the operating state is a subharmonic orbit of {result.periods} mesh periods "
                          f"(the {result.periods - 1} shorter ones are unstable or were not found)"]
-    response = DriveResponse(
-        t=out.t, q=out.q, v=out.v, a=None, y=out.y, channels=channels, static=static,
-        final=out.final, first_nonfinite=out.first_nonfinite, closure=closure,
-        dof_names=out.dof_names, channel_names=out.observable_names, formulation=formulation,
-        contact=contact, orbit_periods=result.periods if accepted else 0, dt=float(dt),
-        n_steps=orbit.steps, settle_time=0.0, floquet=report,
-    )
+    response = _drive_response(out, static, a=None, channels=channels, closure=closure, formulation=formulation,
+                               contact=contact, orbit_periods=result.periods if accepted else 0, dt=float(dt),
+                               n_steps=orbit.steps, settle_time=0.0, floquet=report)
     return _with_warnings(response, found, " in the operating state", float(params.backlash))
 
 
-def floquet_radius(params, dt: float = _defaults.DT, *, formulation: str = "consistent",
-                   gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
-                   steps_per_period: int | None = None):
+def floquet_radius(params, *, steps_per_period: int | None = None, dt: float | None = None,
+                   formulation: str = "consistent", gamma: float = _defaults.GAMMA,
+                   beta: float = _defaults.BETA):
     """Floquet radius of the discretised drive over one mesh period (differentiable,
     vmappable); > 1 means a free vibration grows by that factor every period.
 
-    steps_per_period: steps in one mesh period; needed where the worm speed is traced
-    (e.g. vmapped), since it fixes the length of the scan. Default round(T / dt).
+    Args:
+        params: a :class:`wormjax.Params`.
+        steps_per_period, dt: the period's steps, as :func:`steady_state`.
+        formulation, gamma, beta: as :func:`steady_state`.
+
+    Returns:
+        The largest modulus of the elastic Floquet multipliers (a scalar).
 
     Example:
         >>> import wormjax
@@ -565,5 +590,5 @@ def floquet_radius(params, dt: float = _defaults.DT, *, formulation: str = "cons
         True
     """
     assembly = _model.assemble(params, formulation)
-    return _stability.radius(assembly.system, dt, gamma=gamma, beta=beta,
-                                     steps_per_period=steps_per_period)
+    steps, dt_used = _steady.resolve_steps(_model.mesh_frequency(params), dt, steps_per_period)
+    return _stability.radius(assembly.system, dt_used, gamma=gamma, beta=beta, steps_per_period=steps)

@@ -11,17 +11,16 @@ Every speed takes the same number of steps per mesh period, set at the lowest sp
 ``dt``, so all points run vmapped in one compiled program (:func:`wormjax.sweep.sweep`)
 and every speed's step is at most dt.
 
-With a contact law (``contact="one_sided"`` or ``"backlash"``) the operating state can
-have several orbits at one speed: the T-periodic orbit is followed over the speed range by
-pseudo-arclength continuation (:func:`wormjax.continuation.follow`), through its folds,
-with the stability of every point (:class:`ContactSpeedResponse`); beside it a brute-force
+With a contact law (:func:`contact_speed_response`, ``"one_sided"`` or ``"backlash"``) the
+operating state can have several orbits at one speed: the T-periodic orbit is followed over
+the speed range by pseudo-arclength continuation (:func:`wormjax.continuation.follow`),
+through its folds, with the stability of every point (:class:`ContactSpeedResponse`); beside it a brute-force
 up and down sweep by time stepping over the speeds asked for checks it (the jump between
 the two sweeps, the hysteresis, lies between the folds).
 
 Example:
     >>> import wormjax
-    >>> from wormjax.speed import speed_response
-    >>> r = speed_response(wormjax.paper_preset(), [1200.0, 1500.0], dt=4e-5)
+    >>> r = wormjax.speed_response(wormjax.paper_preset(), [1200.0, 1500.0], dt=4e-5)
     >>> r.rpm.shape, bool(r.dynamic_factor[1] > 1.0)
     ((2,), True)
 """
@@ -40,7 +39,8 @@ from wormjax import model as _model
 from wormjax import sweep as _sweep
 from wormjax.params import RPM
 
-__all__ = ["ContactSpeedResponse", "SpeedResponse", "StartOrbitError", "resonances", "speed_response"]
+__all__ = ["ContactSpeedResponse", "SpeedResponse", "StartOrbitError", "contact_speed_response", "resonances",
+           "speed_response"]
 
 DEFAULT_CHANNELS = ("theta_gy", "theta_wy", "theta_gx")
 # Mesh periods of time stepping per speed in the brute-force sweep of a contact law: the
@@ -115,49 +115,37 @@ def resonances(params, rpm_min: float = 0.0, rpm_max: float = float("inf"), *, h
     return sorted(out, key=lambda r: r["resonant_rpm"])
 
 
-def speed_response(params, rpm, *, channels=DEFAULT_CHANNELS, dt: float = _defaults.DT,
-                   formulation: str = "consistent", harmonics: int = 4, batch_size: int | None = None,
-                   shard: bool = True, progress=None, contact: str = "linear",
-                   sweep_periods: int = SWEEP_PERIODS, max_points: int = MAX_BRANCH_POINTS, ds_max: float = 0.1,
-                   periods: int = 1, accept_residual: float = _continuation.ACCEPT_RESIDUAL):
-    """The operating state of the drive at each worm speed.
-
-    Args:
-        params: a :class:`wormjax.Params`; its motor torque is kept at every speed.
-        rpm: worm speeds (rpm), > 0; with a contact law increasing or decreasing: the branch
-            runs from the first to the last, the brute-force sweeps over them in increasing
-            order.
-        channels: DOF or channel names whose steady peaks are kept.
-        dt: the step at the lowest speed (s); every speed takes the same steps per period.
-        formulation: mesh formulation. harmonics: mesh-frequency harmonics of the resonances.
-        batch_size, shard, progress: as :func:`wormjax.sweep.sweep` (progress also for the
-            continuation and the sweeps: callable(fraction, done, total)).
-        contact: the mesh's contact law; with ``"one_sided"`` or ``"backlash"`` the result
-            is a :class:`ContactSpeedResponse` (module docstring).
-        sweep_periods: mesh periods per speed of the brute-force sweeps (contact laws).
-        max_points, ds_max, accept_residual: of the continuation
-            (:func:`wormjax.continuation.follow`).
-        periods: k, the branch's orbits' length in mesh periods (contact laws; k > 1 follows
-            a subharmonic branch from the first speed, where :func:`wormjax.steady_state`
-            must find a k-period orbit).
-
-    Returns:
-        A :class:`SpeedResponse` (linear mesh) or a :class:`ContactSpeedResponse`.
-    """
-    _contact.check_law(contact)
+def _checked_speeds(rpm, channels):
     rpm = np.asarray(rpm, dtype=np.float64).reshape(-1)
     if rpm.size == 0 or not np.all(np.isfinite(rpm)) or np.any(rpm <= 0.0):
         raise ValueError(f"rpm must be finite speeds > 0, got {rpm.tolist()}")
-    channels = (channels,) if isinstance(channels, str) else tuple(channels)
-    if contact != "linear":
-        return _contact_speed_response(params, rpm, channels=channels, dt=dt, formulation=formulation,
-                                       contact=contact, harmonics=harmonics, sweep_periods=sweep_periods,
-                                       max_points=max_points, ds_max=ds_max, periods=periods,
-                                       accept_residual=accept_residual, progress=progress)
+    return rpm, ((channels,) if isinstance(channels, str) else tuple(channels))
+
+
+def speed_response(params, rpm, *, channels=DEFAULT_CHANNELS, dt: float = _defaults.DT,
+                   formulation: str = "consistent", gamma: float = _defaults.GAMMA,
+                   beta: float = _defaults.BETA, harmonics: int = 4, batch_size: int | None = None,
+                   shard: bool = True, progress=None) -> SpeedResponse:
+    """The operating state of the drive with the linear mesh at each worm speed.
+
+    Args:
+        params: a :class:`wormjax.Params`; its motor torque is kept at every speed.
+        rpm: worm speeds (rpm), > 0.
+        channels: DOF or channel names whose steady peaks are kept.
+        dt: the step at the lowest speed (s); every speed takes the same steps per period.
+        formulation, gamma, beta: mesh formulation and Newmark parameters.
+        harmonics: mesh-frequency harmonics of the resonances.
+        batch_size, shard, progress: as :func:`wormjax.sweep`.
+
+    Returns:
+        A :class:`SpeedResponse` (NaN peaks at the Floquet-unstable speeds).
+    """
+    rpm, channels = _checked_speeds(rpm, channels)
     names = tuple(f"peak:{c}" for c in channels) + ("max_mesh_force", "floquet_radius")
     base = params.replace(worm_speed=float(rpm.min()) * RPM)   # fixes the steps per period
     result = _sweep.sweep(base, {"worm_speed": list(rpm * RPM)}, mode="zip", metrics=names, response="steady",
-                          dt=dt, formulation=formulation, batch_size=batch_size, shard=shard, progress=progress)
+                          dt=dt, formulation=formulation, gamma=gamma, beta=beta, batch_size=batch_size,
+                          shard=shard, progress=progress)
     assembly = _model.assemble(params, formulation)
     static = _model.static_equilibrium(assembly)
     static_force = float(assembly.mean_fluctuation * assembly.pair_stiffness
@@ -272,15 +260,42 @@ class ContactSpeedResponse:
                        for d in ("up", "down")})
 
 
-def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, harmonics, sweep_periods,
-                            max_points, ds_max, periods, accept_residual, progress) -> ContactSpeedResponse:
-    """:func:`speed_response` with a contact law (the continuation and the sweeps)."""
+def contact_speed_response(params, rpm, *, contact: str = "one_sided", channels=DEFAULT_CHANNELS,
+                           dt: float = _defaults.DT, formulation: str = "consistent", harmonics: int = 4,
+                           sweep_periods: int = SWEEP_PERIODS, max_points: int = MAX_BRANCH_POINTS,
+                           ds_max: float = 0.1, periods: int = 1,
+                           accept_residual: float = _continuation.ACCEPT_RESIDUAL,
+                           progress=None) -> ContactSpeedResponse:
+    """The speed response of a drive with a contact law: its periodic branch followed by
+    pseudo-arclength continuation beside brute-force up and down sweeps (module docstring).
+
+    Args:
+        params: a :class:`wormjax.Params`; its motor torque is kept at every speed.
+        rpm: at least two increasing or decreasing worm speeds (rpm): the branch runs from
+            the first to the last, the brute-force sweeps over them in increasing order.
+        contact: ``"one_sided"`` or ``"backlash"``.
+        channels, dt, formulation, harmonics: as :func:`speed_response`.
+        sweep_periods: mesh periods per speed of the brute-force sweeps.
+        max_points, ds_max, accept_residual: of the continuation
+            (:func:`wormjax.continuation.follow`).
+        periods: k, the branch's orbits' length in mesh periods (k > 1 follows a
+            subharmonic branch from the first speed, where :func:`wormjax.steady_state` must
+            find a k-period orbit).
+        progress: callable(fraction, done, total) over the continuation and the sweeps.
+
+    Returns:
+        A :class:`ContactSpeedResponse`.
+    """
     import warnings
 
     from wormjax import metrics as _metrics
     from wormjax import simulation as _simulation
     from wormjax import step as _step
 
+    if _contact.check_law(contact) == "linear":
+        raise ValueError("contact_speed_response needs contact = 'one_sided' or 'backlash'; "
+                         "wormjax.speed_response gives the linear mesh's")
+    rpm, channels = _checked_speeds(rpm, channels)
     steps_apart = np.diff(rpm)
     if rpm.size < 2 or not (np.all(steps_apart > 0.0) or np.all(steps_apart < 0.0)):
         raise ValueError(f"rpm must be at least two increasing or decreasing speeds with a contact law (the branch "
@@ -300,7 +315,7 @@ def _contact_speed_response(params, rpm, *, channels, dt, formulation, contact, 
                               + (f"an orbit of {found} mesh period{'s' if found > 1 else ''}" if found
                                  else "no periodic orbit")
                               + f"; start the branch where steady_state finds an orbit of {periods} periods")
-    assembly, static, obs = _simulation._drive_parts(lowest, formulation=formulation, contact=contact)
+    assembly, static, obs = _simulation.drive_parts(lowest, formulation=formulation, contact=contact)
     system = assembly.system
     per_rpm = float(_model.mesh_frequency(lowest)) / float(grid[0])
     # The branch starts on steady_state's orbit where that has the branch's period, else (a

@@ -18,15 +18,18 @@ and the mesh damper's coupling to the rotation), which no reported vibration con
 (:func:`wormjax.statics.rigid_projector`). The system is solved in the scaled state
 (q, dt v), whose entries are of one order.
 
-Gradients go through the implicit function theorem: the solve is a primitive whose reverse
-pass is one solve with the transposed matrix, not the solver's elimination steps.
+Derivatives go through the implicit function theorem in forward and reverse mode alike:
+the solve is ``jax.lax.custom_linear_solve`` (:func:`wormjax.linalg.solve`), whose tangent
+and cotangent are one solve each with the matrix or its transpose, never the solver's
+elimination steps. Where the drive has no operating state (Floquet radius > 1) every
+statistic is NaN and so is each of its derivatives (:func:`nan_unless`).
 
 Example:
     >>> import numpy as np, wormjax
     >>> from wormjax import steady
     >>> sys = wormjax.system.from_matrices(np.eye(1), 0.5 * np.eye(1), 4.0 * np.eye(1),
     ...                                    np.zeros((1, 1)), np.ones(1))
-    >>> orbit = steady.periodic_orbit(sys, 1e-2, steps=100)
+    >>> orbit = steady.periodic_orbit(sys, steps_per_period=100)
     >>> round(float(orbit.z0[0]), 6)   # a constant load: the static deflection 1 / 4
     0.25
 """
@@ -40,6 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from wormjax import checks as _checks
+from wormjax import defaults as _defaults
 from wormjax import linalg as _linalg
 from wormjax import newmark as _newmark
 from wormjax import response as _response
@@ -48,8 +52,8 @@ from wormjax import stability as _stability
 from wormjax import statics as _statics
 from wormjax import step as _step
 
-__all__ = ["MARGINAL_TOL", "PeriodicOrbit", "closure", "orbit_coordinates", "orbit_response", "orbit_stats",
-           "periodic_orbit"]
+__all__ = ["MARGINAL_TOL", "PeriodicOrbit", "closure", "nan_unless", "orbit_coordinates", "orbit_response",
+           "orbit_stats", "periodic_orbit", "resolve_steps"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,26 +84,6 @@ class PeriodicOrbit:
 jax.tree_util.register_dataclass(
     PeriodicOrbit, data_fields=["z0", "drift", "elastic", "radius", "dt", "op", "levels"],
     meta_fields=["steps"])
-
-
-@jax.custom_vjp
-def _fixed_point_solve(A, b):
-    """A^-1 b, differentiated by the implicit function theorem."""
-    return _linalg.solve(A, b)
-
-
-def _fixed_point_solve_fwd(A, b):
-    x = _linalg.solve(A, b)
-    return x, (A, x)
-
-
-def _fixed_point_solve_bwd(residuals, x_bar):
-    A, x = residuals
-    mu = _linalg.solve(A.T, x_bar)
-    return -jnp.outer(mu, x), mu
-
-
-_fixed_point_solve.defvjp(_fixed_point_solve_fwd, _fixed_point_solve_bwd)
 
 
 def orbit_coordinates(system, dt):
@@ -140,10 +124,10 @@ def _orbit(system, dt, gamma, beta, steps):
     c_s = c * scale
     eye = jnp.eye(2 * n)
     if U is None:
-        z0_s = _fixed_point_solve(eye - Phi_s, c_s)
+        z0_s = _linalg.solve(eye - Phi_s, c_s)
         drift = jnp.zeros(2)
     else:
-        x = _fixed_point_solve(jnp.concatenate([(eye - Phi_s) @ Q, U], axis=1), c_s)
+        x = _linalg.solve(jnp.concatenate([(eye - Phi_s) @ Q, U], axis=1), c_s)
         z0_s, drift = Q @ x[: 2 * n - 2], x[2 * n - 2:]
     elastic = jax.lax.stop_gradient(_stability.elastic_map(system, Phi_s))
     return PeriodicOrbit(z0=z0_s / scale, drift=drift, elastic=elastic,
@@ -151,25 +135,55 @@ def _orbit(system, dt, gamma, beta, steps):
                          levels=levels)
 
 
-def periodic_orbit(system, dt=None, *, gamma=0.5, beta=0.25, steps=None) -> PeriodicOrbit:
+def resolve_steps(mesh_frequency, dt=None, steps_per_period=None, *, stacklevel: int = 4):
+    """The steps of one mesh period and the step that makes the period exact.
+
+    Args:
+        mesh_frequency: 1 / T (Hz); may be traced unless dt is given.
+        dt: a requested step (s): the period is then ``round(T / dt)`` steps (T concrete).
+        steps_per_period: the steps per period, given directly. With neither,
+            :data:`wormjax.defaults.STEPS_PER_PERIOD`; not both.
+
+    Returns:
+        (steps, dt_used): an int and ``T / steps`` (s).
+    """
+    if dt is not None and steps_per_period is not None:
+        raise ValueError(f"give dt or steps_per_period, not both (got dt = {dt!r}, "
+                         f"steps_per_period = {steps_per_period!r})")
+    if dt is None and steps_per_period is None:
+        steps_per_period = _defaults.STEPS_PER_PERIOD
+    return _step.steps_per_period(mesh_frequency, dt, steps_per_period, stacklevel=stacklevel)
+
+
+def nan_unless(ok, tree):
+    """``tree`` where ``ok``, else NaN, with NaN derivatives there too.
+
+    ``jnp.where(ok, x, nan)`` would give a zero derivative where the value is NaN (an
+    optimiser would see a plateau); ``x * where(ok, 1, nan)`` carries the NaN into every
+    tangent and cotangent.
+    """
+    factor = jnp.where(ok, 1.0, jnp.nan)
+    return jax.tree_util.tree_map(lambda x: x * factor, tree)
+
+
+def periodic_orbit(system, dt=None, *, gamma=0.5, beta=0.25, steps_per_period=None) -> PeriodicOrbit:
     """The T-periodic orbit of the Newmark-discretised system under its constant load.
 
     Args:
         system: a :class:`wormjax.system.LinearSystem`.
-        dt: the requested step (s); the period is ``round(T / dt)`` steps and the step is
-            adjusted to ``T / steps`` (a warning above 1e-6 relative).
+        dt: a requested step (s): the period is ``round(T / dt)`` steps and the step is
+            adjusted to ``T / steps`` (a warning above 1e-6 relative); T must be concrete.
         gamma, beta: Newmark parameters.
-        steps: steps per period, given directly (instead of dt; needed where the mesh
-            frequency is traced, under jit or vmap).
+        steps_per_period: steps per period, given directly (instead of dt); with neither,
+            :data:`wormjax.defaults.STEPS_PER_PERIOD` (see :func:`resolve_steps`).
 
     Returns:
-        A :class:`PeriodicOrbit`. Differentiable (implicit function theorem) and vmappable.
+        A :class:`PeriodicOrbit`. Differentiable in both modes (implicit function theorem)
+        and vmappable.
     """
     _checks.system(system)
     gamma, beta = _checks.scheme(gamma, beta)
-    if steps is None and dt is None:
-        raise TypeError("periodic_orbit needs dt (s) or steps (per mesh period)")
-    steps, dt_used = _step.steps_per_period(system.mesh_frequency, dt, steps)
+    steps, dt_used = resolve_steps(system.mesh_frequency, dt, steps_per_period)
     return _orbit(system, dt_used, gamma, beta, steps)
 
 
@@ -211,8 +225,7 @@ def orbit_response(system, orbit: PeriodicOrbit, obs=None, *, power=None, adjoin
     red = _response.reduction_update(_response.reduction_init(channels.shape[1], power), channels,
                                      jnp.ones(steps, dtype=bool), power)
     stats = _response.reduction_finalise(red, steps, names + obs_names, power)
-    stable = orbit.radius <= 1.0 + MARGINAL_TOL
-    stats = jax.tree_util.tree_map(lambda x: jnp.where(stable, x, jnp.nan), stats)
+    stats = nan_unless(orbit.radius <= 1.0 + MARGINAL_TOL, stats)
     a_end = _step.acceleration(orbit.op, z_end[None, :n], z_end[None, n:], f[-1:], None,
                                system.kt_deflection)[0]
     row_bad = ~jnp.all(jnp.isfinite(Z), axis=1)
@@ -225,7 +238,7 @@ def orbit_response(system, orbit: PeriodicOrbit, obs=None, *, power=None, adjoin
     )
 
 
-def orbit_stats(system, orbit: PeriodicOrbit, obs, *, power=None) -> _response.Stats:
+def orbit_stats(system, orbit: PeriodicOrbit, obs, *, power=None, adjoint=None) -> _response.Stats:
     """The reductions of the channels ``obs`` over one period of the orbit, without the
     states of the period: the :class:`~wormjax.response.Stats` of
     :func:`orbit_response` restricted to the observables.
@@ -242,13 +255,14 @@ def orbit_stats(system, orbit: PeriodicOrbit, obs, *, power=None) -> _response.S
         system: the system of the orbit. orbit: its :class:`PeriodicOrbit`.
         obs: :class:`wormjax.response.Observables`, the channels to reduce.
         power: order of the smooth peak (power mean) also reduced, or None.
+        adjoint: of the fallback's steps (:func:`orbit_response`).
 
     Returns:
         :class:`wormjax.response.Stats` over the N samples t = dt .. T, in the order of
         ``obs.names``; NaN where the orbit is unstable (radius > 1 + MARGINAL_TOL).
     """
     if orbit.levels is None:
-        stats = orbit_response(system, orbit, obs, power=power).stats
+        stats = orbit_response(system, orbit, obs, power=power, adjoint=adjoint).stats
         n = system.M.shape[0]
         return jax.tree_util.tree_map(lambda x: x[n:], dataclasses.replace(stats, names=obs.names))
     steps, s = orbit.steps, orbit.levels
@@ -271,8 +285,7 @@ def orbit_stats(system, orbit: PeriodicOrbit, obs, *, power=None) -> _response.S
     red = _response.reduction_update(red, scale(y_lo, s.f_lo), k < steps - s.n_hi, power)
     red = _response.reduction_update(red, scale(y_end, s.f_end), jnp.ones(1, dtype=bool), power)
     stats = _response.reduction_finalise(red, steps, obs.names, power)
-    stable = (orbit.radius <= 1.0 + MARGINAL_TOL) & s.contiguous
-    return jax.tree_util.tree_map(lambda x: jnp.where(stable, x, jnp.nan), stats)
+    return nan_unless((orbit.radius <= 1.0 + MARGINAL_TOL) & s.contiguous, stats)
 
 
 def closure(system, orbit: PeriodicOrbit, final) -> jax.Array:

@@ -23,8 +23,7 @@ See docs/distributed.md.
 
 Example:
     >>> import wormjax
-    >>> from wormjax.sweep import sweep
-    >>> r = sweep(wormjax.paper_preset(), {"mu": [0.03, 0.06]}, metrics=("efficiency",))
+    >>> r = wormjax.sweep(wormjax.paper_preset(), {"mu": [0.03, 0.06]}, metrics=("efficiency",))
     >>> r.metrics["efficiency"].shape
     (2,)
 """
@@ -45,12 +44,14 @@ from wormjax import checks as _checks
 from wormjax import contact as _contact
 from wormjax import defaults as _defaults
 from wormjax import metrics as _metrics
+from wormjax import model as _model
 from wormjax import newmark as _newmark
 from wormjax import output as _output
 from wormjax import params as _params
+from wormjax import steady as _steady
 
 MODES = ("grid", "zip")
-DEFAULT_METRICS = ("efficiency", "floquet_radius")
+DEFAULT_METRICS = _defaults.SWEEP_METRICS
 DEFAULT_BATCH_SIZE = 64
 
 
@@ -205,13 +206,15 @@ def _check_metrics(names, swept, metric_names) -> tuple:
     return metric_names
 
 
-def _steps_per_period(params, dt):
-    """Steps per mesh period, from the concrete base params: every point takes this many, so
-    a point with another worm speed has its own step T / steps (steady state, Floquet)."""
-    from wormjax import model as _model
-    dt = _checks.number("dt", dt)
-    period = 1.0 / float(_model.mesh_frequency(params))
-    return max(1, int(round(period / dt)))
+def _steps_per_period(params, response, dt, steps_per_period):
+    """Steps per mesh period of the steady state and the Floquet radius, fixed before the
+    sweep is traced: every point takes this many, so a point with another worm speed has
+    its own step T / steps. From dt, the base parameters' round(T / dt)."""
+    if response == "transient" and steps_per_period is None and dt is None:
+        return None
+    if steps_per_period is None and dt is not None:
+        return _steady.resolve_steps(_model.mesh_frequency(params), _checks.number("dt", dt))[0]
+    return _steady.resolve_steps(_model.mesh_frequency(params), None, steps_per_period)[0]
 
 
 # ------------------------------------------------------------------------- evaluation
@@ -362,17 +365,20 @@ def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
 
 
 def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
-              designs=1, schedule_varies=False):
+              gamma, beta, adjoint, designs=1, schedule_varies=False):
     """The metric settings of a sweep as a hashable tuple (the compiled function's key).
     A transient run's chunk defaults to one that keeps the states of a chunk of the
     ``designs`` a device runs at once in the cache (:func:`wormjax.newmark.default_chunk`);
     where the swept values change f's schedule (``schedule_varies``) it is stepped without
     blocks (each design's blocks would switch apart, and a vmapped switch runs every branch)."""
     _metrics.check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
-    items = (("response", response), ("dt", float(dt)), ("formulation", str(formulation)),
-             ("contact", _contact.check_law(contact)),
-             ("sharpness", float(sharpness)), ("steps_per_period", spp))
+    gamma, beta = _checks.scheme(gamma, beta)
+    items = (("response", response), ("formulation", str(formulation)),
+             ("contact", _contact.check_law(contact)), ("gamma", gamma), ("beta", beta),
+             ("sharpness", float(sharpness)), ("steps_per_period", spp), ("adjoint", adjoint))
     if response == "transient":
+        dt = _defaults.DT if dt is None else _checks.number("dt", dt)
+        items += (("dt", float(dt)),)
         t_end = _defaults.T_END if t_end is None else float(t_end)
         if chunk_steps is None and designs > 1:
             chunk_steps = _newmark.default_chunk(_newmark.step_count(t_end, dt), designs=designs)
@@ -383,10 +389,14 @@ def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_st
     return items
 
 
+def _settings(kw_items) -> dict:
+    """The run settings as plain values (the adjoint by its class name)."""
+    return {k: type(v).__name__ if k == "adjoint" else v for k, v in kw_items}
+
+
 def _schedule_varies(params, names, points) -> bool:
     """Whether the swept values change f(t)'s schedule (:func:`wormjax.model.mesh_schedule`):
     each name's smallest and largest value against the base set's."""
-    from wormjax import model as _model
     base = _model.mesh_schedule(params)
     for j, name in enumerate(names):
         for x in (points[:, j].min(), points[:, j].max()):
@@ -407,63 +417,86 @@ def _designs_per_device(batch_size, n_points, shard) -> int:
     return -(-(end - start) // len(_devices(shard)))
 
 
-def _prepare(params, values, mode, metric_names, dt):
+def _prepare(params, values, mode, metric_names, response, dt, steps_per_period):
     names, points, shape = points_of(values, mode)
     metric_names = _check_metrics(names, points, metric_names)
     validate_points(params, names, points)
-    return names, points, shape, metric_names, _steps_per_period(params, dt)
+    return names, points, shape, metric_names, _steps_per_period(params, response, dt, steps_per_period)
 
 
-def sweep(params, values: dict, *, mode: str = "grid", metrics=DEFAULT_METRICS,
-          response: str = "steady", dt: float = _defaults.DT, formulation: str = "consistent",
-          batch_size: int | None = None, shard: bool = True, progress=None,
-          sharpness: float = _metrics.DEFAULT_SHARPNESS, t_end: float | None = None,
-          settle_time: float | None = None, chunk_steps: int | None = None,
-          contact: str = "linear") -> SweepResult:
-    """Evaluate ``metrics`` at every point of the sweep ``values`` (field -> list of SI values).
+def sweep(params, values: dict, *, metrics=DEFAULT_METRICS, mode: str = "grid",
+          response: str = "steady", dt: float | None = None, steps_per_period: int | None = None,
+          t_end: float | None = None, settle_time: float | None = None,
+          formulation: str = "consistent", contact: str = "linear",
+          gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
+          sharpness: float = _metrics.DEFAULT_SHARPNESS, chunk_steps: int | None = None,
+          adjoint=_newmark.CheckpointAdjoint(), batch_size: int | None = None, shard: bool = True,
+          progress=None) -> SweepResult:
+    """Evaluate ``metrics`` at every point of the sweep ``values``, vmapped (and sharded).
 
-    mode: "grid" (outer product, first field slowest) or "zip" (i-th of every list).
-    batch_size: points per vmapped call (default min(P, 64)); shard: spread each batch over
-    ``jax.devices()`` (all processes' devices under ``jax.distributed``; shard=False runs
-    every point on this process's first device). progress: callable(fraction, points_done,
-    total) after each batch.
-    response: ``"steady"`` (default: the operating state, NaN where a point is
-    Floquet-unstable) or ``"transient"`` (a run of t_end from rest). Every point takes the
-    base parameters' number of steps per mesh period, so worm speed and starts sweep too.
-    dt, formulation, sharpness, t_end, settle_time, chunk_steps, contact: as in
-    :func:`wormjax.metrics.metrics`. Raises ValueError before computing for an unknown
-    field, a bad value at any point, unequal zip lists, or an unknown metric.
+    Args:
+        params: the base :class:`wormjax.Params`.
+        values: field -> list of SI values.
+        metrics: metric names (:func:`wormjax.metrics`; default the operating peaks of the
+            main channels, the efficiency and the Floquet radius).
+        mode: "grid" (outer product, first field slowest) or "zip" (i-th of every list).
+        response: ``"steady"`` (default: the operating state, NaN where a point is
+            Floquet-unstable) or ``"transient"`` (a run of t_end from rest).
+        dt, steps_per_period: as :func:`wormjax.metrics`. Every point takes the base
+            parameters' number of steps per mesh period, so worm speed and starts sweep too.
+        t_end, settle_time, formulation, contact, gamma, beta, sharpness, chunk_steps,
+            adjoint: as :func:`wormjax.metrics`.
+        batch_size: points per vmapped call (default min(P, 64)). shard: spread each batch
+            over ``jax.devices()`` (all processes' devices under ``jax.distributed``;
+            shard=False runs every point on this process's first device).
+        progress: callable(fraction, points_done, total) after each batch.
+
+    Returns:
+        A :class:`SweepResult`. Raises ValueError before computing for an unknown field, a
+        bad value at any point, unequal zip lists, or an unknown metric.
     """
-    names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, dt)
+    names, points, shape, metric_names, spp = _prepare(params, values, mode, metrics, response, dt,
+                                                       steps_per_period)
     designs = _designs_per_device(batch_size, points.shape[0], shard)
     kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
-                    designs, response == "transient" and _schedule_varies(params, names, points))
+                   gamma, beta, adjoint, designs,
+                   response == "transient" and _schedule_varies(params, names, points))
     vfn = _compiled("metrics", metric_names, kw, (), _serial_floquet(shard))
     out = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard, progress=progress)
     return SweepResult(names=names, points=points, metrics=dict(zip(metric_names, out)), mode=mode,
-                       shape=shape, settings=dict(kw))
+                       shape=shape, settings=_settings(kw))
 
 
-def sweep_gradients(params, values: dict, metric: str, wrt=("mu", "k_w", "k_g"), *,
-                    mode: str = "grid", response: str = "steady", dt: float = _defaults.DT,
-                    formulation: str = "consistent", batch_size: int | None = None,
-                    shard: bool = True, progress=None, sharpness: float = _metrics.DEFAULT_SHARPNESS,
+def sweep_gradients(params, values: dict, metric: str, *, wrt=("mu", "k_w", "k_g"), mode: str = "grid",
+                    response: str = "steady", dt: float | None = None, steps_per_period: int | None = None,
                     t_end: float | None = None, settle_time: float | None = None,
-                    chunk_steps: int | None = None, contact: str = "linear") -> SweepResult:
+                    formulation: str = "consistent", contact: str = "linear",
+                    gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
+                    sharpness: float = _metrics.DEFAULT_SHARPNESS, chunk_steps: int | None = None,
+                    adjoint=_newmark.CheckpointAdjoint(), batch_size: int | None = None,
+                    shard: bool = True, progress=None) -> SweepResult:
     """``jax.value_and_grad`` of one metric at every sweep point, vmapped (and sharded).
 
-    wrt: Params fields whose gradients are kept (``result.gradients[metric][field]``, (P,)).
+    Args:
+        params, values, mode, and the run options: as :func:`sweep`.
+        metric: one metric name. wrt: Params fields whose gradients are kept
+            (``result.gradients[metric][field]``, (P,)); NaN where the metric is NaN.
+
+    Returns:
+        A :class:`SweepResult` with ``gradients``.
     """
-    names, points, shape, (metric,), spp = _prepare(params, values, mode, (metric,), dt)
+    names, points, shape, (metric,), spp = _prepare(params, values, mode, (metric,), response, dt,
+                                                    steps_per_period)
     designs = _designs_per_device(batch_size, points.shape[0], shard)
     wrt = (wrt,) if isinstance(wrt, str) else tuple(wrt)
     for f in wrt:
         if f not in _params.SCALAR_FIELDS:
             raise ValueError(f"wrt: {f!r} is not a scalar field of Params")
     kw = _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_steps, spp, contact,
-                    designs, response == "transient" and _schedule_varies(params, names, points))
+                   gamma, beta, adjoint, designs,
+                   response == "transient" and _schedule_varies(params, names, points))
     vfn = _compiled("grad", (metric,), kw, wrt, _serial_floquet(shard))
     value, grads = _evaluate(vfn, params, names, points, batch_size=batch_size, shard=shard,
                              progress=progress)
     return SweepResult(names=names, points=points, metrics={metric: value}, mode=mode, shape=shape,
-                       gradients={metric: dict(zip(wrt, grads))}, settings=dict(kw))
+                       gradients={metric: dict(zip(wrt, grads))}, settings=_settings(kw))

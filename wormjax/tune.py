@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -36,15 +37,16 @@ from wormjax import metrics as _metrics
 from wormjax import contact as _contact
 from wormjax import defaults as _defaults
 from wormjax import model as _model
-from wormjax import step as _step
+from wormjax import newmark as _newmark
 from wormjax import simulation as _simulation
+from wormjax import steady as _steady
 
-DEFAULT_OBJECTIVE = "theta_gy"
+DEFAULT_CHANNEL = "theta_gy"
 DEFAULT_PARAMETERS = ("k_w", "k_g")
 DEFAULT_MARGIN = 2e-4
 DEFAULT_PENALTY_WEIGHT = 10.0
 DEFAULT_LEARNING_RATE = _defaults.TUNE_LEARNING_RATE
-DEFAULT_STEPS = _defaults.TUNE_STEPS
+DEFAULT_ITERATIONS = _defaults.TUNE_ITERATIONS
 DEFAULT_SHARPNESS = 100.0
 OTHER_FACTOR = 3.0
 MATERIAL_BOUNDS = {"k_w": (0.35e8, 1.5e8), "k_g": (0.35e8, 1.5e8)}
@@ -93,58 +95,87 @@ def to_bounded(z, lo, hi):
 
 @dataclasses.dataclass(frozen=True)
 class TuneResult:
-    """path: one dict per iterate (``loss``, ``peak`` (smooth), ``floquet_radius``, ``feasible``
-    and each parameter in SI); best: the feasible iterate of lowest loss (the start if none
-    is better); params: the parameter set at ``best``."""
+    """The tuning's path and optimum.
+
+    parameters: the tuned fields. channel: the channel whose smooth peak is minimised.
+    bounds: field -> (lo, hi) (SI). path: one dict per iterate (``loss``, ``peak``
+    (smooth), ``floquet_radius``, ``feasible`` and each parameter in SI). best: the
+    feasible iterate of lowest loss (the start if none is better). params: the parameter
+    set at ``best``. stopped: why the iterations ended before ``iterations`` were done
+    (a non-finite loss or gradient), else None. settings: the run and optimiser settings.
+    """
 
     parameters: tuple
-    objective: str
+    channel: str
     bounds: dict
     path: list
     best: dict
     params: object
     settings: dict
+    stopped: str | None = None
 
     def to_dict(self) -> dict:
-        return dict(parameters=list(self.parameters), objective=self.objective,
+        return dict(parameters=list(self.parameters), channel=self.channel,
                     bounds={k: list(v) for k, v in self.bounds.items()}, path=self.path, best=self.best,
-                    start=self.path[0], settings=self.settings)
+                    start=self.path[0], stopped=self.stopped, settings=self.settings)
 
 
-def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJECTIVE, bounds=None,
-         steps: int = DEFAULT_STEPS, learning_rate: float = DEFAULT_LEARNING_RATE,
-         response: str = "steady", dt: float = _defaults.DT, formulation: str = "consistent",
-         contact: str = "linear", t_end: float | None = None, settle_time: float | None = None,
+def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNEL, bounds=None,
+         iterations: int = DEFAULT_ITERATIONS, learning_rate: float = DEFAULT_LEARNING_RATE,
+         response: str = "steady", dt: float | None = None, steps_per_period: int | None = None,
+         t_end: float | None = None, settle_time: float | None = None,
+         formulation: str = "consistent", contact: str = "linear",
+         gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
          margin: float | None = None, penalty_weight: float = DEFAULT_PENALTY_WEIGHT,
-         sharpness: float = DEFAULT_SHARPNESS, progress=None) -> TuneResult:
-    """Minimise the smooth peak of ``objective`` over ``parameters`` within ``bounds``.
+         sharpness: float = DEFAULT_SHARPNESS, adjoint=_newmark.CheckpointAdjoint(),
+         progress=None) -> TuneResult:
+    """Minimise the smooth peak of ``channel`` over ``parameters`` within ``bounds``.
 
-    response: ``"steady"`` (default: the operating state's smooth peak) or ``"transient"``
-    (a run of t_end from rest, peaks after settle_time); see
-    :func:`wormjax.metrics.peak_amplitude`. contact: the mesh's contact law (the Floquet
-    margin, where asked for, is the linear mesh's radius).
-    progress: callable(iteration, steps, record) after each evaluation.
+    Args:
+        params: the starting :class:`wormjax.Params`.
+        parameters: the fields tuned. channel: a DOF or channel name (its smooth peak).
+        bounds: field -> (lo, hi) (SI); default :func:`default_bounds`.
+        iterations: optimiser iterations (Adam steps); the path has ``iterations + 1``
+            evaluations unless a non-finite loss or gradient stops it first (the result's
+            ``stopped`` says so, and no step is taken from it).
+        learning_rate: Adam's, on the reparametrised variables.
+        response: ``"steady"`` (default: the operating state's smooth peak) or
+            ``"transient"`` (a run of t_end from rest, peaks after settle_time).
+        dt, steps_per_period, t_end, settle_time, formulation, contact, gamma, beta,
+            sharpness, adjoint: as :func:`wormjax.peak_amplitude`. With a contact law the
+            Floquet margin, where asked for, is the linear mesh's radius.
+        margin, penalty_weight: the stability constraint (module docstring).
+        progress: callable(iteration, iterations, record) after each evaluation.
+
+    Returns:
+        A :class:`TuneResult`.
 
     Example:
         >>> import wormjax
-        >>> from wormjax.tune import tune
-        >>> r = tune(wormjax.paper_preset(), ["k_g"], steps=1, dt=2e-5)
+        >>> r = wormjax.tune(wormjax.paper_preset(), ["k_g"], iterations=1, steps_per_period=2000)
         >>> len(r.path)
         2
     """
     parameters = tuple(parameters)
     margin = check_margin(margin)
+    if not (isinstance(iterations, int) and not isinstance(iterations, bool) and iterations >= 0):
+        raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
     bounds = dict(default_bounds(params, parameters), **(bounds or {}))
     bounds = {k: tuple(map(float, bounds[k])) for k in parameters}
     check_bounds(params, bounds)
+    _metrics.channel_key(channel)
     _metrics.check_response(response, t_end=t_end, settle_time=settle_time)
-    run = dict(response=response, dt=dt, formulation=formulation, contact=_contact.check_law(contact))
-    if response == "steady":   # fixed before the loss is traced (the mesh frequency may be tuned)
-        run["steps_per_period"] = _step.steps_per_period(_model.mesh_frequency(params), dt)[0]
+    run = dict(response=response, formulation=formulation, contact=_contact.check_law(contact),
+               gamma=gamma, beta=beta, adjoint=adjoint)
+    # The period's steps are fixed before the loss is traced (the mesh frequency may be tuned).
+    steps = _steady.resolve_steps(_model.mesh_frequency(params), dt if response == "steady" else None,
+                                  steps_per_period)[0]
+    if response == "steady":
+        run["steps_per_period"] = steps
     if response == "transient":
         t_end = _defaults.T_END if t_end is None else float(t_end)
         settle_time = _defaults.settle_time(t_end, settle_time)
-        run.update(t_end=t_end, settle_time=settle_time)
+        run.update(dt=_defaults.DT if dt is None else dt, t_end=t_end, settle_time=settle_time)
     lo = jnp.array([bounds[k][0] for k in parameters])
     hi = jnp.array([bounds[k][1] for k in parameters])
     r_max = 1.0 - margin
@@ -155,9 +186,9 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
 
     def loss_fn(z):
         p, _ = unpack(z)
-        peak = _metrics.peak_amplitude(p, objective, smooth="lse", sharpness=sharpness, **run)
-        radius = _simulation.floquet_radius(p, dt, formulation=formulation,
-                                            steps_per_period=run.get("steps_per_period"))
+        peak = _metrics.peak_amplitude(p, channel, smooth="lse", sharpness=sharpness, **run)
+        radius = _simulation.floquet_radius(p, steps_per_period=steps, formulation=formulation,
+                                            gamma=gamma, beta=beta)
         excess = jax.nn.relu(radius - r_max) / margin
         return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)
 
@@ -165,8 +196,8 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
     z = to_unbounded(jnp.array([float(getattr(params, k)) for k in parameters]), lo, hi)
     optimiser = optax.adam(learning_rate)
     state = optimiser.init(z)
-    path = []
-    for i in range(steps + 1):
+    path, stopped = [], None
+    for i in range(iterations + 1):
         (loss, (peak, radius)), grad = value_and_grad(z)
         _, values = unpack(z)
         record = dict(loss=float(loss), peak=float(peak), floquet_radius=float(radius),
@@ -174,15 +205,23 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, objective: str = DEFAULT_OBJE
                       **{k: float(values[j]) for j, k in enumerate(parameters)})
         path.append(record)
         if progress is not None:
-            progress(i, steps, record)
-        if i == steps or not np.all(np.isfinite(np.asarray(grad))):
+            progress(i, iterations, record)
+        if i == iterations:
+            break
+        if not (math.isfinite(float(loss)) and np.all(np.isfinite(np.asarray(grad)))):
+            stopped = (f"stopped at iteration {i}: the loss is {float(loss):.6g} and its gradient "
+                       f"{np.asarray(grad).tolist()} (no operating state or a non-finite run there); "
+                       f"no step was taken from it")
+            warnings.warn(stopped, stacklevel=2)
             break
         updates, state = optimiser.update(grad, state, z)
         z = optax.apply_updates(z, updates)
     feasible = [r for r in path if r["feasible"] and math.isfinite(r["loss"])]
     best = min(feasible, key=lambda r: r["loss"]) if feasible else path[0]
     best_params = params.replace(**{k: best[k] for k in parameters})
-    settings = dict(steps=steps, learning_rate=learning_rate, **run, margin=margin, penalty_weight=penalty_weight, sharpness=sharpness,
+    settings = dict(iterations=iterations, learning_rate=learning_rate, **run, margin=margin,
+                    penalty_weight=penalty_weight, sharpness=sharpness,
                     reparametrisation="p = exp(log lo + (log hi - log lo) sigmoid(z)), Adam on z")
-    return TuneResult(parameters=parameters, objective=objective, bounds=bounds, path=path, best=best,
-                      params=best_params, settings=settings)
+    settings["adjoint"] = type(adjoint).__name__
+    return TuneResult(parameters=parameters, channel=channel, bounds=bounds, path=path, best=best,
+                      params=best_params, settings=settings, stopped=stopped)

@@ -2,7 +2,7 @@
 
 :func:`newmark_dense` is the textbook Newmark-beta recursion on the (q, v, a) state with a
 dense ``np.linalg.solve`` of ``(A + f_{n+1} Kt) q_{n+1} = rhs`` at every step: the same
-equations and the same outputs as :func:`wormjax.newmark.integrate` (history of the kept
+equations and the same outputs as :func:`wormjax._integrate.newmark.integrate` (history of the kept
 DOFs and observables every k-th step, running peak / max / min / RMS / mean after a settle
 time, final state), written the way one would without JAX. The fluctuation is evaluated
 once for all steps up front, so the loop measures the integrator, not the f(t) calls.
@@ -14,7 +14,7 @@ import numpy as np
 
 
 def system_arrays(system):
-    """numpy copies of a :class:`wormjax.system.LinearSystem`'s arrays."""
+    """numpy copies of a :class:`wormjax._model.system.LinearSystem`'s arrays."""
     return {
         "M": np.asarray(system.M), "C": np.asarray(system.C), "Kc": np.asarray(system.Kc),
         "u": np.asarray(system.kt_force), "w": np.asarray(system.kt_deflection),

@@ -39,8 +39,8 @@ import jax.numpy as jnp  # noqa: E402
 
 import wormjax  # noqa: E402
 from benchmarks import baselines  # noqa: E402
-from wormjax import newmark  # noqa: E402
-from wormjax.defaults import DT as DEFAULT_DT  # noqa: E402
+from wormjax._integrate import newmark  # noqa: E402
+from wormjax._defaults import DT as DEFAULT_DT  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- shared helpers
@@ -101,9 +101,9 @@ def drive_arrays(params, assembly):
     system = assembly.system
     arrays = baselines.system_arrays(system)
     f0 = float(system.fluctuation(jnp.asarray(0.0)))
-    q0 = np.asarray(wormjax.statics.static_solution(system, f0))
+    q0 = np.asarray(wormjax._model.statics.static_solution(system, f0))
     static = np.asarray(wormjax.static_equilibrium(assembly))
-    obs = wormjax.simulation.drive_observables(params, assembly, static)
+    obs = wormjax._response.drive.drive_observables(params, assembly, static)
     return dict(arrays=arrays, q0=q0, static=static,
                 obs=(np.asarray(obs.matrix), np.asarray(obs.ref), np.asarray(obs.scaled, dtype=bool)),
                 contact_ratio=getattr(system.fluctuation, "contact_ratio", None),
@@ -114,7 +114,7 @@ def numpy_fluctuation(system):
     """A numpy f(t) (vectorised): closed form for the rectangular shape, else a fine table."""
     shape = system.fluctuation
     fm = float(system.mesh_frequency)
-    if isinstance(shape, wormjax.fluctuation.Rectangular):
+    if isinstance(shape, wormjax._model.fluctuation.Rectangular):
         eps = float(shape.contact_ratio)
         n = math.floor(eps)
         duty = eps - n
@@ -410,5 +410,5 @@ def run(quick: bool = False, sizes: dict | None = None) -> dict:
 
 if __name__ == "__main__":
     import json
-    import wormjax.output
-    print(json.dumps(wormjax.output.to_jsonable(run(quick="--quick" in sys.argv)), indent=1))
+    import wormjax._app.output
+    print(json.dumps(wormjax._app.output.to_jsonable(run(quick="--quick" in sys.argv)), indent=1))

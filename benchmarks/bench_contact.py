@@ -27,7 +27,9 @@ import jax.numpy as jnp  # noqa: E402
 
 import wormjax  # noqa: E402
 from benchmarks.bench_alternatives import side_by_side  # noqa: E402
-from wormjax import contact, model, step  # noqa: E402
+from wormjax._model import contact
+from wormjax._model import assembly as model
+from wormjax._integrate import step  # noqa: E402
 
 DT = 1e-5
 

@@ -8,7 +8,7 @@ theta_gx after the settling time, ``wormjax.sweep`` with one batch of 64) in fre
 processes, since the CPU device count is fixed when JAX starts:
 
 - ``1 device``: one CPU device (JAX's default);
-- ``2 devices``: ``wormjax.devices.use_cpu_devices(2)``, the batch split over both with
+- ``2 devices``: ``wormjax._design.devices.use_cpu_devices(2)``, the batch split over both with
   ``shard_map`` (what the ``wormjax`` command does on this machine);
 - ``2 processes``: two processes of one CPU device each, started with
   ``jax.distributed.initialize`` and a coordinator on localhost (docs/distributed.md);
@@ -113,7 +113,7 @@ def run(quick: bool = False) -> dict:
     cases = {"1 device": _launch("devices", [1], values, kw),
              "2 devices": _launch("devices", [2], values, kw),
              "2 processes": _launch("process", [0, 1], values, kw)}
-    names, points, _ = wormjax.sweep.points_of(values)
+    names, points, _ = wormjax._design.sweep.points_of(values)
     ref, n_steps, numpy_s = bench_sweep.numpy_batched_sweep(wormjax.paper_preset(), points, t_end=t_end, dt=dt,
                                                             settle_time=settle)
     base = cases["1 device"].get("peaks")

@@ -138,5 +138,5 @@ def run(quick: bool = False, wormjax_steps_per_s: float | None = None,
 
 if __name__ == "__main__":
     import json
-    import wormjax.output
-    print(json.dumps(wormjax.output.to_jsonable(run(quick="--quick" in sys.argv)), indent=1))
+    import wormjax._app.output
+    print(json.dumps(wormjax._app.output.to_jsonable(run(quick="--quick" in sys.argv)), indent=1))

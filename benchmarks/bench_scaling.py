@@ -36,7 +36,7 @@ import jax.numpy as jnp  # noqa: E402
 
 import wormjax  # noqa: E402
 from benchmarks import bench_alternatives as alt  # noqa: E402
-from wormjax.defaults import DT as DEFAULT_DT  # noqa: E402
+from wormjax._defaults import DT as DEFAULT_DT  # noqa: E402
 
 _WRAPPER = (
     "import json, resource, subprocess, sys\n"
@@ -110,7 +110,7 @@ def sweep_child(b: int, t_end: float, repeats: int) -> dict:
     the B runs' states of a chunk in the cache (as simulate's docstring says to)."""
     params, _ = alt.paper()
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
-    chunk = wormjax.newmark.default_chunk(n_steps, designs=b)
+    chunk = wormjax._integrate.newmark.default_chunk(n_steps, designs=b)
     fn = jax.vmap(alt.peak_function(params, t_end, chunk_steps=chunk))
     mus = jnp.linspace(0.02, 0.08, b)
     _, compile_s, run_s, _ = alt.compile_and_time(fn, mus, repeats=repeats)
@@ -157,7 +157,7 @@ def gradient_sweep(quick: bool, designs: int = 8, t_end=None, repeats=None) -> d
     t_end = (0.02 if quick else 0.1) if t_end is None else t_end
     repeats = (3 if quick else 7) if repeats is None else repeats
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
-    fn = alt.peak_function(params, t_end, chunk_steps=wormjax.newmark.default_chunk(n_steps, designs=designs))
+    fn = alt.peak_function(params, t_end, chunk_steps=wormjax._integrate.newmark.default_chunk(n_steps, designs=designs))
     mus = jnp.linspace(0.05, 0.08, designs)
     fwd, c_fwd, _, _ = alt.compile_and_time(jax.vmap(fn), mus, repeats=1)
     vg, c_vg, _, _ = alt.compile_and_time(jax.vmap(jax.value_and_grad(fn)), mus, repeats=1)
@@ -179,7 +179,7 @@ def numpy_batched(n_batch=64, n_steps=1000, dt=DEFAULT_DT):
     Kt = np.stack([np.outer(np.asarray(s.kt_force), np.asarray(s.kt_deflection)) for s in systems])
     F = np.stack([np.asarray(s.F) for s in systems])
     f = alt.numpy_fluctuation(systems[0])(np.arange(n_steps + 1) * dt)
-    q = np.stack([np.asarray(wormjax.statics.static_solution(s, float(f[0]))) for s in systems])
+    q = np.stack([np.asarray(wormjax._model.statics.static_solution(s, float(f[0]))) for s in systems])
     gamma, beta = 0.5, 0.25
     a0, a1, a2 = 1 / (beta * dt**2), gamma / (beta * dt), 1 / (beta * dt)
     a3, a4, a5 = 1 / (2 * beta) - 1, gamma / beta - 1, dt * (gamma / (2 * beta) - 1)
@@ -237,5 +237,5 @@ if __name__ == "__main__":
         warnings.simplefilter("ignore")
         print(json.dumps(child(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]) if len(sys.argv) > 4 else 2)))
     else:
-        import wormjax.output
-        print(json.dumps(wormjax.output.to_jsonable(run(quick="--quick" in sys.argv)), indent=1))
+        import wormjax._app.output
+        print(json.dumps(wormjax._app.output.to_jsonable(run(quick="--quick" in sys.argv)), indent=1))

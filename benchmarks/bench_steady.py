@@ -38,7 +38,8 @@ import numpy as np  # noqa: E402
 import wormjax  # noqa: E402
 from benchmarks import baselines  # noqa: E402
 from benchmarks.bench_alternatives import best_of, drive_arrays, side_by_side  # noqa: E402
-from wormjax import metrics, sweep  # noqa: E402
+from wormjax._design import metrics
+from wormjax._design import sweep  # noqa: E402
 
 DT = 5e-6
 

@@ -1,7 +1,7 @@
 """Sweep benchmark on the paper preset: throughput, gradient cost and gradient memory.
 
 1. A 64-point sweep (8 x 8 grid of mu and k_g, metric peak:theta_gx) with
-   :func:`wormjax.sweep.sweep` against a batched numpy Newmark loop of the same work (the
+   :func:`wormjax._design.sweep.sweep` against a batched numpy Newmark loop of the same work (the
    same steps of all 64 points at once, a dense ``np.linalg.solve`` per point per step, the
    same output channel and running peak), side by side; parameter-steps per second and
    their ratio (target >= 50x); wormjax's best of SWEEP_RUNS runs, its compile time apart.
@@ -26,11 +26,11 @@ import time
 import numpy as np
 
 import wormjax
-from wormjax import metrics as _metrics
-from wormjax import model as _model
-from wormjax import newmark as _newmark
-from wormjax import simulation as _simulation
-from wormjax import sweep as _sweep
+from wormjax._design import metrics as _metrics
+from wormjax._model import assembly as _assembly
+from wormjax._integrate import newmark as _newmark
+from wormjax._response import drive as _drive
+from wormjax._design import sweep as _sweep
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import baselines  # noqa: E402
@@ -51,9 +51,9 @@ def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx
     n_steps = max(1, int(np.ceil(t_end / dt - 1e-9)))
     for mu, kg in points:
         p = params.replace(mu=float(mu), k_g=float(kg))
-        asm = _model.assemble(p)
-        static = _model.static_equilibrium(asm)
-        o = _simulation.drive_observables(p, asm, static)
+        asm = _assembly.assemble(p)
+        static = _assembly.static_equilibrium(asm)
+        o = _drive.drive_observables(p, asm, static)
         systems.append(asm.system)
         mats.append(baselines.system_arrays(asm.system))
         obs.append((np.asarray(o.matrix), np.asarray(o.ref), np.asarray(o.scaled, dtype=bool)))
@@ -65,7 +65,7 @@ def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx
     scaled = obs[0][2]
     fv = np.stack(fvals)                        # (B, N + 1)
     # the one output channel the metric needs, as wormjax.metrics computes
-    channel = _simulation.channel_names().index(_simulation.VIBRATION_PREFIX + dof)
+    channel = _drive.channel_names().index(_drive.VIBRATION_PREFIX + dof)
     O, ref, scaled = O[:, channel:channel + 1], ref[:, channel:channel + 1], scaled[channel:channel + 1]
     loop_start = time.perf_counter()
     gamma, beta = 0.5, 0.25
@@ -73,8 +73,8 @@ def numpy_batched_sweep(params, points, *, t_end, dt, settle_time, dof="theta_gx
     a3, a4, a5 = 1.0 / (2.0 * beta) - 1.0, gamma / beta - 1.0, dt * (gamma / (2.0 * beta) - 1.0)
     A = a0 * M + a1 * C + Kc
     Kt = u[:, :, None] * w[:, None, :]
-    # start: static equilibrium at f(0), at rest (as wormjax.newmark.integrate)
-    q = np.stack([np.asarray(wormjax.statics.static_solution(s, f[0])) for s, f in zip(systems, fvals)])
+    # start: static equilibrium at f(0), at rest (as wormjax._integrate.newmark.integrate)
+    q = np.stack([np.asarray(wormjax._model.statics.static_solution(s, f[0])) for s, f in zip(systems, fvals)])
     v = np.zeros_like(q)
     a = np.linalg.solve(M, (F - np.einsum("bij,bj->bi", Kc + fv[:, 0, None, None] * Kt, q))[..., None])[..., 0]
     settle = int(np.ceil(settle_time / dt - 1e-9))
@@ -211,7 +211,7 @@ def _table(res: dict) -> str:
 
 
 if __name__ == "__main__":
-    from wormjax.devices import use_cpu_devices
+    from wormjax._design.devices import use_cpu_devices
 
     use_cpu_devices()   # every core, as in benchmarks/run.py and the wormjax command
     print(_table(run(quick="--quick" in sys.argv[1:])))

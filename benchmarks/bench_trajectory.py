@@ -29,7 +29,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 import wormjax  # noqa: E402
 from benchmarks import baselines  # noqa: E402
-from wormjax import newmark  # noqa: E402
+from wormjax._integrate import newmark  # noqa: E402
 
 TARGET = 50.0
 
@@ -53,8 +53,8 @@ def _random_system(seed=0):
     u = -2e8 * w
     C = 1e-5 * Kc + 1.0 * np.diag(m)
     F = rng.standard_normal(n)
-    return wormjax.system.from_matrices(np.diag(m), C, Kc, np.outer(u, w), F,
-                                        wormjax.fluctuation.Rectangular(1.7), mesh_frequency=25.0)
+    return wormjax._model.system.from_matrices(np.diag(m), C, Kc, np.outer(u, w), F,
+                                        wormjax._model.fluctuation.Rectangular(1.7), mesh_frequency=25.0)
 
 
 def _mesh_force(system):
@@ -83,7 +83,7 @@ def _time_wormjax(system, *, t_end, dt, save, repeats):
 def _time_numpy(system, *, n_steps, dt, every, settle_step, history, observables):
     arrays = baselines.system_arrays(system)
     f_values = baselines.fluctuation_values(system, n_steps, dt)
-    q0 = np.asarray(wormjax.statics.static_solution(system, float(f_values[0])))
+    q0 = np.asarray(wormjax._model.statics.static_solution(system, float(f_values[0])))
     obs = (np.asarray(observables.matrix), np.asarray(observables.ref), np.array(observables.scaled))
     start = time.perf_counter()
     out = baselines.newmark_dense(**arrays, f_values=f_values, dt=dt, q0=q0, v0=np.zeros(len(q0)),

@@ -18,7 +18,7 @@ reported as "deadlock". Run:
     python benchmarks/lapack_deadlock.py                # the table (about 2 minutes on 2 cores)
     python benchmarks/lapack_deadlock.py --json out.json
 
-The ``gauss_jordan`` rows use :func:`wormjax.linalg.solve` (no custom call) and are the
+The ``gauss_jordan`` rows use :func:`wormjax._linalg.solve` (no custom call) and are the
 control; ``lax_map`` runs ``jnp.linalg.solve`` one parameter set at a time (a batch of one
 is never split).
 """
@@ -50,7 +50,7 @@ def child(solver: str, devices: int, batch: int, repeats: int) -> None:
     import numpy as np
 
     sys.path.insert(0, str(ROOT))
-    from wormjax import linalg
+    from wormjax import _linalg as linalg
 
     n = 14
 
@@ -62,7 +62,7 @@ def child(solver: str, devices: int, batch: int, repeats: int) -> None:
     if solver == "floquet_sweep":
         # the sweep itself: 64 Floquet radii (one batched eigenvalue call per device)
         import wormjax
-        from wormjax import sweep as _sweep
+        from wormjax._design import sweep as _sweep
 
         _sweep._serial_floquet = lambda shard: False   # the batched eigenvalue call
         values = {"mu": list(np.linspace(0.02, 0.09, 8)), "k_g": list(np.linspace(0.25e8, 0.45e8, batch // 8))}

@@ -35,8 +35,8 @@ sys.path.insert(0, str(ROOT))
 import jax  # noqa: E402
 
 import wormjax  # noqa: E402,F401
-import wormjax.output  # noqa: E402
-from wormjax import devices  # noqa: E402
+import wormjax._app.output  # noqa: E402
+from wormjax._design import devices  # noqa: E402
 from benchmarks import (bench_alternatives, bench_contact, bench_devices, bench_limit,  # noqa: E402
                         bench_scaling, bench_steady)
 
@@ -244,7 +244,7 @@ def figure(res: dict, path):
     fig.suptitle(f"wormjax benchmarks{' (quick)' if res.get('quick') else ''}: {m.get('cpu', '')}, "
                  f"{m.get('cpu_count')} CPUs, jax {m.get('jax')}, {m.get('date')}", fontsize=9)
     fig.tight_layout()
-    wormjax.output.write_figure(path, fig)
+    wormjax._app.output.write_figure(path, fig)
     plt.close(fig)
 
 
@@ -271,7 +271,7 @@ def main(argv=None) -> int:
         res["targets"] = targets(res)
         res["table"] = text = table(res)
         out = pathlib.Path(args.out)
-        wormjax.output.write_json(out / "latest.json", res)
+        wormjax._app.output.write_json(out / "latest.json", res)
         figure(res, out / "latest.png")
         print(text)
         return 0
@@ -299,7 +299,7 @@ def main(argv=None) -> int:
     res["table"] = text
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    wormjax.output.write_json(out / "latest.json", res)
+    wormjax._app.output.write_json(out / "latest.json", res)
     figure(res, out / "latest.png")
     print(text)
     print(f"\n{res['command']}: {res['wall_s']:.0f} s; wrote {out / 'latest.json'} and {out / 'latest.png'}")

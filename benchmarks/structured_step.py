@@ -25,7 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import wormjax
-from wormjax import model, step
+from wormjax._model import assembly as model
+from wormjax._integrate import step
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_alternatives as alt  # noqa: E402

@@ -28,8 +28,8 @@ import warnings
 import numpy as np
 
 import wormjax
-from wormjax import output
-from wormjax.params import RPM
+from wormjax._app import output
+from wormjax._model.params import RPM
 
 FULL = dict(blocks=6, block_periods=500, refine=10, refined_blocks=3)
 SMOKE = dict(blocks=2, block_periods=10, refine=2, refined_blocks=1)
@@ -53,7 +53,7 @@ def blocks(params, contact, z, *, steps, count, periods):
         (rows, z_end): per block the largest back flank approach (m), the largest drive and
         back flank loads (N) and the fraction of the time apart; the final state.
     """
-    dt = 1.0 / (float(wormjax.model.mesh_frequency(params)) * steps)
+    dt = 1.0 / (float(wormjax._model.assembly.mesh_frequency(params)) * steps)
     rows = []
     for i in range(count):
         with warnings.catch_warnings():
@@ -73,7 +73,7 @@ def _study(args, folder) -> int:
     paper = wormjax.paper_preset()
     start_params = paper.replace(worm_speed=START_RPM * RPM)
     past = paper.replace(worm_speed=RPM_PAST_JUMP * RPM)
-    steps, _ = wormjax.step.steps_per_period(wormjax.model.mesh_frequency(past), DT)
+    steps, _ = wormjax._integrate.step.steps_per_period(wormjax._model.assembly.mesh_frequency(past), DT)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         start = wormjax.steady_state(start_params, steps_per_period=steps, contact="one_sided")
@@ -96,7 +96,7 @@ def _study(args, folder) -> int:
              f"started on the stable one-sided orbit at {START_RPM:g} rpm (flanks apart "
              f"{float(start.channels.mean[start.channels.names.index('separated')]):.3g} of the period, "
              f"{start.orbit_periods} period orbit), then stepped at {RPM_PAST_JUMP:g} rpm with {steps} steps a mesh "
-             f"period (dt = {1.0 / (float(wormjax.model.mesh_frequency(past)) * steps):.4g} s). The run with mu = 0 "
+             f"period (dt = {1.0 / (float(wormjax._model.assembly.mesh_frequency(past)) * steps):.4g} s). The run with mu = 0 "
              f"starts from the first run's final state. back reach: the largest back flank approach delta_back of "
              f"the block; the back flank closes at backlash = {backlash:.4g} m.", "",
              "| run | periods | back reach (m) | back reach / backlash | max F_n (N) | max F_back (N) | apart |",

@@ -33,10 +33,12 @@ import warnings
 import numpy as np
 
 import wormjax
-from wormjax import output, plots, tune
+from wormjax._app import output
+from wormjax._app import plots
+from wormjax._design import tune
 
-FULL = dict(dt=5e-6, steps=8, max_check_t_end=600.0)
-SMOKE = dict(dt=1e-5, steps=2, max_check_t_end=2.0)
+FULL = dict(dt=5e-6, iterations=8, max_check_t_end=600.0)
+SMOKE = dict(dt=1e-5, iterations=2, max_check_t_end=2.0)
 SMOKE_ALPHA = 60.0  # 1/s
 MORE = ("k_wy", "k_gx")
 DECAY = 1e-3  # remaining start-up transient, relative to its initial size, at the end of the check run
@@ -82,9 +84,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/design_tuning")
     ap.add_argument("--smoke", action="store_true")
     ap.add_argument("--overwrite", action="store_true")
-    ap.add_argument("--objective", default=tune.DEFAULT_OBJECTIVE)
+    ap.add_argument("--channel", default=tune.DEFAULT_CHANNEL)
     ap.add_argument("--more", action="store_true", help="also tune the shaft torsion stiffnesses k_wy, k_gx")
-    ap.add_argument("--steps", type=int)
+    ap.add_argument("--iterations", type=int)
     ap.add_argument("--learning-rate", type=float, default=tune.DEFAULT_LEARNING_RATE)
     args = ap.parse_args(argv)
     return output.run_in_results_folder(_study, args, argv, "studies/design_tuning.py")
@@ -92,19 +94,19 @@ def main(argv=None) -> int:
 
 def _study(args, folder) -> int:
     s = dict(SMOKE if args.smoke else FULL)
-    if args.steps is not None:
-        s["steps"] = args.steps
+    if args.iterations is not None:
+        s["iterations"] = args.iterations
     names = tune.DEFAULT_PARAMETERS + (MORE if args.more else ())
     base = wormjax.paper_preset()
     if args.smoke:
         base = base.replace(rayleigh_alpha=SMOKE_ALPHA)
     t0 = time.monotonic()
-    result = quiet(tune.tune, base, names, objective=args.objective, steps=s["steps"],
+    result = quiet(tune.tune, base, names, channel=args.channel, iterations=s["iterations"],
                    learning_rate=args.learning_rate, response="steady", dt=s["dt"],
                    progress=lambda i, n, rec: print(f"iteration {i}/{n}: smooth peak {rec['peak']:.5g}, "
                                                     f"r={rec['floquet_radius']:.7g}", file=sys.stderr))
     t_tune = time.monotonic() - t0
-    obj = args.objective
+    obj = args.channel
     before, after = quiet(wormjax.steady_state, base, dt=s["dt"]), quiet(wormjax.steady_state, result.params, dt=s["dt"])
     p0, p1 = float(before.peak(obj)), float(after.peak(obj))
     check = long_run_check(result.params, s, obj)
@@ -113,10 +115,10 @@ def _study(args, folder) -> int:
 
     header = ["iteration", "loss", "peak", "floquet_radius", *names]
     folder.write_csv("path.csv", header, [[i] + [r[h] for h in header[1:]] for i, r in enumerate(result.path)])
-    from wormjax.simulation import CHANNEL_UNITS, VIBRATION_PREFIX
+    from wormjax._response.drive import CHANNEL_UNITS, VIBRATION_PREFIX
 
     unit = CHANNEL_UNITS[VIBRATION_PREFIX + obj] if VIBRATION_PREFIX + obj in CHANNEL_UNITS else CHANNEL_UNITS[obj]
-    fig = plots.tuning_path(result.path, names, objective=f"smooth steady peak of {obj} [{unit}]",
+    fig = plots.tuning_path(result.path, names, peak_label=f"smooth steady peak of {obj} [{unit}]",
                             title=f"tuning {', '.join(names)}: smooth peak of {obj} in the operating state")
     folder.write_figure("path.png", fig)
     plots.close(fig)
@@ -147,7 +149,7 @@ def _study(args, folder) -> int:
                 if args.smoke else "")
              + f"; objective: smooth (power mean, order {result.settings['sharpness']:g}) peak of {obj} over one "
              f"mesh period of the periodic steady state (response=\"steady\"), dt = {s['dt']} s; Adam, "
-             f"{s['steps']} steps, learning rate {args.learning_rate} on the bounded reparametrisation; Floquet "
+             f"{s['iterations']} iterations, learning rate {args.learning_rate} on the bounded reparametrisation; Floquet "
              f"constraint radius <= 1 - {result.settings['margin']:g} by penalty. Tuning took {t_tune:.0f} s "
              "(with compilation).", "",
              "| parameter | start | optimum | bounds |", "|---|---|---|---|"]

@@ -30,12 +30,13 @@ import warnings
 import numpy as np
 
 import wormjax
-from wormjax import output, plots
+from wormjax._app import output
+from wormjax._app import plots
 
 # startup: (t_end, settle_time) of the runs from rest compared with the operating state
 FULL = dict(t_end=2.0, dt=5e-6, settle_time=0.5, mus=(0.05, 0.055, 0.06, 0.065, 0.07, 0.075, 0.08),
             claim_mus=(0.05, 0.06, 0.07, 0.08), startup=((2.0, 0.5), (20.0, 19.5), (100.0, 99.5)),
-            warmup_periods=wormjax.defaults.WARMUP_PERIODS, backlash_point=("bronze", 0.08))
+            warmup_periods=wormjax._defaults.WARMUP_PERIODS, backlash_point=("bronze", 0.08))
 SMOKE = dict(t_end=0.05, dt=1e-5, settle_time=0.0125, mus=(0.05, 0.065, 0.08), claim_mus=(0.05, 0.08),
              startup=((0.05, 0.0125), (0.1, 0.0875), (0.2, 0.1875)), warmup_periods=20,
              backlash_point=("bronze", 0.08))
@@ -260,7 +261,7 @@ def contact_report(s, linear, linear_steady, startup, operating, claims, backlas
              f"`simulate(..., contact=\"one_sided\")`, {s['t_end']:g} s from rest, reduced over t >= "
              f"{s['settle_time']:g} s. **Operating state**: `steady_state(..., contact=\"one_sided\")`, Newton "
              "shooting from the linear orbit, else after "
-             f"{s['warmup_periods']} mesh periods of stepping, orbits of 1 to {wormjax.defaults.MAX_ORBIT_PERIODS} "
+             f"{s['warmup_periods']} mesh periods of stepping, orbits of 1 to {wormjax._defaults.MAX_ORBIT_PERIODS} "
              "periods; 'orbit' is its length in mesh periods (0: no stable orbit found, NaN values), r its Floquet "
              "radius. 'apart' is the fraction of the samples (after the settling time; over the orbit) with the "
              "flanks apart, max F_n the peak impact load, 'linear r' the linear drive's radius (its start-up "

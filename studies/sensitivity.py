@@ -34,7 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import wormjax
-from wormjax import metrics, output, plots
+from wormjax._design import metrics
+from wormjax._app import output
+from wormjax._app import plots
 
 FULL = dict(t_end=2.0, dt=5e-6, settle_time=0.5,
             params=("mu", "k_w", "k_g", "k_wy", "k_gx", "k_x1", "k_y1", "k_z1", "k_x2", "k_y2", "k_z2",
@@ -117,8 +119,8 @@ def _study(args, folder) -> int:
         results[response] = sensitivities(base, names, s, response)
         print(f"{response} done ({results[response]['seconds_autodiff'] + results[response]['seconds_fd']:.0f} s)",
               file=sys.stderr, flush=True)
-    radius = float(wormjax.floquet_radius(base, s["dt"]))
-    period = 1.0 / float(wormjax.model.mesh_frequency(base))
+    radius = float(wormjax.floquet_radius(base, dt=s["dt"]))
+    period = 1.0 / float(wormjax._model.assembly.mesh_frequency(base))
     tau = -period / np.log(radius)
     flag = (" --smoke" if args.smoke else "") + (" --no-transient" if args.no_transient else "")
     lines = ["# Sensitivities of peak amplitudes at the paper point", "",

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wormjax import newmark
+from wormjax._integrate import newmark
 
 
 def assert_leaves_close(actual, expected, rtol=1e-9):

@@ -11,8 +11,13 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import blocks, fluctuation, mesh, model, newmark, simulation
-from wormjax.newmark import NonFiniteError, Save
+from wormjax._integrate import blocks
+from wormjax._model import fluctuation
+from wormjax._model import mesh
+from wormjax._model import assembly as model
+from wormjax._integrate import newmark
+from wormjax._response import drive as _drive
+from wormjax._integrate.newmark import NonFiniteError, Save
 
 import numpy_reference
 from gradient_checks import assert_ties_split_as_autodiff_does, hand_and_autodiff_gradients
@@ -23,7 +28,7 @@ def drive():
     p = wormjax.paper_preset()
     a = model.assemble(p)
     # Two observables and two DOFs: few channels, the runs go in blocks by default.
-    obs = simulation.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.theta_gx", "F_n"))
+    obs = _drive.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.theta_gx", "F_n"))
     assert blocks.block_length(a.system, 1e-5, 10_000, 4, 28) == 64
     return p, a.system, obs
 
@@ -138,7 +143,7 @@ def test_the_blocks_of_a_history_run_and_of_segments(drive):
 def _rms(mu, k_g, block_steps):
     p = wormjax.paper_preset().replace(mu=mu, k_g=k_g)
     a = model.assemble(p)
-    obs = simulation.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.theta_gx",))
+    obs = _drive.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.theta_gx",))
     out = newmark.integrate(a.system, t_end=0.03, dt=1e-5, check_dt=False, block_steps=block_steps,
                             save=Save(dofs=(0,), observables=obs, history=False, settle_time=0.01))
     return out.stats.rms[1]
@@ -178,7 +183,7 @@ def _rectangular_system(seed=3, n=4):
     Kc = 0.5 * (Kc + Kc.T)
     w = rng.standard_normal(n) / 3.0
     M = np.diag(masses)
-    return wormjax.system.from_matrices(M, 0.2 * M + 1e-4 * Kc, Kc, 400.0 * np.outer(w, w), 10.0 * rng.standard_normal(n),
+    return wormjax._model.system.from_matrices(M, 0.2 * M + 1e-4 * Kc, Kc, 400.0 * np.outer(w, w), 10.0 * rng.standard_normal(n),
                                         fluctuation.Rectangular(1.6), mesh_frequency=5.0)
 
 
@@ -261,7 +266,7 @@ def test_a_vmapped_run_in_blocks_equals_a_loop_to_the_bit():
     def stats(mu):
         p = wormjax.paper_preset().replace(mu=mu)
         a = model.assemble(p)
-        obs = simulation.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.y2", "vib.theta_gx"))
+        obs = _drive.drive_observables(p, a, model.static_equilibrium(a)).select(("vib.y2", "vib.theta_gx"))
         out = newmark.integrate(a.system, t_end=0.004, dt=1e-5, check_dt=False,
                                 save=Save(dofs=(0,), observables=obs, history=False, settle_time=0.001))
         return out.stats.peak, out.stats.rms
@@ -279,7 +284,7 @@ def test_a_vmapped_run_in_blocks_equals_a_loop_to_the_bit():
 
 def test_the_first_nonfinite_step_is_the_one_of_the_steps():
     # exponential growth e^(1000 t): overflow near t = 0.7 s
-    sysm = wormjax.system.from_matrices(np.eye(1), np.zeros((1, 1)), -1e6 * np.eye(1), np.zeros((1, 1)),
+    sysm = wormjax._model.system.from_matrices(np.eye(1), np.zeros((1, 1)), -1e6 * np.eye(1), np.zeros((1, 1)),
                                         np.zeros(1), fluctuation.Constant(1.0), mesh_frequency=1.0)
     kw = dict(t_end=1.0, dt=1e-3, q0=jnp.ones(1), v0=jnp.zeros(1), check_dt=False)
     run = jax.jit(lambda q0, b: newmark.integrate(sysm, **{**kw, "q0": q0}, block_steps=b,
@@ -294,7 +299,7 @@ def test_the_first_nonfinite_step_is_the_one_of_the_steps():
 
 
 def test_block_steps_is_checked():
-    sysm = wormjax.system.from_matrices(np.eye(1), np.zeros((1, 1)), np.eye(1), np.zeros((1, 1)), np.zeros(1))
+    sysm = wormjax._model.system.from_matrices(np.eye(1), np.zeros((1, 1)), np.eye(1), np.zeros((1, 1)), np.zeros(1))
     for bad in (3, -2, 1, 2.5, "64"):
         with pytest.raises(ValueError, match=rf"block_steps must be 0 \(no blocks\) or a power of 2 >= 2, got {bad!r}"):
             newmark.integrate(sysm, t_end=1.0, dt=1e-2, q0=np.ones(1), block_steps=bad)
@@ -302,7 +307,7 @@ def test_block_steps_is_checked():
 
 @pytest.mark.parametrize("power", [None, 6.0])
 def test_reductions_of_blocks_are_those_of_one_block_after_another(power):
-    from wormjax import response
+    from wormjax._integrate import response
 
     rng = np.random.default_rng(3)
     y = jnp.asarray(rng.standard_normal((5, 16, 3)))
@@ -325,7 +330,8 @@ def test_a_sweep_that_changes_the_schedule_of_f_is_stepped():
     # Swept worm speeds give each design its own switches of f: blocks would switch apart
     # (a vmapped switch runs every branch), so such a transient sweep is stepped; a sweep of
     # mu keeps one schedule and its blocks. Both agree with runs alone.
-    from wormjax import metrics, sweep
+    from wormjax._design import metrics
+    from wormjax._design import sweep
 
     p = wormjax.paper_preset()
     kw = dict(metrics=("rms:theta_gx",), response="transient", t_end=0.004, dt=1e-5, settle_time=0.001)

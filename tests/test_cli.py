@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import cli, config
+from wormjax._app import cli
+from wormjax._app import config
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
 pytestmark = pytest.mark.slow
@@ -155,7 +156,7 @@ def test_tune_few_steps(tmp_path, capsys, figures):
 
 
 def test_check_subprocess(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "wormjax.cli", "check"], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-m", "wormjax", "check"], capture_output=True, text=True,
                           cwd=tmp_path, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "wheel_pitch_radius = 25 mm" in proc.stdout
@@ -228,7 +229,7 @@ def test_interrupt_during_run_writes_nothing(tmp_path, capsys, monkeypatch):
 
 
 def test_interrupted_write_leaves_nothing(tmp_path, capsys, monkeypatch):
-    import wormjax.output as output
+    import wormjax._app.output as output
 
     def broken_savez(f, **arrays):
         f.write(b"PK\x03\x04 partial")
@@ -243,7 +244,7 @@ def test_interrupted_write_leaves_nothing(tmp_path, capsys, monkeypatch):
 
 
 def test_core_modules_do_not_import_matplotlib():
-    code = ("import sys, wormjax, wormjax.sweep, wormjax.metrics, wormjax.tune, wormjax.config, wormjax.output; "
+    code = ("import sys, wormjax, wormjax._design.sweep, wormjax._app.config, wormjax._app.output; "
             "print('matplotlib' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -258,7 +259,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @pytest.fixture
 def figures(monkeypatch):
     """The figures a command makes, by file name (captured as they are written)."""
-    from wormjax import output
+    from wormjax._app import output
 
     made, original = {}, output.write_figure
 
@@ -273,14 +274,14 @@ def figures(monkeypatch):
 @pytest.mark.parametrize("command", ["simulate", "modes", "check", "sweep"])
 def test_unwritable_out_is_refused_before_the_run(tmp_path, capsys, monkeypatch, command):
     # item 1: found only after the whole run, with a traceback and exit status 1
-    import wormjax.modal
-    import wormjax.simulation
-    import wormjax.sweep
+    from wormjax._design import sweep
+    from wormjax._model import modal
+    from wormjax._response import simulation
 
     def reached(*a, **k):
         raise AssertionError("computed before checking the results folder")
 
-    for module, name in ((wormjax.simulation, "simulate"), (wormjax.modal, "modes"), (wormjax.sweep, "sweep")):
+    for module, name in ((simulation, "simulate"), (modal, "modes"), (sweep, "sweep")):
         monkeypatch.setattr(module, name, reached)
     (tmp_path / "file").write_text("x")
     for out in ("/proc/x", str(tmp_path / "file" / "x")):
@@ -375,7 +376,7 @@ def test_paper_reproduction_regenerates_its_committed_folder(tmp_path, monkeypat
     assert (figures / "report.md").read_text() == "new report.md"
     assert sorted(os.listdir(figures)) == sorted(study.OWN_OUTPUTS)
     (figures / "notes.txt").write_text("a user's file")
-    from wormjax.output import ResultsFolderError
+    from wormjax._app.output import ResultsFolderError
 
     with pytest.raises(ResultsFolderError, match="--overwrite"):
         study.main(["--out", str(figures)])
@@ -471,7 +472,7 @@ def test_sweep_figure_units_stability_line_and_warning(tmp_path, capsys, figures
 
 def test_study_friction_figure_radius_panel():
     # item 10: the Floquet panel of fig8_9_friction.png (log axis: ticks like 1.2x10^0, no line at 1)
-    from wormjax import plots
+    from wormjax._app import plots
 
     fig = plots.sweep_curves([0.05, 0.06, 0.07], {"peak theta_gx [rad]": {"bronze": [1e-6, 2e-6, 5e-6]},
                                                   "Floquet radius [-]": {"bronze": [0.99, 0.999, 1.1]}},
@@ -487,7 +488,7 @@ def test_version_and_check_units(tmp_path, capsys):
     # item 11
     import wormjax
 
-    proc = subprocess.run([sys.executable, "-m", "wormjax.cli", "--version"], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-m", "wormjax", "--version"], capture_output=True, text=True,
                           timeout=120, cwd=ROOT)
     assert proc.returncode == 0 and proc.stdout.strip() == f"wormjax {wormjax.__version__}"
     assert wormjax.__version__ == tomllib.load(open(os.path.join(ROOT, "pyproject.toml"), "rb"))["project"]["version"]

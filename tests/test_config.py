@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import config as C
-from wormjax.params import ARCMINUTE, DEGREE, RPM, SCALAR_FIELDS
+from wormjax._app import config as C
+from wormjax._model.params import ARCMINUTE, DEGREE, RPM, SCALAR_FIELDS
 
 EXAMPLE = """
 preset = "paper"
@@ -44,9 +44,9 @@ mu = [0.05, 0.06, 0.07, 0.08]
 k_g = [3.5e7, 5e7]
 
 [tune]
-objective = "theta_gy"
+channel = "theta_gy"
 parameters = ["k_w", "k_g"]
-steps = 50
+iterations = 50
 learning_rate = 0.05
 [tune.bounds]
 k_w = [5e7, 2e8]
@@ -118,7 +118,7 @@ OVERRIDES = [
                "sweep": {"mode": "zip", "values": {"mu": [0.05, 0.1], "lead_angle_deg": [3.5, 4.5]}}}),
     ("consistent", {"params": {"k_g": 3.3e7, "m2": 1.1, "rayleigh_beta": 1e-6},
                     "fluctuation": {"kind": "table", "values": [1.0, 2.0, 2.0, 1.5]},
-                    "tune": {"objective": "theta_gy", "parameters": ["k_w", "mu"], "steps": 3,
+                    "tune": {"channel": "theta_gy", "parameters": ["k_w", "mu"], "iterations": 3,
                              "bounds": {"k_w": [5e7, 2e8]}},
                     "sweep": {"values": {"k_g": [3e7, 5e7]}, "metrics": ["rms:x1", "efficiency"]}}),
     ("consistent", {"fluctuation": {"kind": "smoothed", "width": 0.05}}),
@@ -162,7 +162,7 @@ def test_fluctuation_defaults_come_from_the_preset():
     p = wormjax.consistent_preset()
     c = C.from_dict({"preset": "consistent", "fluctuation": {"kind": "smoothed"}})
     assert c.params.fluctuation.contact_ratio == p.fluctuation.contact_ratio
-    assert c.params.fluctuation.width == wormjax.fluctuation.Smoothed().width
+    assert c.params.fluctuation.width == wormjax._model.fluctuation.Smoothed().width
     h = C.from_dict({"fluctuation": {"kind": "harmonic", "cos": [0.2, 0.1]}}).params.fluctuation
     np.testing.assert_array_equal(np.asarray(h.sin), [0.0, 0.0])
 
@@ -210,7 +210,7 @@ def test_motor_power_uses_the_overridden_speed():
 
 def test_sweep_and_bounds_accept_degrees():
     c = C.from_dict({"sweep": {"values": {"lead_angle_deg": [3, 4]}},
-                     "tune": {"objective": "x1", "parameters": ["lead_angle"],
+                     "tune": {"channel": "x1", "parameters": ["lead_angle"],
                               "bounds": {"lead_angle_deg": [2, 6]}}})
     assert c.sweep.values == (("lead_angle", (3 * DEGREE, 4 * DEGREE)),)
     assert c.tune.bounds == (("lead_angle", (2 * DEGREE, 6 * DEGREE)),)
@@ -250,8 +250,8 @@ def test_unknown_key_in_simulation():
     ({"fluctuation": {"kind": "smoothed", "widht": 0.1}}, "[fluctuation] widht = 0.1"),
     ({"sweep": {"value": {"mu": [0.1]}}}, "[sweep] value = {mu = [0.1]}"),
     ({"sweep": {"values": {"muu": [0.1]}}}, "[sweep.values] muu = [0.1]"),
-    ({"tune": {"objective": "x1", "parameters": ["mu"], "step": 3}}, "[tune] step = 3"),
-    ({"tune": {"objective": "x1", "parameters": ["mu"], "bounds": {"muu": [0, 1]}}}, "[tune.bounds] muu"),
+    ({"tune": {"channel": "x1", "parameters": ["mu"], "step": 3}}, "[tune] step = 3"),
+    ({"tune": {"channel": "x1", "parameters": ["mu"], "bounds": {"muu": [0, 1]}}}, "[tune.bounds] muu"),
 ])
 def test_unknown_key_in_other_sections(data, where):
     message = _error(data)
@@ -277,7 +277,7 @@ def test_wrong_type_bool_for_number():
 def test_wrong_type_float_for_integer_count():
     message = _toml_error("[simulation]\nevery = 10.0\n")
     assert "[simulation] every = 10.0" in message and "must be an integer, got a float" in message
-    assert "[tune] steps = 50.0" in _error({"tune": {"objective": "x1", "parameters": ["mu"], "steps": 50.0}})
+    assert "[tune] iterations = 50.0" in _error({"tune": {"channel": "x1", "parameters": ["mu"], "iterations": 50.0}})
 
 
 def test_wrong_type_table_and_array():
@@ -292,12 +292,12 @@ def test_missing_sweep_values():
 
 
 def test_missing_tune_parameters():
-    message = _toml_error('[tune]\nobjective = "theta_gy"\n')
+    message = _toml_error('[tune]\nchannel = "theta_gy"\n')
     assert "[tune] parameters" in message and "missing" in message
 
 
 @pytest.mark.parametrize("data, where", [
-    ({"tune": {"parameters": ["mu"]}}, "[tune] objective"),
+    ({"tune": {"parameters": ["mu"]}}, "[tune] channel"),
     ({"fluctuation": {"contact_ratio": 1.7}}, "[fluctuation] kind"),
     ({"fluctuation": {"kind": "table"}}, "[fluctuation] values"),
     ({"sweep": {"values": {}}}, "[sweep] values = {}"),
@@ -353,7 +353,7 @@ def test_unknown_names(data, text):
 def test_unknown_dof():
     message = _error({"simulation": {"dofs": ["x1", "theta_gq"]}})
     assert '[simulation] dofs = ["x1", "theta_gq"]' in message and "unknown DOF 'theta_gq'" in message
-    assert '[tune] objective = "theta_q"' in _error({"tune": {"objective": "theta_q", "parameters": ["mu"]}})
+    assert '[tune] channel = "theta_q"' in _error({"tune": {"channel": "theta_q", "parameters": ["mu"]}})
     message = _error({"sweep": {"values": {"mu": [0.1]}, "metrics": ["peak:theta_zz"]}})
     assert "theta_zz" in message and "[sweep] metrics" in message
     assert "'mean'" in _error({"sweep": {"values": {"mu": [0.1]}, "metrics": ["mean"]}})
@@ -412,7 +412,7 @@ def test_simulation_ranges(section, text):
     ({"parameters": ["k_w", "lead_angle_deg"]}, "unknown parameter 'lead_angle_deg'"),
 ])
 def test_tune_checks(tune, text):
-    data = {"objective": "theta_gy", "parameters": ["k_w"], **tune}
+    data = {"channel": "theta_gy", "parameters": ["k_w"], **tune}
     assert text in _error({"tune": data})
 
 

@@ -11,7 +11,15 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import config, contact, fluctuation, model, newmark, shooting, step, steady, system
+from wormjax._app import config
+from wormjax._model import contact
+from wormjax._model import fluctuation
+from wormjax._model import assembly as model
+from wormjax._integrate import newmark
+from wormjax._periodic import shooting
+from wormjax._integrate import step
+from wormjax._periodic import orbit as steady
+from wormjax._model import system
 
 import contact_reference as ref
 
@@ -179,9 +187,9 @@ def test_one_sided_warns_where_the_back_flank_would_strike():
     then really loads the back flank. From rest the start-up parts the flanks by about
     3.5e-5 m, inside the preset's 1.1e-4 m; a worm thrown back at 60 rad/s goes beyond."""
     p = wormjax.paper_preset()
-    w_b = np.asarray(wormjax.mesh.back_deflection_vector(p))
+    w_b = np.asarray(wormjax._model.mesh.back_deflection_vector(p))
     kick = np.zeros(14)
-    kick[[wormjax.mesh.DOF_INDEX["theta_M"], wormjax.mesh.DOF_INDEX["theta_wy"]]] = 60.0
+    kick[[wormjax._model.mesh.DOF_INDEX["theta_M"], wormjax._model.mesh.DOF_INDEX["theta_wy"]]] = 60.0
     seen = []
     for v0 in (np.zeros(14), kick):
         with warnings.catch_warnings():
@@ -228,12 +236,12 @@ def test_back_flank_normal_is_the_mirrored_profile():
     symmetric at mu = 0."""
     p = wormjax.paper_preset()
     lam, phi, mu = float(p.lead_angle), float(p.pressure_angle), float(p.mu)
-    b = np.asarray(wormjax.mesh.back_force_vector(p))
+    b = np.asarray(wormjax._model.mesh.back_force_vector(p))
     np.testing.assert_allclose(b[:3], [-math.cos(phi) * math.sin(lam) + mu * math.cos(lam),
                                        -math.cos(phi) * math.cos(lam) - mu * math.sin(lam), math.sin(phi)],
                                rtol=1e-14)
-    b0 = np.asarray(wormjax.mesh.back_force_vector(p, 0.0))
-    np.testing.assert_allclose(np.asarray(wormjax.mesh.back_deflection_vector(p)), -b0, rtol=1e-14)
+    b0 = np.asarray(wormjax._model.mesh.back_force_vector(p, 0.0))
+    np.testing.assert_allclose(np.asarray(wormjax._model.mesh.back_deflection_vector(p)), -b0, rtol=1e-14)
 
 
 @pytest.mark.slow
@@ -321,7 +329,9 @@ def test_gear_pair_jump_frequencies():
 def test_sweep_with_contact_equals_each_point(tmp_path):
     """A vmapped steady sweep with one-sided contact gives each point's own metric, and the
     command line carries the law through to summary.json."""
-    from wormjax import cli, metrics, sweep
+    from wormjax._app import cli
+    from wormjax._design import metrics
+    from wormjax._design import sweep
 
     p = wormjax.paper_preset()
     mus = [0.05, 0.075]

@@ -15,7 +15,11 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import cli, contact, continuation, fluctuation, shooting
+from wormjax._app import cli
+from wormjax._model import contact
+from wormjax._periodic import continuation
+from wormjax._model import fluctuation
+from wormjax._periodic import shooting
 
 W0, ZETA0, ZETA_M, EPS, KC = 2.0 * math.pi, 0.02, 0.03, 0.3, 0.5
 STEPS = 128
@@ -28,7 +32,7 @@ def _oscillator():
     law = contact.Contact(damping=jnp.asarray(2 * ZETA_M / W0), back_force=jnp.zeros(1),
                           back_deflection=jnp.zeros(1), clearance=jnp.asarray(0.0), law="one_sided")
     f = fluctuation.Harmonic(1.0, jnp.array([EPS]), jnp.array([0.0]))
-    return wormjax.system.from_matrices(
+    return wormjax._model.system.from_matrices(
         np.eye(1), np.full((1, 1), 2 * ZETA0 * W0), np.full((1, 1), KC * W0**2), np.full((1, 1), (1 - KC) * W0**2),
         np.full(1, W0**2), f, contact=law)   # static deflection 1
 
@@ -157,7 +161,7 @@ def test_cli_response_with_contact_end_to_end(tmp_path):
     """``wormjax response --contact one_sided`` on a short range around the 2x resonance of
     the first torsional mode: the branch, the sweeps, the summary and the figure."""
     out = tmp_path / "r"
-    run = subprocess.run([sys.executable, "-m", "wormjax.cli", "response", "--contact", "one_sided", "--speed",
+    run = subprocess.run([sys.executable, "-m", "wormjax", "response", "--contact", "one_sided", "--speed",
                           "700:720:3", "--dt", "8.57e-5", "--sweep-periods", "20", "--max-points", "200", "--out",
                           str(out), "--quiet", "--force"], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
@@ -189,8 +193,9 @@ def test_the_drive_branch_agrees_with_steady_state():
     finds the same orbit independently; above 710 rpm it settles on a second, coexisting
     orbit whose flanks are mostly in contact, so there the branch's orbit is one of two
     operating states."""
-    from wormjax import simulation, speed
-    from wormjax.params import RPM
+    from wormjax._periodic import operating_state
+    from wormjax._design import speed
+    from wormjax._model.params import RPM
 
     params = wormjax.preset("paper")
     result = speed.speed_response(params, [650.0, 750.0], contact="one_sided", dt=8.57e-5, sweep_periods=1)
@@ -202,7 +207,7 @@ def test_the_drive_branch_agrees_with_steady_state():
     assert np.max(np.abs(peaks / trend - 1.0)) < 1e-3
     steps = result.settings["steps_per_period"]
     for rpm, same in ((662.5, True), (687.5, True), (725.0, False)):
-        state = simulation.steady_state(params.replace(worm_speed=rpm * RPM), steps_per_period=steps,
+        state = operating_state.steady_state(params.replace(worm_speed=rpm * RPM), steps_per_period=steps,
                                         contact="one_sided")
         assert state.orbit_periods == 1 and np.isfinite(float(state.peak("theta_gy")))
         on_branch = np.interp(rpm, branch.values, peaks)
@@ -221,14 +226,17 @@ def test_the_drive_branch_passes_its_corner_below_the_fold():
     turned the continuation back and forth until no step converged; oriented by det [J; t]
     it goes on below 412 rpm with no second fold. Every point is a periodic orbit of one
     period of ordinary time stepping."""
-    from wormjax import model, simulation, statics, step
-    from wormjax.params import RPM
+    from wormjax._model import assembly as model
+    from wormjax._periodic import operating_state
+    from wormjax._model import statics
+    from wormjax._integrate import step
+    from wormjax._model.params import RPM
 
     params = wormjax.preset("paper").replace(worm_speed=400.0 * RPM)
     steps, _ = step.steps_per_period(model.mesh_frequency(params), 1e-4)
     assembly = model.assemble(params, contact="one_sided")
     per_rpm = float(model.mesh_frequency(params)) / 400.0
-    start = simulation.steady_state(params, steps_per_period=steps, contact="one_sided")
+    start = operating_state.steady_state(params, steps_per_period=steps, contact="one_sided")
     z0 = np.concatenate([np.asarray(start.final.q), np.asarray(start.final.v)])
     branch = continuation.follow(assembly.system, 400.0, 1000.0, steps=steps, frequency_per_unit=per_rpm,
                                  z_start=z0, max_points=300)
@@ -256,15 +264,18 @@ def test_a_subharmonic_branch_of_the_backlash_drive():
     strikes the back flank (steady_state: the one-period orbit is unstable there). Followed to
     460 rpm with periods = 2, its first point is steady_state's orbit, and every point closes
     after two periods of ordinary time stepping (not after one)."""
-    from wormjax import model, simulation, statics, step
-    from wormjax.params import RPM
+    from wormjax._model import assembly as model
+    from wormjax._periodic import operating_state
+    from wormjax._model import statics
+    from wormjax._integrate import step
+    from wormjax._model.params import RPM
 
     paper = wormjax.preset("paper")
     low = paper.replace(worm_speed=400.0 * RPM)
     steps, _ = step.steps_per_period(model.mesh_frequency(low), 1e-4)
     per_rpm = float(model.mesh_frequency(low)) / 400.0
     assembly = model.assemble(paper, contact="backlash")
-    state = simulation.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
+    state = operating_state.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
                                     contact="backlash")
     assert state.orbit_periods == 2 and float(state.extremes("F_back")[1]) > 0.0
     z0 = np.concatenate([np.asarray(state.final.q), np.asarray(state.final.v)])
@@ -291,8 +302,9 @@ def test_cli_response_follows_a_subharmonic_branch_down(tmp_path):
     operating state: the branch starts on steady_state's orbit (its peak, computed apart),
     runs towards the last speed, and every point's peak is over two mesh periods. Where the
     operating state at the first speed has one period, --periods 2 is refused in one line."""
-    from wormjax import simulation, step
-    from wormjax.params import RPM
+    from wormjax._periodic import operating_state
+    from wormjax._integrate import step
+    from wormjax._model.params import RPM
 
     out = tmp_path / "r"
     common = ["--contact", "backlash", "--dt", "1e-4", "--sweep-periods", "2", "--quiet", "--force"]
@@ -305,8 +317,8 @@ def test_cli_response_follows_a_subharmonic_branch_down(tmp_path):
     rpm = [float(r["rpm"]) for r in rows]
     assert rpm[0] == 448.0 and min(rpm) < 447.0 and max(float(r["residual"]) for r in rows) < 1e-6
     paper = wormjax.preset("paper")
-    steps, _ = step.steps_per_period(wormjax.model.mesh_frequency(paper.replace(worm_speed=440.0 * RPM)), 1e-4)
-    state = simulation.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
+    steps, _ = step.steps_per_period(wormjax._model.assembly.mesh_frequency(paper.replace(worm_speed=440.0 * RPM)), 1e-4)
+    state = operating_state.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
                                     contact="backlash")
     assert state.orbit_periods == 2
     assert float(rows[0]["peak:theta_gy"]) == pytest.approx(float(state.peak("theta_gy")), rel=1e-6)

@@ -8,8 +8,8 @@ import textwrap
 import jax
 import pytest
 
-from wormjax import cli
-from wormjax import devices as D
+from wormjax._app import cli
+from wormjax._design import devices as D
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
 pytestmark = pytest.mark.slow
@@ -29,7 +29,7 @@ def _python(code, **env):
 def test_before_the_backend_starts_it_sets_the_count_and_afterwards_refuses_another():
     got = _python("""
         import jax, wormjax
-        from wormjax.devices import use_cpu_devices
+        from wormjax import use_cpu_devices
         print(use_cpu_devices(3), len(jax.devices()), use_cpu_devices(3))
         try:
             use_cpu_devices(2)
@@ -48,7 +48,7 @@ def test_before_the_backend_starts_it_sets_the_count_and_afterwards_refuses_anot
 def test_default_is_the_environment_choice_else_one_device_per_core(env, expected):
     got = _python("""
         import jax
-        from wormjax.devices import use_cpu_devices
+        from wormjax import use_cpu_devices
         print(use_cpu_devices(), len(jax.devices()))
     """, **env)
     assert got == [str(expected), str(expected)]

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import sweep as S
+from wormjax._design import sweep as S
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
 pytestmark = pytest.mark.slow

@@ -14,14 +14,16 @@ import wormjax
 
 # Examples that take more than about 3 s each (a run, a gradient or a tuning loop to compile).
 SLOW = {
-    "wormjax.metrics.peak_amplitude",
-    "wormjax.modal.modes",
-    "wormjax.newmark.integrate",
-    "wormjax.simulation.floquet_radius",
-    "wormjax.simulation.simulate",
-    "wormjax.simulation.steady_state",
-    "wormjax.speed",
-    "wormjax.tune.tune",
+    "wormjax._design.metrics.peak_amplitude",
+    "wormjax._model.modal.modes",
+    "wormjax._integrate.newmark.integrate",
+    "wormjax._periodic.operating_state.floquet_radius",
+    "wormjax._response.simulation.simulate",
+    "wormjax._periodic.operating_state.steady_state",
+    "wormjax._design.speed",
+    "wormjax._design.sweep",
+    "wormjax._design.metrics.metrics",
+    "wormjax._design.tune.tune",
 }
 
 
@@ -40,8 +42,8 @@ EXAMPLES = _examples()
 
 
 def test_the_package_has_examples():
-    modules = {t.name.split(".")[1] for t in EXAMPLES}
-    assert {"config", "model", "newmark", "stability", "system"} <= modules
+    parts = {part for t in EXAMPLES for part in t.name.split(".")}
+    assert {"config", "assembly", "newmark", "stability", "system"} <= parts
 
 
 @pytest.mark.parametrize(

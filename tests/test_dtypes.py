@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation, stability
-from wormjax.newmark import Save, integrate
+from wormjax._model import fluctuation
+from wormjax._periodic import stability
+from wormjax._integrate.newmark import Save, integrate
 
 
 def matrices(dtype):
@@ -23,7 +24,7 @@ def matrices(dtype):
 
 
 def build(arrays):
-    return wormjax.system.from_matrices(*arrays, fluctuation.Rectangular(1.3), mesh_frequency=0.7)
+    return wormjax._model.system.from_matrices(*arrays, fluctuation.Rectangular(1.3), mesh_frequency=0.7)
 
 
 def run(system, q0, v0):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation as fl
+from wormjax._model import fluctuation as fl
 
 PHASES = (jnp.arange(20000) + 0.5) / 20000  # midpoints, away from the jumps
 
@@ -86,7 +86,8 @@ def test_rectangular_samples_on_an_edge_take_the_interval_after_it(contact_ratio
     import dataclasses
     from fractions import Fraction
 
-    from wormjax import step, system as _system
+    from wormjax._integrate import step
+    from wormjax._model import system as _system
 
     shape = fl.Rectangular(contact_ratio)
     n = int(np.floor(contact_ratio))

@@ -5,8 +5,8 @@ import math
 import pytest
 
 import wormjax
-from wormjax import geometry
-from wormjax.params import DEGREE
+from wormjax._model import geometry
+from wormjax._model.params import DEGREE
 
 
 def test_consistent_preset_satisfies_every_relation():

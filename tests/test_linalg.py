@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import wormjax  # noqa: F401  (float64)
-from wormjax.linalg import solve
+from wormjax._linalg import solve
 
 
 def _system(seed, n=15, k=3):
@@ -96,7 +96,7 @@ def test_sqrtm_matches_scipy(seed, tol):
     Newton-Schulz to a tolerance) against scipy's Schur method, and it squares back."""
     import scipy.linalg
 
-    from wormjax.linalg import sqrtm
+    from wormjax._linalg import sqrtm
 
     A = _well_rooted(seed)
     ref = scipy.linalg.sqrtm(A).real
@@ -106,7 +106,7 @@ def test_sqrtm_matches_scipy(seed, tol):
 
 
 def test_sqrtm_to_a_tolerance_vmaps():
-    from wormjax.linalg import sqrtm
+    from wormjax._linalg import sqrtm
 
     As = jnp.stack([jnp.asarray(_well_rooted(s, n=6, condition=1e6)) for s in range(3)])
     batched = jax.vmap(lambda A: sqrtm(A, tol=1e-12))(As)
@@ -117,7 +117,7 @@ def test_sqrtm_to_a_tolerance_vmaps():
 def test_sqrtm_to_a_tolerance_differentiates_as_the_fixed_count():
     """Its derivatives, reverse mode and reverse over forward, are those of the fixed
     Denman-Beavers count, and both agree with central differences."""
-    from wormjax.linalg import sqrtm
+    from wormjax._linalg import sqrtm
 
     A = jnp.asarray(_well_rooted(3, n=5, condition=1e4))
     E = jnp.asarray(np.random.default_rng(4).standard_normal((5, 5)))

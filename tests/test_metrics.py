@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import metrics as M
-from wormjax import mesh, newmark
+from wormjax._design import metrics as M
+from wormjax._model import mesh
+from wormjax._integrate import newmark
 
 import numpy_reference
 
@@ -45,14 +46,14 @@ def test_peak_and_rms_match_a_numpy_run(paper, reference):
     assert float(M.rms_amplitude(paper, "y2", **KW)) == pytest.approx(rms, rel=1e-7)
     assert float(r.rms("y2")) == pytest.approx(rms, rel=1e-7)
     fn = reference["F_n"]
-    lo, hi = M.mesh_force_extremes(paper, **KW)
+    lo, hi = M.metrics(paper, ("min_mesh_force", "max_mesh_force"), **KW)
     assert (float(lo), float(hi)) == pytest.approx((fn.min(), fn.max()), rel=1e-9)
     assert tuple(float(x) for x in r.extremes("F_n")) == pytest.approx((fn.min(), fn.max()), rel=1e-9)
 
 
 def test_smooth_peak_is_the_power_mean_and_tends_to_the_peak():
     # A one-DOF oscillator with a history: the streaming power mean equals the direct formula.
-    sysm = wormjax.system.from_matrices(np.eye(1), 0.0 * np.eye(1), np.eye(1), np.zeros((1, 1)), np.zeros(1))
+    sysm = wormjax._model.system.from_matrices(np.eye(1), 0.0 * np.eye(1), np.eye(1), np.zeros((1, 1)), np.zeros(1))
     kw = dict(t_end=20.0, dt=1e-2, q0=np.ones(1), v0=np.zeros(1), chunk_steps=97)
     y = np.asarray(newmark.integrate(sysm, save=newmark.Save(settle_time=1.0), **kw).q[:, 0])
     y = y[int(np.ceil(1.0 / 1e-2 - 1e-9)):]

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import mesh, params as params_mod
+from wormjax._model import mesh
+from wormjax._model import params as params_mod
 
 import numpy_reference
 
@@ -108,7 +109,7 @@ def test_literal_mesh_goes_unstable_where_it_outweighs_the_bearings(paper):
     consistent mesh stays real and positive at the same levels."""
     literal = wormjax.assemble(paper, "paper")
     consistent = wormjax.assemble(paper.replace(mu=0.0))
-    from wormjax.modal import eigen
+    from wormjax._model.modal import eigen
     assert not eigen(literal.M, literal.K(1.0)).flutter
     assert eigen(literal.M, literal.K(5.0)).flutter
     assert eigen(literal.M, literal.K(20.0)).divergent
@@ -257,7 +258,7 @@ def test_modal_damping_derivatives_at_zero_ratio_match_finite_differences(paper)
     """At zeta = 0 the JVP skips the square root's own tangent (it is multiplied by 0):
     d/d zeta is the modal shape and d/d K vanishes, as central differences of the damping
     matrix say."""
-    from wormjax import model
+    from wormjax._model import assembly as model
     a = wormjax.assemble(paper)
     K = a.K(float(a.mean_fluctuation))
     weights = np.random.RandomState(1).randn(*np.shape(a.M))

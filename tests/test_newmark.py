@@ -13,8 +13,11 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation, newmark, response, statics
-from wormjax.newmark import Cosine, Load, NonFiniteError, Save, integrate, observables
+from wormjax._model import fluctuation
+from wormjax._integrate import newmark
+from wormjax._integrate import response
+from wormjax._model import statics
+from wormjax._integrate.newmark import Cosine, Load, NonFiniteError, Save, integrate, observables
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from benchmarks import baselines  # noqa: E402
@@ -39,11 +42,11 @@ def random_system(n=14, seed=0, *, f=None, mesh_frequency=5.0, damping=(0.2, 1e-
     C = damping[0] * M + damping[1] * Kc
     F = rng.standard_normal(n) * 10.0 if load else np.zeros(n)
     f = fluctuation.Harmonic(1.5, jnp.array([0.3, 0.1]), jnp.array([0.05, 0.0])) if f is None else f
-    return wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F, f, mesh_frequency=mesh_frequency)
+    return wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), F, f, mesh_frequency=mesh_frequency)
 
 
 def sdof(m=1.0, c=0.0, k=(2.0 * np.pi) ** 2, F=0.0):
-    return wormjax.system.from_matrices(np.full((1, 1), m), np.full((1, 1), c), np.full((1, 1), k),
+    return wormjax._model.system.from_matrices(np.full((1, 1), m), np.full((1, 1), c), np.full((1, 1), k),
                                         np.zeros((1, 1)), np.full(1, F))
 
 
@@ -167,7 +170,7 @@ def test_energy_conserved_by_average_acceleration():
     Kc = Kc @ Kc.T + n * np.eye(n)
     w = rng.standard_normal(n)
     M = np.diag(rng.uniform(0.5, 2.0, n))
-    sysm = wormjax.system.from_matrices(M, np.zeros((n, n)), Kc, 3.0 * np.outer(w, w), np.zeros(n),
+    sysm = wormjax._model.system.from_matrices(M, np.zeros((n, n)), Kc, 3.0 * np.outer(w, w), np.zeros(n),
                                         fluctuation.Constant(1.4))
     K = Kc + 1.4 * 3.0 * np.outer(w, w)
     kw = dict(t_end=20.0, dt=0.05, q0=rng.standard_normal(n), v0=rng.standard_normal(n))
@@ -245,12 +248,12 @@ def test_static_equilibrium_rigid_mode_and_conservation():
     F_bad = np.array([1.0, 0.0, 1.0])
     F = np.array([a1, 0.0, -a2])   # l . F = 0
     shape = fluctuation.Harmonic(1.5, jnp.array([0.2]), jnp.array([0.1]))
-    bad = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F_bad, shape)
+    bad = wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), F_bad, shape)
     with pytest.raises(ValueError, match="not balanced"):
         statics.static_solution(bad)
     with pytest.raises(ValueError, match="not balanced"):
         integrate(bad, t_end=0.01, dt=1e-4)
-    sysm = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F, shape, mesh_frequency=50.0)
+    sysm = wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), F, shape, mesh_frequency=50.0)
     assert sysm.rigid_pivot is not None
     qs = np.asarray(statics.static_solution(sysm, 1.7))
     K = Kc + 1.7 * np.outer(u, w)
@@ -263,7 +266,7 @@ def test_static_equilibrium_rigid_mode_and_conservation():
     drift = np.abs(q @ (M @ l)) / (np.linalg.norm(l) * np.max(np.abs(q @ M)))
     assert np.max(drift) < 1e-8   # round-off (the dense textbook recursion drifts 7e-9 here)
     # With a constant mesh level the equilibrium stays at rest.
-    steady = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F, fluctuation.Constant(1.7))
+    steady = wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), F, fluctuation.Constant(1.7))
     out = integrate(steady, t_end=0.05, dt=1e-5, save=Save(every=50))
     np.testing.assert_allclose(out.q, np.broadcast_to(qs, out.q.shape), atol=1e-12 * np.max(np.abs(qs)))
 
@@ -468,7 +471,7 @@ def test_progress_is_reported_about_a_hundred_times_however_many_chunks():
 
 @pytest.mark.parametrize("n_steps", [1, 100, 10_000, 65_536, 2_000_000, 10**8, 10**9])
 def test_default_chunk_stays_cached_and_bounds_the_checkpoints(n_steps):
-    from wormjax.newmark import CACHED_CHUNK, MAX_CHECKPOINTS, default_chunk
+    from wormjax._integrate.newmark import CACHED_CHUNK, MAX_CHECKPOINTS, default_chunk
 
     chunk = default_chunk(n_steps)
     assert 64 <= chunk and math.ceil(n_steps / chunk) <= max(MAX_CHECKPOINTS, 1)
@@ -479,7 +482,7 @@ def test_default_chunk_stays_cached_and_bounds_the_checkpoints(n_steps):
 @pytest.mark.parametrize("n_steps", [1_000, 10_000, 2_000_000, 10**9])
 @pytest.mark.parametrize("designs", [2, 8, 32, 64, 512])
 def test_default_chunk_of_a_batch_keeps_its_states_in_the_budget(n_steps, designs):
-    from wormjax.newmark import BATCH_CHUNK_BYTES, MAX_CHECKPOINTS, MIN_BATCH_CHUNK, default_chunk
+    from wormjax._integrate.newmark import BATCH_CHUNK_BYTES, MAX_CHECKPOINTS, MIN_BATCH_CHUNK, default_chunk
 
     single, chunk = default_chunk(n_steps), default_chunk(n_steps, designs=designs)
     assert chunk <= single and math.ceil(n_steps / chunk) <= MAX_CHECKPOINTS
@@ -524,7 +527,7 @@ def test_check_time_step_names_the_unresolved_modes():
     M = np.eye(2)
     Kc = np.diag([(2 * np.pi) ** 2, 0.0])
     k = (2 * np.pi * 100) ** 2
-    sysm = wormjax.system.from_matrices(M, np.zeros((2, 2)), Kc, np.diag([0.0, k]), np.zeros(2))
+    sysm = wormjax._model.system.from_matrices(M, np.zeros((2, 2)), Kc, np.diag([0.0, k]), np.zeros(2))
     assert newmark.check_time_step(sysm, 1e-4) == []
     messages = newmark.check_time_step(sysm, 5e-3)
     assert len(messages) == 1 and "100 Hz" in messages[0] and "2 steps/period" in messages[0]
@@ -549,10 +552,10 @@ def test_check_time_step_names_the_unresolved_modes():
     (dict(save=Save(t_start=0.5, t_stop=0.2)), "t_start <= t_stop"),
     (dict(save=Save(observables=observables(["a"], np.ones((1, 3))))), r"matrix must be \(1, 2\)"),
     (dict(chunk_steps=0), "chunk_steps must be an integer >= 1, got 0"),
-    (dict(save="all"), "save must be a wormjax.newmark.Save"),
+    (dict(save="all"), "save must be a wormjax._integrate.newmark.Save"),
 ])
 def test_bad_inputs_raise_clear_errors(kwargs, match):
-    sysm = wormjax.system.from_matrices(np.eye(2), np.zeros((2, 2)), np.eye(2), np.zeros((2, 2)), np.zeros(2))
+    sysm = wormjax._model.system.from_matrices(np.eye(2), np.zeros((2, 2)), np.eye(2), np.zeros((2, 2)), np.zeros(2))
     args = dict(t_end=1.0, dt=1e-3)
     args.update(kwargs)
     with pytest.raises((ValueError, TypeError), match=match):

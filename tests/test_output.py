@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wormjax import output as O
+from wormjax._app import output as O
 
 
 def _interrupting_write(exc):
@@ -310,7 +310,7 @@ def test_script_exit_turns_sigterm_into_143_and_removes_the_folder(tmp_path, cap
     import signal
     import types
 
-    from wormjax import output
+    from wormjax._app import output
 
     before = signal.getsignal(signal.SIGTERM)
     target = tmp_path / "results"

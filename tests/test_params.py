@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import params as params_mod
-from wormjax.params import ARCMINUTE, DEGREE, RPM
+import wormjax._model.assembly
+from wormjax._model import params as params_mod
+from wormjax._model.params import ARCMINUTE, DEGREE, RPM
 
 
 def test_paper_preset_keeps_table_2_verbatim():
@@ -30,7 +31,7 @@ def test_paper_preset_keeps_table_2_verbatim():
 
 def test_mesh_frequency_is_25_hz_for_table_2():
     p = wormjax.paper_preset()
-    assert float(wormjax.model.mesh_frequency(p)) == pytest.approx(25.0, rel=1e-12)
+    assert float(wormjax._model.assembly.mesh_frequency(p)) == pytest.approx(25.0, rel=1e-12)
 
 
 @pytest.mark.slow
@@ -82,7 +83,7 @@ def test_bad_values_name_the_field_and_the_value(field, value, message):
     assert repr(float(value)) in str(err.value)
 
 
-@pytest.mark.parametrize("field", wormjax.params.SCALAR_FIELDS)
+@pytest.mark.parametrize("field", wormjax._model.params.SCALAR_FIELDS)
 @pytest.mark.parametrize("value", [-1.0, 0.0, math.nan, 0.5 * math.pi, 1e-3])
 def test_one_value_is_checked_as_a_whole_set_is(field, value):
     """check_value (what a sweep checks per point) accepts and refuses what replace does."""
@@ -90,17 +91,17 @@ def test_one_value_is_checked_as_a_whole_set_is(field, value):
         wormjax.paper_preset().replace(**{field: value})
     except ValueError as err:
         with pytest.raises(ValueError) as one:
-            wormjax.params.check_value(field, value)
+            wormjax._model.params.check_value(field, value)
         assert str(one.value) == str(err)
     else:
-        assert wormjax.params.check_value(field, value) == value
+        assert wormjax._model.params.check_value(field, value) == value
 
 
 def test_contact_ratio_below_one_is_refused():
     with pytest.raises(ValueError, match=r"contact_ratio must be >= 1.*0\.8"):
-        wormjax.paper_preset().replace(fluctuation=wormjax.fluctuation.Rectangular(0.8))
+        wormjax.paper_preset().replace(fluctuation=wormjax._model.fluctuation.Rectangular(0.8))
     with pytest.raises(ValueError, match=r"contact_ratio must be >= 1.*0\.5"):
-        wormjax.fluctuation.from_config("smoothed", contact_ratio=0.5, width=0.01)
+        wormjax._model.fluctuation.from_config("smoothed", contact_ratio=0.5, width=0.01)
 
 
 def test_unknown_preset_is_refused():
@@ -113,7 +114,7 @@ def test_unknown_preset_is_refused():
 def test_bad_input_is_refused_before_any_computation(monkeypatch):
     """assemble validates first: a bad set never reaches the matrices."""
     calls = []
-    monkeypatch.setattr(wormjax.model, "mass_matrix", lambda p: calls.append(p))
+    monkeypatch.setattr(wormjax._model.assembly, "mass_matrix", lambda p: calls.append(p))
     bad = params_mod.Params(**{**{n: getattr(wormjax.paper_preset(), n) for n in params_mod.FIELD_NAMES},
                                "k_g": -1.0})
     with pytest.raises(ValueError, match="k_g must be > 0"):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from wormjax import cli
+from wormjax._app import cli
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
 pytestmark = pytest.mark.slow
@@ -31,19 +31,19 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.fixture
 def no_work(monkeypatch):
     """Make every computation fail the test: a refusal must come before it."""
-    import wormjax.modal
-    import wormjax.simulation
-    import wormjax.sweep
-    import wormjax.tune
+    from wormjax._design import sweep, tune
+    from wormjax._model import modal
+    from wormjax._periodic import operating_state
+    from wormjax._response import simulation
 
     def reached(*args, **kwargs):
         raise AssertionError("the command started computing before refusing")
 
-    monkeypatch.setattr(wormjax.simulation, "simulate", reached)
-    monkeypatch.setattr(wormjax.simulation, "floquet_radius", reached)
-    monkeypatch.setattr(wormjax.sweep, "sweep", reached)
-    monkeypatch.setattr(wormjax.tune, "tune", reached)
-    monkeypatch.setattr(wormjax.modal, "modes", reached)
+    monkeypatch.setattr(simulation, "simulate", reached)
+    monkeypatch.setattr(operating_state, "floquet_radius", reached)
+    monkeypatch.setattr(sweep, "sweep", reached)
+    monkeypatch.setattr(tune, "tune", reached)
+    monkeypatch.setattr(modal, "modes", reached)
 
 
 def _snapshot(root: Path) -> dict:
@@ -175,7 +175,7 @@ SHORT = ["--t-end", "0.01", "--dt", "1e-5"]
 def _interrupt_at(monkeypatch, point, signum=None):
     """Raise KeyboardInterrupt at one point of a simulate run, or with ``signum`` send that
     signal to this process there (the command's handlers turn it into the interrupt)."""
-    import wormjax.output as output
+    import wormjax._app.output as output
 
     def interrupt():
         if signum is None:

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation as fl
-from wormjax import mesh
-from wormjax.defaults import DT as DEFAULT_DT
+from wormjax._model import fluctuation as fl
+from wormjax._model import mesh
+from wormjax._defaults import DT as DEFAULT_DT
 
 import numpy_reference
 
@@ -47,7 +47,7 @@ def test_channels_are_what_they_say(paper, short_run):
     vib = (q - np.asarray(r.static)) @ P.T
     np.testing.assert_allclose(r.channel("theta_gx"), vib[:, i], rtol=1e-9, atol=1e-12 * np.abs(vib[:, i]).max())
     # the rigid rotation is not vibration: no vibration channel sees it
-    rows = np.asarray(wormjax.simulation.drive_observables(paper, a).matrix)[: mesh.N_DOF]
+    rows = np.asarray(wormjax._response.drive.drive_observables(paper, a).matrix)[: mesh.N_DOF]
     assert np.abs(rows @ np.asarray(a.rigid_mode)).max() < 1e-12
     np.testing.assert_allclose(r.channel("bearing_y2"), paper.k_y2 * q[:, mesh.dof_index("y2")], rtol=1e-12)
     # reductions agree with the histories
@@ -58,7 +58,7 @@ def test_channels_are_what_they_say(paper, short_run):
 
 def test_transmission_error_vanishes_for_the_rigid_rotation(paper):
     a = wormjax.assemble(paper)
-    obs = wormjax.simulation.drive_observables(paper, a)
+    obs = wormjax._response.drive.drive_observables(paper, a)
     row = np.asarray(obs.matrix)[list(obs.names).index("transmission_error")]
     assert abs(row @ np.asarray(a.rigid_mode)) < 1e-15
     assert np.abs(row).max() > 0

@@ -14,8 +14,9 @@ import pytest
 
 import numpy_reference
 import wormjax
-from wormjax import cli, speed
-from wormjax.params import RPM
+from wormjax._app import cli
+from wormjax._design import speed
+from wormjax._model.params import RPM
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
 pytestmark = pytest.mark.slow

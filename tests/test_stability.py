@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation, stability, statics
-from wormjax.newmark import Save, integrate
+from wormjax._model import fluctuation
+from wormjax._periodic import stability
+from wormjax._model import statics
+from wormjax._integrate.newmark import Save, integrate
 
 import numpy_reference
 
@@ -26,7 +28,7 @@ def amplification_matrix(m, c, k, dt, gamma, beta):
 
 
 def one_dof(m, c, k, *, kt=0.0, f=None, mesh_frequency=1.0):
-    return wormjax.system.from_matrices(np.full((1, 1), m), np.full((1, 1), c), np.full((1, 1), k),
+    return wormjax._model.system.from_matrices(np.full((1, 1), m), np.full((1, 1), c), np.full((1, 1), k),
                                         np.full((1, 1), kt), np.zeros(1), f, mesh_frequency=mesh_frequency)
 
 
@@ -36,7 +38,7 @@ def test_undamped_constant_stiffness_has_unit_radius():
     K = rng.standard_normal((n, n))
     K = K @ K.T + n * np.eye(n)
     w = rng.standard_normal(n)
-    sysm = wormjax.system.from_matrices(np.diag(rng.uniform(0.5, 2, n)), np.zeros((n, n)), K,
+    sysm = wormjax._model.system.from_matrices(np.diag(rng.uniform(0.5, 2, n)), np.zeros((n, n)), K,
                                         np.outer(w, w), np.zeros(n), fluctuation.Constant(1.3),
                                         mesh_frequency=2.0)
     lam = np.asarray(stability.multipliers(sysm, 1e-3))
@@ -108,7 +110,7 @@ def rigid_chain(*, alpha=0.0, beta_r=2e-5, level=1.5):
     M = np.diag([1e-3, 2e-2, 5e-2])
     C = alpha * M + beta_r * (Kc + level * np.outer(u, w))
     f = fluctuation.Harmonic(level, jnp.array([0.2]), jnp.array([0.1]))
-    return wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), np.array([a1, 0.0, -a2]), f,
+    return wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), np.array([a1, 0.0, -a2]), f,
                                         mesh_frequency=40.0)
 
 
@@ -147,7 +149,7 @@ def test_gradient_of_radius_matches_finite_differences():
     def radius(k, eps, c):
         w0 = 2.0 * np.pi
         f = fluctuation.Harmonic(0.0, jnp.array([1.0]), jnp.array([0.0]))
-        s = wormjax.system.from_matrices(np.eye(1), np.full((1, 1), 0.1), np.full((1, 1), w0**2),
+        s = wormjax._model.system.from_matrices(np.eye(1), np.full((1, 1), 0.1), np.full((1, 1), w0**2),
                                          np.full((1, 1), 1.0), np.zeros(1), f, mesh_frequency=2.0)
         s = dataclasses.replace(s, Kc=s.Kc * k, C=s.C * c, kt_force=s.kt_force * w0**2,
                                 fluctuation=fluctuation.Harmonic(0.0, jnp.stack([eps]), jnp.zeros(1)))
@@ -215,7 +217,7 @@ def rectangular_system(n=4, seed=1):
     Kc = B @ B.T * 50.0 + 200.0 * np.eye(n)
     u, w = 30.0 * rng.standard_normal(n), rng.standard_normal(n)
     C = 0.3 * M + 1e-3 * Kc
-    return wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), rng.standard_normal(n),
+    return wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), rng.standard_normal(n),
                                         fluctuation.Rectangular(1.4123), mesh_frequency=2.0)
 
 

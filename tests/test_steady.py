@@ -16,8 +16,10 @@ import pytest
 
 import numpy_reference
 import wormjax
-from wormjax import fluctuation, metrics, steady
-from wormjax.newmark import Save, integrate
+from wormjax._model import fluctuation
+from wormjax._design import metrics
+from wormjax._periodic import orbit as steady
+from wormjax._integrate.newmark import Save, integrate
 
 DT = 2e-5   # 2000 steps per mesh period of the paper preset
 
@@ -98,7 +100,7 @@ def test_metrics_stats_of_the_orbit_match_the_independent_numpy_orbit(paper):
     smooth = top * np.mean((np.abs(y) / top) ** p) ** (1.0 / p)   # scaled: |y|^p underflows
     got = metrics.peak_amplitude(paper, "theta_gy", dt=DT, smooth="lse")
     assert float(got) == pytest.approx(smooth, rel=1e-6)
-    lo, hi = metrics.mesh_force_extremes(paper, steps_per_period=steps)
+    lo, hi = metrics.metrics(paper, ("min_mesh_force", "max_mesh_force"), steps_per_period=steps)
     assert float(lo) == pytest.approx(ref["F_n"].min(), rel=1e-6)
     assert float(hi) == pytest.approx(ref["F_n"].max(), rel=1e-6)
 
@@ -128,7 +130,7 @@ def test_orbit_stats_equal_a_numpy_loop_from_the_orbit(shape, steps):
     assert float(orbit.radius) < 1.0
     rows = np.array([[1.0, -2.0, 0.5], [0.0, 3.0, 1.0]])
     ref = np.array([0.1, -0.2])
-    obs = wormjax.newmark.observables(("a", "b"), rows, ref)
+    obs = wormjax._integrate.newmark.observables(("a", "b"), rows, ref)
     stats = steady.orbit_stats(sysm, orbit, obs)
     y = numpy_period_samples(sysm, steps, np.asarray(orbit.z0), rows, ref)
     scale = np.abs(y).max(axis=0)
@@ -150,7 +152,7 @@ def rigid_chain_system(alpha=0.0):
     # where round-off of the phase decides the level period by period)
     K = Kc + 1.4123 * np.outer(u, w)
     C = alpha * M + 2e-4 * K + 5.0 * np.outer(u, w) / k_mesh
-    base = wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), np.zeros(3), fluctuation.Rectangular(1.4123),
+    base = wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), np.zeros(3), fluctuation.Rectangular(1.4123),
                                         mesh_frequency=40.0)
     _, l = numpy_reference.null_vectors(K)
     F = np.array([1.0, 0.0, -l[0] / l[2]])      # l . F = 0
@@ -167,7 +169,7 @@ def test_long_time_stepping_converges_to_the_orbit():
     dt = float(orbit.dt)
     out = integrate(sysm, t_end=periods * steps * dt, dt=dt, save=Save(t_start=(periods - 1) * steps * dt),
                     check_dt=False)
-    proj = np.asarray(wormjax.statics.rigid_projector(sysm))
+    proj = np.asarray(wormjax._model.statics.rigid_projector(sysm))
     last = np.asarray(out.q)[1:] @ proj.T
     period = np.asarray(steady.orbit_response(sysm, orbit).q) @ proj.T
     np.testing.assert_allclose(last, period, rtol=0, atol=1e-9 * np.abs(period).max())
@@ -198,7 +200,7 @@ def mathieu_periodic_solution(t, *, w0, zeta, eps, fm, F, harmonics=40):
 def test_mathieu_orbit_converges_to_the_harmonic_series_at_second_order(fm):
     w0, zeta, eps, F = 2.0 * np.pi, 0.05, 0.4, 3.0
     f = fluctuation.Harmonic(0.0, jnp.array([1.0]), jnp.array([0.0]))   # K = w0^2 (1 + eps cos)
-    sysm = wormjax.system.from_matrices(np.eye(1), np.full((1, 1), 2 * zeta * w0), np.full((1, 1), w0**2),
+    sysm = wormjax._model.system.from_matrices(np.eye(1), np.full((1, 1), 2 * zeta * w0), np.full((1, 1), w0**2),
                                         np.full((1, 1), eps * w0**2), np.full(1, F), f, mesh_frequency=fm)
     errors = []
     for steps in (200, 400, 800):

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import fluctuation, newmark, step
-from wormjax.newmark import CheckpointAdjoint, DirectAdjoint, Save, integrate
+from wormjax._model import fluctuation
+from wormjax._integrate import newmark
+from wormjax._integrate import step
+from wormjax._integrate.newmark import CheckpointAdjoint, DirectAdjoint, Save, integrate
 
 
 def small_system(n=5, seed=3, *, load=True):
@@ -24,7 +26,7 @@ def small_system(n=5, seed=3, *, load=True):
     C = 0.05 * M + 1e-3 * Kc
     F = rng.standard_normal(n) if load else np.zeros(n)
     f = fluctuation.Harmonic(1.4, jnp.array([0.3]), jnp.array([0.1]))
-    return wormjax.system.from_matrices(M, C, Kc, np.outer(u, w), F, f, mesh_frequency=2.0)
+    return wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), F, f, mesh_frequency=2.0)
 
 
 def textbook_step(system, dt, gamma, beta, q, v, a, f_next, F_next):

@@ -15,7 +15,10 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import cli, fluctuation, newmark, output
+from wormjax._app import cli
+from wormjax._model import fluctuation
+from wormjax._integrate import newmark
+from wormjax._app import output
 
 
 def small_system(n=3):
@@ -25,7 +28,7 @@ def small_system(n=3):
     Kc = np.array([[40.0, -10, 0], [-10, 50, -5], [0, -5, 30]])
     u = rng.standard_normal(n) * 5.0
     f = fluctuation.Harmonic(1.0, jnp.array([0.3, 0.1]), jnp.array([0.05, 0.0]))
-    return wormjax.system.from_matrices(M, 0.02 * Kc, Kc, np.outer(u, u), np.ones(n), f, mesh_frequency=3.0)
+    return wormjax._model.system.from_matrices(M, 0.02 * Kc, Kc, np.outer(u, u), np.ones(n), f, mesh_frequency=3.0)
 
 
 def _save(**kw):
@@ -79,7 +82,7 @@ def test_a_segment_without_the_whole_runs_clock_differs():
 def test_combine_stats_weights_by_count_and_skips_empty_parts():
     y = np.array([[1.0], [-3.0], [2.0], [0.5]])
     red = newmark.combine_stats
-    from wormjax import response as R
+    from wormjax._integrate import response as R
 
     def stats(rows, count):
         return R.reduction_finalise(R.reduction_update(R.reduction_init(1, 2.0), rows, np.ones(len(rows), bool), 2.0),

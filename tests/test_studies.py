@@ -150,7 +150,7 @@ def test_contact_rattle_smoke(tmp_path, monkeypatch, capsys):
 
 
 def test_study_refuses_existing_folder(tmp_path, monkeypatch):
-    from wormjax.output import ResultsFolderError
+    from wormjax._app.output import ResultsFolderError
 
     (tmp_path / "x").mkdir()
     (tmp_path / "x" / "keep").write_text("k")

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import wormjax
-from wormjax import metrics as M
-from wormjax import sweep as S
+from wormjax._design import metrics as M
+from wormjax._design import sweep as S
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
 pytestmark = pytest.mark.slow
@@ -68,8 +68,8 @@ def test_a_wide_batch_runs_in_short_chunks_with_the_same_results(paper):
     kw = dict(KW, t_end=0.1)
     r = S.sweep(paper, {"mu": mus}, metrics=names, **kw)
     designs = -(-32 // len(jax.devices()))
-    chunk = wormjax.newmark.default_chunk(10_000, designs=designs)
-    assert r.settings["chunk_steps"] == chunk < wormjax.newmark.default_chunk(10_000)
+    chunk = wormjax._integrate.newmark.default_chunk(10_000, designs=designs)
+    assert r.settings["chunk_steps"] == chunk < wormjax._integrate.newmark.default_chunk(10_000)
     for i in (0, 19):
         single = M.metrics(paper.replace(mu=float(mus[i])), names, **kw)
         for name, value in zip(names, single):
@@ -162,7 +162,7 @@ def test_save_writes_csv_npz_json(grid, tmp_path):
 SHARDED = textwrap.dedent("""
     import jax, numpy as np, wormjax
     from wormjax import sweep as S
-    from wormjax.devices import use_cpu_devices
+    from wormjax import use_cpu_devices
     use_cpu_devices(2)
     assert len(jax.devices()) == 2, jax.devices()
     kw = dict(response="transient", t_end=0.03, dt=1e-5, settle_time=0.005, metrics=("peak:y2", "efficiency"))

@@ -32,13 +32,13 @@ def _version() -> str:
 __version__ = _version()
 
 # The public API: everything a user reaches is here; the modules behind it are internal.
-from wormjax.contact import LAWS as CONTACT_LAWS  # noqa: E402
-from wormjax.fluctuation import Constant, Harmonic, Rectangular, Smoothed, Table  # noqa: E402
-from wormjax.geometry import check as check_geometry  # noqa: E402
-from wormjax.mesh import DOF_NAMES  # noqa: E402
-from wormjax.metrics import metrics, peak_amplitude, rms_amplitude  # noqa: E402
-from wormjax.modal import Modes, modes  # noqa: E402
-from wormjax.model import (  # noqa: E402
+from wormjax._model.contact import LAWS as CONTACT_LAWS  # noqa: E402
+from wormjax._model.fluctuation import Constant, Harmonic, Rectangular, Smoothed, Table  # noqa: E402
+from wormjax._model.geometry import check as check_geometry  # noqa: E402
+from wormjax._model.mesh import DOF_NAMES  # noqa: E402
+from wormjax._design.metrics import metrics, peak_amplitude, rms_amplitude  # noqa: E402
+from wormjax._model.modal import Modes, modes  # noqa: E402
+from wormjax._model.assembly import (  # noqa: E402
     Assembly,
     assemble,
     back_driving_efficiency,
@@ -48,14 +48,16 @@ from wormjax.model import (  # noqa: E402
     self_locking_friction,
     static_equilibrium,
 )
-from wormjax.newmark import CheckpointAdjoint, DirectAdjoint  # noqa: E402
-from wormjax.params import Params  # noqa: E402
-from wormjax.presets import consistent_preset, paper_preset, preset  # noqa: E402
-from wormjax.simulation import CHANNEL_UNITS, DriveResponse, channel_names, floquet_radius, simulate, steady_state  # noqa: E402
-from wormjax.speed import ContactSpeedResponse, SpeedResponse, contact_speed_response, speed_response  # noqa: E402
-from wormjax.sweep import SweepResult, sweep, sweep_gradients  # noqa: E402
-from wormjax.tune import TuneResult, tune  # noqa: E402
-from wormjax.devices import use_cpu_devices  # noqa: E402
+from wormjax._integrate.newmark import CheckpointAdjoint, DirectAdjoint  # noqa: E402
+from wormjax._model.params import Params  # noqa: E402
+from wormjax._model.presets import consistent_preset, paper_preset, preset  # noqa: E402
+from wormjax._response.drive import CHANNEL_UNITS, DriveResponse, channel_names
+from wormjax._periodic.operating_state import floquet_radius, steady_state
+from wormjax._response.simulation import simulate  # noqa: E402
+from wormjax._design.speed import ContactSpeedResponse, SpeedResponse, contact_speed_response, speed_response  # noqa: E402
+from wormjax._design.sweep import SweepResult, sweep, sweep_gradients  # noqa: E402
+from wormjax._design.tune import TuneResult, tune  # noqa: E402
+from wormjax._design.devices import use_cpu_devices  # noqa: E402
 
 __all__ = [
     "__version__",

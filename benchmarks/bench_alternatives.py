@@ -39,7 +39,6 @@ import jax.numpy as jnp  # noqa: E402
 
 import wormjax  # noqa: E402
 from benchmarks import baselines  # noqa: E402
-from wormjax._integrate import newmark  # noqa: E402
 from wormjax._defaults import DT as DEFAULT_DT  # noqa: E402
 
 

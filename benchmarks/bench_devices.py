@@ -29,7 +29,6 @@ import socket
 import subprocess
 import sys
 import textwrap
-import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))

@@ -28,7 +28,6 @@ import numpy as np
 import wormjax
 from wormjax._design import metrics as _metrics
 from wormjax._model import assembly as _assembly
-from wormjax._integrate import newmark as _newmark
 from wormjax._response import drive as _drive
 from wormjax._design import sweep as _sweep
 

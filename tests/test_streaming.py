@@ -4,7 +4,6 @@ estimate that streams instead of refusing. Small systems and no integration in t
 cases, so the file runs in the default suite; the end-to-end comparison through the
 ``wormjax`` command is in tests/test_cli.py (slow)."""
 
-import argparse
 import os
 import shutil
 import zipfile

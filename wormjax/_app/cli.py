@@ -402,7 +402,6 @@ def run_simulation(cfg, *, progress=None, every: int | None = None, history: boo
     ``segment_steps`` steps, each passed to ``on_segment``, where given: wormjax.simulate)."""
     from wormjax._model import assembly as model
     from wormjax._response import simulation
-    from wormjax._periodic import operating_state
 
     sim = cfg.simulation
     response = simulation.simulate(
@@ -603,7 +602,6 @@ def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     """Modal analysis, Floquet radius and resonant speeds of a configuration (plain data)."""
     from wormjax._model import modal
     from wormjax._model import assembly as model
-    from wormjax._response import simulation
     from wormjax._periodic import operating_state
     from wormjax._design import speed
     from wormjax._model.params import RPM
@@ -810,6 +808,7 @@ def cmd_tune(args) -> int:
     from wormjax._app import plots
     from wormjax._design import tune
     from wormjax._app.output import summary_table
+    from wormjax._app import config as _config
 
     tune_table = {}
     if args.channel:

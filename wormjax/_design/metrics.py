@@ -41,7 +41,6 @@ p = 2 and converges to ``max|y|`` as p -> infinity. For a sinusoid sampled dense
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 import difflib

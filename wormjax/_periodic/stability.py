@@ -33,8 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
-import warnings
 
 import jax
 import jax.numpy as jnp

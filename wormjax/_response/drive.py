@@ -40,7 +40,6 @@ import warnings
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from wormjax._model import mesh as _mesh
 from wormjax._model import assembly as _assembly

@@ -9,8 +9,6 @@ from __future__ import annotations
 import dataclasses
 import warnings
 
-import jax.numpy as jnp
-import numpy as np
 
 from wormjax import _checks
 from wormjax._model import contact as _contact

@@ -193,7 +193,7 @@ def test_the_drive_branch_agrees_with_steady_state():
     finds the same orbit independently; above 710 rpm it settles on a second, coexisting
     orbit whose flanks are mostly in contact, so there the branch's orbit is one of two
     operating states."""
-    from wormjax._periodic import operating_state
+    from wormjax._response import steady_state
     from wormjax._design import speed
     from wormjax._model.params import RPM
 
@@ -207,7 +207,7 @@ def test_the_drive_branch_agrees_with_steady_state():
     assert np.max(np.abs(peaks / trend - 1.0)) < 1e-3
     steps = result.settings["steps_per_period"]
     for rpm, same in ((662.5, True), (687.5, True), (725.0, False)):
-        state = operating_state.steady_state(params.replace(worm_speed=rpm * RPM), steps_per_period=steps,
+        state = steady_state.steady_state(params.replace(worm_speed=rpm * RPM), steps_per_period=steps,
                                         contact="one_sided")
         assert state.orbit_periods == 1 and np.isfinite(float(state.peak("theta_gy")))
         on_branch = np.interp(rpm, branch.values, peaks)
@@ -227,7 +227,7 @@ def test_the_drive_branch_passes_its_corner_below_the_fold():
     it goes on below 412 rpm with no second fold. Every point is a periodic orbit of one
     period of ordinary time stepping."""
     from wormjax._model import assembly as model
-    from wormjax._periodic import operating_state
+    from wormjax._response import steady_state
     from wormjax._model import statics
     from wormjax._integrate import step
     from wormjax._model.params import RPM
@@ -236,7 +236,7 @@ def test_the_drive_branch_passes_its_corner_below_the_fold():
     steps, _ = step.steps_per_period(model.mesh_frequency(params), 1e-4)
     assembly = model.assemble(params, contact="one_sided")
     per_rpm = float(model.mesh_frequency(params)) / 400.0
-    start = operating_state.steady_state(params, steps_per_period=steps, contact="one_sided")
+    start = steady_state.steady_state(params, steps_per_period=steps, contact="one_sided")
     z0 = np.concatenate([np.asarray(start.final.q), np.asarray(start.final.v)])
     branch = continuation.follow(assembly.system, 400.0, 1000.0, steps=steps, frequency_per_unit=per_rpm,
                                  z_start=z0, max_points=300)
@@ -265,7 +265,7 @@ def test_a_subharmonic_branch_of_the_backlash_drive():
     460 rpm with periods = 2, its first point is steady_state's orbit, and every point closes
     after two periods of ordinary time stepping (not after one)."""
     from wormjax._model import assembly as model
-    from wormjax._periodic import operating_state
+    from wormjax._response import steady_state
     from wormjax._model import statics
     from wormjax._integrate import step
     from wormjax._model.params import RPM
@@ -275,7 +275,7 @@ def test_a_subharmonic_branch_of_the_backlash_drive():
     steps, _ = step.steps_per_period(model.mesh_frequency(low), 1e-4)
     per_rpm = float(model.mesh_frequency(low)) / 400.0
     assembly = model.assemble(paper, contact="backlash")
-    state = operating_state.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
+    state = steady_state.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
                                     contact="backlash")
     assert state.orbit_periods == 2 and float(state.extremes("F_back")[1]) > 0.0
     z0 = np.concatenate([np.asarray(state.final.q), np.asarray(state.final.v)])
@@ -302,7 +302,7 @@ def test_cli_response_follows_a_subharmonic_branch_down(tmp_path):
     operating state: the branch starts on steady_state's orbit (its peak, computed apart),
     runs towards the last speed, and every point's peak is over two mesh periods. Where the
     operating state at the first speed has one period, --periods 2 is refused in one line."""
-    from wormjax._periodic import operating_state
+    from wormjax._response import steady_state
     from wormjax._integrate import step
     from wormjax._model.params import RPM
 
@@ -318,7 +318,7 @@ def test_cli_response_follows_a_subharmonic_branch_down(tmp_path):
     assert rpm[0] == 448.0 and min(rpm) < 447.0 and max(float(r["residual"]) for r in rows) < 1e-6
     paper = wormjax.preset("paper")
     steps, _ = step.steps_per_period(wormjax._model.assembly.mesh_frequency(paper.replace(worm_speed=440.0 * RPM)), 1e-4)
-    state = operating_state.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
+    state = steady_state.steady_state(paper.replace(worm_speed=448.0 * RPM), steps_per_period=steps,
                                     contact="backlash")
     assert state.orbit_periods == 2
     assert float(rows[0]["peak:theta_gy"]) == pytest.approx(float(state.peak("theta_gy")), rel=1e-6)

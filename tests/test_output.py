@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from wormjax import _files
 from wormjax._app import output as O
 
 
@@ -34,7 +35,7 @@ WRITERS = [
 def test_interrupted_write_keeps_the_old_file(tmp_path, monkeypatch, name, write, exc):
     target = tmp_path / name
     target.write_bytes(b"old content")
-    monkeypatch.setattr(O, "_write_all", _interrupting_write(exc))
+    monkeypatch.setattr(_files, "_write_all", _interrupting_write(exc))
     with pytest.raises(type(exc)):
         write(target)
     assert target.read_bytes() == b"old content"
@@ -43,7 +44,7 @@ def test_interrupted_write_keeps_the_old_file(tmp_path, monkeypatch, name, write
 
 @pytest.mark.parametrize("name, write", WRITERS)
 def test_interrupted_write_leaves_no_new_file(tmp_path, monkeypatch, name, write):
-    monkeypatch.setattr(O, "_write_all", _interrupting_write(KeyboardInterrupt()))
+    monkeypatch.setattr(_files, "_write_all", _interrupting_write(KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):
         write(tmp_path / name)
     assert os.listdir(tmp_path) == []
@@ -57,7 +58,7 @@ def test_the_interrupting_write_really_wrote_partially(tmp_path, monkeypatch):
         seen.append(len(data))
         _interrupting_write(KeyboardInterrupt())(f, data)
 
-    monkeypatch.setattr(O, "_write_all", spy)
+    monkeypatch.setattr(_files, "_write_all", spy)
     with pytest.raises(KeyboardInterrupt):
         O.write_text(tmp_path / "t.txt", "x" * 100)
     assert seen == [100]
@@ -71,7 +72,7 @@ def test_interrupted_npz_keeps_the_old_file(tmp_path, monkeypatch):
         f.write(b"PK\x03\x04 partial zip")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(O.np, "savez", savez)
+    monkeypatch.setattr(_files.np, "savez", savez)
     with pytest.raises(KeyboardInterrupt):
         O.write_npz(target, a=np.arange(5.0))
     monkeypatch.undo()
@@ -87,7 +88,7 @@ def test_interrupted_figure_keeps_the_old_file(tmp_path, monkeypatch):
     fig.add_subplot().plot([0, 1], [1, 0])
     target = tmp_path / "f.png"
     target.write_bytes(b"old png")
-    monkeypatch.setattr(O, "_write_all", _interrupting_write(KeyboardInterrupt()))
+    monkeypatch.setattr(_files, "_write_all", _interrupting_write(KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):
         O.write_figure(target, fig)
     assert target.read_bytes() == b"old png"
@@ -108,7 +109,7 @@ def test_successful_writes_replace_and_leave_nothing_else(tmp_path):
 @pytest.mark.skipif(os.name != "posix", reason="POSIX permissions")
 def test_new_file_has_ordinary_permissions(tmp_path):
     target = O.write_text(tmp_path / "a.txt", "x")
-    assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~O._umask()
+    assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~_files._umask()
 
 
 def test_json_handles_numpy_jax_and_non_finite(tmp_path):

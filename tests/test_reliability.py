@@ -33,14 +33,14 @@ def no_work(monkeypatch):
     """Make every computation fail the test: a refusal must come before it."""
     from wormjax._design import sweep, tune
     from wormjax._model import modal
-    from wormjax._periodic import operating_state
+    from wormjax._response import steady_state
     from wormjax._response import simulation
 
     def reached(*args, **kwargs):
         raise AssertionError("the command started computing before refusing")
 
     monkeypatch.setattr(simulation, "simulate", reached)
-    monkeypatch.setattr(operating_state, "floquet_radius", reached)
+    monkeypatch.setattr(steady_state, "floquet_radius", reached)
     monkeypatch.setattr(sweep, "sweep", reached)
     monkeypatch.setattr(tune, "tune", reached)
     monkeypatch.setattr(modal, "modes", reached)

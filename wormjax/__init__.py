@@ -52,12 +52,13 @@ from wormjax._integrate.newmark import CheckpointAdjoint, DirectAdjoint  # noqa:
 from wormjax._model.params import Params  # noqa: E402
 from wormjax._model.presets import consistent_preset, paper_preset, preset  # noqa: E402
 from wormjax._response.drive import CHANNEL_UNITS, DriveResponse, channel_names
-from wormjax._periodic.operating_state import floquet_radius, steady_state
+from wormjax._response.steady_state import floquet_radius, steady_state
 from wormjax._response.simulation import simulate  # noqa: E402
 from wormjax._design.speed import ContactSpeedResponse, SpeedResponse, contact_speed_response, speed_response  # noqa: E402
 from wormjax._design.sweep import SweepResult, sweep, sweep_gradients  # noqa: E402
 from wormjax._design.tune import TuneResult, tune  # noqa: E402
 from wormjax._design.devices import use_cpu_devices  # noqa: E402
+from wormjax._files import open_npz_member  # noqa: E402
 
 __all__ = [
     "__version__",
@@ -75,5 +76,6 @@ __all__ = [
     # design
     "sweep", "sweep_gradients", "SweepResult", "tune", "TuneResult",
     "speed_response", "SpeedResponse", "contact_speed_response", "ContactSpeedResponse",
-    "use_cpu_devices",
+    # machines and files
+    "use_cpu_devices", "open_npz_member",
 ]

@@ -602,7 +602,7 @@ def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     """Modal analysis, Floquet radius and resonant speeds of a configuration (plain data)."""
     from wormjax._model import modal
     from wormjax._model import assembly as model
-    from wormjax._periodic import operating_state
+    from wormjax._response import steady_state
     from wormjax._design import speed
     from wormjax._model.params import RPM
 
@@ -613,7 +613,7 @@ def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     mean = m.states["mean"]
     natural = sorted(float(f) for i, f in enumerate(mean.frequencies) if i not in mean.rigid and np.isfinite(f))
     resonances = speed.resonances(cfg.params, harmonics=harmonics, formulation=cfg.formulation)
-    radius = float(operating_state.floquet_radius(cfg.params, dt=cfg.simulation.dt, formulation=cfg.formulation))
+    radius = float(steady_state.floquet_radius(cfg.params, dt=cfg.simulation.dt, formulation=cfg.formulation))
     return dict(modes=m, natural=natural, mesh_frequency=f_mesh, operating_rpm=rpm0, per_rpm=per_rpm,
                 rpm=np.linspace(rpm_range[0] * rpm0, rpm_range[1] * rpm0, 200), resonances=resonances,
                 floquet_radius=radius, harmonics=harmonics)

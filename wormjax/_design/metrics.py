@@ -51,7 +51,7 @@ from wormjax._model import assembly as _assembly
 from wormjax._integrate import newmark as _newmark
 from wormjax._periodic import shooting as _shooting
 from wormjax._response import drive as _drive
-from wormjax._periodic import operating_state as _operating_state
+from wormjax._response import steady_state as _steady_state
 from wormjax._periodic import orbit as _orbit
 
 DEFAULT_SHARPNESS = 100.0
@@ -341,7 +341,7 @@ def metrics(params, names, *, response: str = "steady", dt: float | None = None,
         elif kind == "back_driving_efficiency":
             out.append(jnp.asarray(_assembly.back_driving_efficiency(params, formulation=formulation)))
         elif kind == "floquet_radius":
-            out.append(_operating_state.floquet_radius(params, dt=dt, steps_per_period=steps_per_period,
+            out.append(_steady_state.floquet_radius(params, dt=dt, steps_per_period=steps_per_period,
                                                   formulation=formulation, gamma=gamma, beta=beta))
         else:  # pragma: no cover - parse() only returns the kinds above
             raise ValueError(f"unknown metric {kind!r}")

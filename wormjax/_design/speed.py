@@ -290,7 +290,7 @@ def contact_speed_response(params, rpm, *, contact: str = "one_sided", channels=
 
     from wormjax._design import metrics as _metrics
     from wormjax._response import drive as _drive
-    from wormjax._periodic import operating_state as _operating_state
+    from wormjax._response import steady_state as _steady_state
     from wormjax._integrate import step as _step
 
     if _contact.check_law(contact) == "linear":
@@ -309,7 +309,7 @@ def contact_speed_response(params, rpm, *, contact: str = "one_sided", channels=
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         steps, _ = _step.steps_per_period(_assembly.mesh_frequency(lowest), dt)
-        start = _operating_state.steady_state(at_first, steps_per_period=steps, formulation=formulation, contact=contact)
+        start = _steady_state.steady_state(at_first, steps_per_period=steps, formulation=formulation, contact=contact)
     if periods > 1 and start.orbit_periods != periods:
         found = start.orbit_periods
         raise StartOrbitError(f"the operating state at the first speed, {rpm[0]:g} rpm, is "

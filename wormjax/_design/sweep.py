@@ -46,7 +46,7 @@ from wormjax import _defaults
 from wormjax._design import metrics as _metrics
 from wormjax._model import assembly as _assembly
 from wormjax._integrate import newmark as _newmark
-from wormjax._app import output as _output
+from wormjax import _files
 from wormjax._model import params as _params
 from wormjax._periodic import orbit as _orbit
 
@@ -124,13 +124,13 @@ class SweepResult:
         if jax.process_index() != 0:
             return paths
         os.makedirs(folder, exist_ok=True)
-        _output.write_csv(paths["csv"], self.header, self.to_rows())
+        _files.write_csv(paths["csv"], self.header, self.to_rows())
         arrays = {"points": self.points}
         arrays.update({f"metric:{k}": np.asarray(v) for k, v in self.metrics.items()})
         for m, gs in self.gradients.items():
             arrays.update({f"grad:{m}:{f}": np.asarray(g) for f, g in gs.items()})
-        _output.write_npz(paths["npz"], **arrays)
-        _output.write_json(paths["json"], self.to_dict())
+        _files.write_npz(paths["npz"], **arrays)
+        _files.write_json(paths["json"], self.to_dict())
         return paths
 
 

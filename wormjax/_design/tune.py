@@ -12,7 +12,7 @@ p. Stability is a constraint: the loss is
     log(peak) + weight * (max(0, radius - (1 - margin)) / margin)^2,
 
 with radius the Floquet radius of the discretised system (differentiable,
-:func:`wormjax._periodic.operating_state.floquet_radius`). A point whose radius exceeds ``1 - margin`` is
+:func:`wormjax._response.steady_state.floquet_radius`). A point whose radius exceeds ``1 - margin`` is
 never reported as the optimum. The path (every iterate's parameters, loss, smooth peak and
 radius) is kept so that the result can be checked and plotted.
 
@@ -38,7 +38,7 @@ from wormjax._model import contact as _contact
 from wormjax import _defaults
 from wormjax._model import assembly as _assembly
 from wormjax._integrate import newmark as _newmark
-from wormjax._periodic import operating_state as _operating_state
+from wormjax._response import steady_state as _steady_state
 from wormjax._periodic import orbit as _orbit
 
 DEFAULT_CHANNEL = "theta_gy"
@@ -187,7 +187,7 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
     def loss_fn(z):
         p, _ = unpack(z)
         peak = _metrics.peak_amplitude(p, channel, smooth="lse", sharpness=sharpness, **run)
-        radius = _operating_state.floquet_radius(p, steps_per_period=steps, formulation=formulation,
+        radius = _steady_state.floquet_radius(p, steps_per_period=steps, formulation=formulation,
                                             gamma=gamma, beta=beta)
         excess = jax.nn.relu(radius - r_max) / margin
         return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)

@@ -1,2 +1,3 @@
-"""Internal: period maps, periodic orbits, Floquet stability, shooting, continuation and
-the operating state (step -> period maps -> response). Not part of the public API."""
+"""Internal: period maps, periodic orbits, Floquet stability, Newton shooting and
+continuation of a linear time-periodic system (step -> period maps). Not part of the
+public API."""

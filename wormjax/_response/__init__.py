@@ -1,2 +1,2 @@
-"""Internal: the drive's channels and its response, and the run from rest (scans ->
-response). Not part of the public API."""
+"""Internal: the drive's channels and its response, the run from rest and the operating
+state (scans and period maps -> response). Not part of the public API."""

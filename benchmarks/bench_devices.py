@@ -53,7 +53,7 @@ WORKER = textwrap.dedent("""
         jax.distributed.initialize(coordinator_address=address, num_processes=2, process_id=number,
                                    initialization_timeout=120)
     import numpy as np, wormjax
-    from wormjax import sweep
+    from wormjax._design import sweep
     warnings.simplefilter("ignore")
     p = wormjax.paper_preset()
     start = time.perf_counter()

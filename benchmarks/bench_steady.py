@@ -65,7 +65,7 @@ import json, sys, time, warnings
 from wormjax.devices import use_cpu_devices
 devices = use_cpu_devices()          # every core, as the wormjax command does
 import numpy as np, wormjax
-from wormjax import sweep
+from wormjax._design import sweep
 warnings.simplefilter("ignore")
 values = json.loads(sys.argv[1])
 p = wormjax.paper_preset()

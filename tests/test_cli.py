@@ -12,6 +12,7 @@ import pytest
 
 import wormjax
 from wormjax._app import cli
+from wormjax._app import common
 from wormjax._app import config
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
@@ -50,7 +51,7 @@ def test_progress_bar_on_stderr_and_quiet(tmp_path, capsys):
     rc, _, err = run(["simulate", "--t-end", "0.02", "--dt", "1e-5", "--out", str(tmp_path / "a")], capsys)
     assert rc == 0 and "100%" in err
     # stderr is not a terminal here: a few plain lines, no carriage-return redraws
-    assert "\r" not in err and len(err.splitlines()) <= cli.PROGRESS_MARKS + 2, err
+    assert "\r" not in err and len(err.splitlines()) <= common.PROGRESS_MARKS + 2, err
     rc, _, err = run(["simulate", *SHORT, "--out", str(tmp_path / "b")], capsys)
     assert rc == 0 and "%" not in err
 
@@ -60,7 +61,7 @@ def test_print_config_round_trips(tmp_path, capsys):
     assert rc == 0
     path = tmp_path / "c.toml"
     path.write_text(out)
-    assert config.load(path) == cli.build_config(cli.build_parser().parse_args(["simulate", "--wheel", "cast_iron"]))
+    assert config.load(path) == common.build_config(cli.build_parser().parse_args(["simulate", "--wheel", "cast_iron"]))
     assert tomllib.loads(out)["params"]["k_g"] == 0.35e8
     assert not (tmp_path / "results").exists()
 
@@ -222,9 +223,9 @@ def test_interrupt_during_run_writes_nothing(tmp_path, capsys, monkeypatch):
     def interrupt(self, fraction, done=None, total=None):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli.TextProgress, "__call__", interrupt)
+    monkeypatch.setattr(common.TextProgress, "__call__", interrupt)
     rc, _, err = run(["simulate", "--t-end", "0.05", "--dt", "1e-5", "--out", str(tmp_path / "r")], capsys)
-    assert rc == cli.EXIT_INTERRUPTED and "interrupted" in err
+    assert rc == common.EXIT_INTERRUPTED and "interrupted" in err
     assert not (tmp_path / "r").exists()
 
 
@@ -238,7 +239,7 @@ def test_interrupted_write_leaves_nothing(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(output.np, "savez", broken_savez)
     folder = tmp_path / "r"
     rc, _, err = run(["simulate", *SHORT, "--out", str(folder)], capsys)
-    assert rc == cli.EXIT_INTERRUPTED
+    assert rc == common.EXIT_INTERRUPTED
     assert len(err.strip().splitlines()) == 1 and "interrupted" in err and "Traceback" not in err
     assert os.listdir(tmp_path) == []  # neither the folder nor its temporary sibling
 
@@ -298,7 +299,7 @@ def test_huge_horizon_refused_and_estimate_matches_the_file(tmp_path, capsys):
     assert rc == 2 and "--force" in err      # no history to store: the expected time is what stops it
     assert not (tmp_path / "a").exists()
     # --t-end 300 is no longer refused: its histories are streamed to disk (tests/test_streaming.py)
-    est = cli.estimate(cli.build_config(cli.build_parser().parse_args(["simulate", "--t-end", "300"])), "simulate",
+    est = common.estimate(common.build_config(cli.build_parser().parse_args(["simulate", "--t-end", "300"])), "simulate",
                        every=20)
     # the issue measured 744 MB for the 31 columns of then; the envelope adds 30 (min and max)
     assert est["history_file_bytes"] == pytest.approx(744e6 * 61 / 31, rel=0.01)

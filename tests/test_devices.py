@@ -9,6 +9,7 @@ import jax
 import pytest
 
 from wormjax._app import cli
+from wormjax._app import common
 from wormjax._design import devices as D
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
@@ -75,14 +76,14 @@ def test_bad_environment_count_names_the_variable(monkeypatch):
 def test_command_uses_every_core_by_default():
     got = _python("""
         import jax
-        from wormjax import cli
+        from wormjax._app import cli
         assert cli.main(["check"]) == 0
         print("DEVICES", len(jax.devices()))
     """)
     assert got[-2:] == ["DEVICES", str(D.cpu_cores())]
     got = _python("""
         import jax
-        from wormjax import cli
+        from wormjax._app import cli
         assert cli.main(["check", "--devices", "3"]) == 0
         print("DEVICES", len(jax.devices()))
     """)
@@ -90,10 +91,10 @@ def test_command_uses_every_core_by_default():
 
 
 def test_command_refuses_a_bad_or_late_device_count(capsys):
-    assert cli.main(["check", "--devices", "0"]) == cli.EXIT_USAGE
+    assert cli.main(["check", "--devices", "0"]) == common.EXIT_USAGE
     assert "--devices" in capsys.readouterr().err
     n = len(jax.devices()) + 1     # this process's backend is running: another count is too late
-    assert cli.main(["check", "--devices", str(n)]) == cli.EXIT_USAGE
+    assert cli.main(["check", "--devices", str(n)]) == common.EXIT_USAGE
     err = capsys.readouterr().err
     assert "--devices" in err and "already running" in err
     assert cli.main(["check"]) == 0   # no flag: keeps the running backend's devices

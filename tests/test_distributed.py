@@ -43,7 +43,7 @@ WORKER = textwrap.dedent("""
         assert jax.process_count() == 2 and len(jax.local_devices()) == 1
     assert len(jax.devices()) == 2
     import numpy as np, wormjax
-    from wormjax import sweep as S
+    from wormjax._design import sweep as S
     p = wormjax.paper_preset()
     if what == "metrics":
         r = S.sweep(p, values, metrics=tuple(metrics), batch_size=4, **kw)

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from wormjax._app import cli
+from wormjax._app import common
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
 pytestmark = pytest.mark.slow
@@ -191,7 +192,7 @@ def _interrupt_at(monkeypatch, point, signum=None):
             # from XLA's callback thread: the main thread takes the signal when the
             # compiled segment returns to Python, as with a real one
             os.kill(os.getpid(), signum)
-        monkeypatch.setattr(cli.TextProgress, "__call__", progress)
+        monkeypatch.setattr(common.TextProgress, "__call__", progress)
         return
     if point == "appending a streamed segment":
         original_append = output.NpzStream.append
@@ -228,7 +229,7 @@ def test_interrupt_leaves_nothing_or_the_old_folder(tmp_path, capsys, monkeypatc
     rc = cli.main(["simulate", *SHORT, "--out", str(out), *extra,
                    *([] if point == "integrating" else ["--quiet"])])
     _, err = capsys.readouterr()
-    assert rc == cli.EXIT_INTERRUPTED
+    assert rc == common.EXIT_INTERRUPTED
     lines = [line for line in err.strip().splitlines() if not line.startswith("wormjax simulate: ") or
              "interrupted" in line]
     assert len(lines) == 1 and "interrupted" in lines[0] and "Traceback" not in err, err
@@ -310,6 +311,6 @@ def test_interrupt_after_the_folder_is_complete_keeps_it(tmp_path, capsys, monke
     monkeypatch.setattr(cli, "_say", say)
     rc = cli.main(["simulate", *SHORT, "--out", str(tmp_path / "run"), "--quiet"])
     _, err = capsys.readouterr()
-    assert rc == cli.EXIT_INTERRUPTED and "complete" in err
+    assert rc == common.EXIT_INTERRUPTED and "complete" in err
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
     assert {f["name"] for f in manifest["files"]} == set(os.listdir(tmp_path / "run")) - {"manifest.json"}

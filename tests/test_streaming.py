@@ -15,6 +15,8 @@ import pytest
 
 import wormjax
 from wormjax._app import cli
+from wormjax._app import drive_commands
+from wormjax._app import common
 from wormjax._model import fluctuation
 from wormjax._integrate import newmark
 from wormjax._app import output
@@ -173,23 +175,23 @@ def test_streamed_npz_in_a_results_folder_goes_with_it(tmp_path):
 
 def _args(*argv):
     args = cli.build_parser().parse_args(["simulate", *argv])
-    return args, cli.build_config(args)
+    return args, common.build_config(args)
 
 
 def test_estimate_streams_histories_above_the_memory_limit():
     _, cfg = _args("--t-end", "300")
-    est = cli.estimate(cfg, "simulate", every=20)
-    assert est["streamed"] and est["history_memory_bytes"] <= cli.MEMORY_LIMIT
+    est = common.estimate(cfg, "simulate", every=20)
+    assert est["streamed"] and est["history_memory_bytes"] <= common.MEMORY_LIMIT
     assert est["segment_steps"] % 20 == 0 and est["segments"] * est["segment_steps"] >= est["steps"]
     assert est["history_disk_bytes"] == 2 * est["history_file_bytes"]
-    small = cli.estimate(cfg, "simulate", every=20, memory_limit=1e12)
+    small = common.estimate(cfg, "simulate", every=20, memory_limit=1e12)
     assert not small["streamed"] and small["segments"] is None
     assert small["history_memory_bytes"] > est["history_memory_bytes"]
 
 
 def test_streaming_is_said_in_one_line_and_nothing_is_refused(tmp_path, capsys):
     args, cfg = _args("--t-end", "0.05", "--dt", "1e-5", "--memory-limit", "100kB", "--out", str(tmp_path / "o"))
-    est = cli.check_resources(args, cfg, "simulate", every=10)
+    est = common.check_resources(args, cfg, "simulate", every=10)
     err = capsys.readouterr().err
     assert est["streamed"] and est["memory_limit_bytes"] == 1e5
     lines = [line for line in err.splitlines() if "streamed" in line]
@@ -200,7 +202,7 @@ def test_streaming_is_said_in_one_line_and_nothing_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("text, value", [("2e9", 2e9), ("500MB", 5e8), ("1.5 GB", 1.5e9), ("64kb", 64e3),
                                          ("100B", 100.0)])
 def test_memory_limit_values(text, value):
-    assert cli.parse_bytes(text) == value
+    assert common.parse_bytes(text) == value
 
 
 @pytest.mark.parametrize("text", ["0", "-1", "abc", "5XB", "nan", "inf", ""])
@@ -221,7 +223,7 @@ def test_a_history_larger_than_the_free_disk_is_refused_even_with_force(tmp_path
     assert "--t-end 0.5" in err and "on disk" in err and "100 kB free" in err and "--every" in err
     assert os.listdir(tmp_path) == []
     args, cfg = _args("--t-end", "0.5", "--history", "off", "--out", str(tmp_path / "o"))
-    cli.check_disk(args, cfg, cli.estimate(cfg, "simulate", history=False))   # no history: nothing to fit
+    common.check_disk(args, cfg, common.estimate(cfg, "simulate", history=False))   # no history: nothing to fit
 
 
 def test_binned_history_of_a_streamed_file_keeps_every_bins_extremes(tmp_path):
@@ -230,7 +232,7 @@ def test_binned_history_of_a_streamed_file_keeps_every_bins_extremes(tmp_path):
     v = rng.standard_normal((n, 3))
     path = tmp_path / "h.npz"
     output.write_npz(path, t=np.arange(n) * 1.0, vibration=v, vibration_min=v - 1, vibration_max=v + 1)
-    t, samples, low, high = cli._binned_history(path, [0, 2], points=10, block_rows=250)
+    t, samples, low, high = drive_commands.binned_history(path, [0, 2], points=10, block_rows=250)
     starts = range(0, n, 101)
     np.testing.assert_array_equal(t, np.arange(0, n, 101.0))
     np.testing.assert_array_equal(samples, v[::101][:, [0, 2]])

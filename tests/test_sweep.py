@@ -161,7 +161,7 @@ def test_save_writes_csv_npz_json(grid, tmp_path):
 
 SHARDED = textwrap.dedent("""
     import jax, numpy as np, wormjax
-    from wormjax import sweep as S
+    from wormjax._design import sweep as S
     from wormjax import use_cpu_devices
     use_cpu_devices(2)
     assert len(jax.devices()) == 2, jax.devices()

@@ -1,0 +1,360 @@
+"""What every command of ``wormjax`` shares: exit statuses, file names, the configuration
+built from a file and the flags, the results folder, progress, and the estimate of a run
+that refuses it before any work."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import sys
+import time
+
+
+
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143  # 128 + SIGTERM, what a scheduler's kill leaves
+
+SUMMARY_JSON = "summary.json"
+HISTORY_NPZ = "history.npz"
+TABLE_TXT = "table.txt"
+CONFIG_TOML = "config.toml"
+HISTORY_SAMPLE = 1e-4  # s between kept samples of the saved histories (unless [simulation] every > 1)
+
+# Resource limits, checked before any work (--force runs anyway).
+MEMORY_LIMIT = 1e9  # bytes of histories held in memory (--memory-limit); above it they are streamed
+PLOT_POINTS = 20_000  # samples of a streamed history drawn in time_histories.png (bins of min and max)
+DISK_MARGIN = 1.1  # free space asked for beyond the estimated size of the files
+TIME_LIMIT = 600.0  # s of expected run time
+# Stated costs of the estimate: one Newmark step with histories kept took 0.9 us on the
+# project's 2 shared CPU cores (wormjax simulate --t-end 300: 53 s for 6e7 steps); a
+# vmapped sweep step costs about 9 us per batch of 64 points (README, Performance).
+STEP_COST = 1e-6  # s per step of one run
+SWEEP_STEP_COST = 2e-7  # s per step and parameter set of a sweep
+TUNE_EVALUATION_COST = 6.0  # one tuning iteration (forward, gradient, Floquet) in forward runs
+START_COST = 10.0  # s: compilation, Floquet radius, figures
+HISTORY_COPIES = 2  # the integrator's arrays and their copies on the host while the files are written
+PROGRESS_MARKS = 4  # lines of progress written into a stream that is not a terminal
+
+
+class TextProgress:
+    """A text progress bar on stderr, for simulate's ``progress=`` callback.
+
+    On a terminal the bar is redrawn in place (carriage returns); into a file or a pipe it
+    writes one plain line at each quarter of the run.
+    """
+
+    def __init__(self, label: str, *, stream=None, width: int = 30):
+        self.label = label
+        self.stream = sys.stderr if stream is None else stream
+        self.width = width
+        self.start = time.monotonic()
+        self._last = -1
+        isatty = getattr(self.stream, "isatty", None)
+        self.terminal = bool(isatty and isatty())
+        self.open_line = False
+
+    def __call__(self, fraction, done=None, total=None):
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        percent = int(fraction * 100)
+        step = percent if self.terminal else percent * PROGRESS_MARKS // 100
+        if step == self._last and fraction < 1.0:
+            return
+        self._last = step
+        elapsed = time.monotonic() - self.start
+        if not self.terminal:
+            self.stream.write(f"{self.label}: {percent:3d}% {elapsed:6.1f} s\n")
+            self.stream.flush()
+            return
+        filled = int(round(fraction * self.width))
+        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] {percent:3d}% "
+                          f"{elapsed:6.1f} s")
+        self.open_line = fraction < 1.0
+        if fraction >= 1.0:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+class UsageError(Exception):
+    """A bad command line (reported like a configuration error, exit status 2)."""
+
+
+# --- configuration ------------------------------------------------------------------------
+
+
+def _parse_number(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise UsageError(f"{what}: {text!r} is not a number") from None
+
+
+def parse_set(items) -> dict:
+    """``["mu=0.05,0.06", "k_g=3.5e7"]`` -> ``{"mu": [0.05, 0.06], "k_g": [3.5e7]}``."""
+    out = {}
+    for item in items or ():
+        key, sep, values = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not values.strip():
+            raise UsageError(f"--set {item!r}: expected NAME=V1,V2,... e.g. mu=0.05,0.06,0.07")
+        out[key] = [_parse_number(v.strip(), f"--set {key}") for v in values.split(",")]
+    return out
+
+
+def _parse_param(items) -> dict:
+    """``["mu=0.06"]`` -> ``{"mu": 0.06}`` (overrides of [params])."""
+    out = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"--param {item!r}: expected NAME=VALUE, e.g. mu=0.06")
+        out[key.strip()] = _parse_number(value.strip(), f"--param {key.strip()}")
+    return out
+
+
+def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, tune_defaults: dict | None = None):
+    """The checked :class:`wormjax._app.config.Config` of a command line (raises ConfigError)."""
+    from wormjax._app import config as _config
+
+    source = "<command line>"
+    data: dict = {}
+    if getattr(args, "config", None):
+        source = args.config
+        data = _config.read_toml(args.config)
+        if not data:
+            raise UsageError(f"--config {args.config}: the file holds no settings (an empty configuration is "
+                             "refused; leave out --config for the built-in preset)")
+    if not isinstance(data, dict):
+        data = {"": data}
+    for key in ("preset", "wheel", "formulation", "contact"):
+        value = getattr(args, key, None)
+        if value is not None:
+            data[key] = value
+    params = _parse_param(getattr(args, "param", None))
+    if params:
+        table = data.setdefault("params", {})
+        if isinstance(table, dict):
+            table.update(params)
+    simulation = {}
+    if getattr(args, "t_end", None) is not None:
+        simulation["t_end"] = args.t_end
+    if getattr(args, "dt", None) is not None:
+        simulation["dt"] = args.dt
+    if getattr(args, "every", None) is not None:
+        simulation["every"] = args.every
+    if simulation:
+        table = data.setdefault("simulation", {})
+        if isinstance(table, dict):
+            table.update(simulation)
+    if sweep:
+        table = data.setdefault("sweep", {})
+        if isinstance(table, dict):
+            if "values" in sweep:
+                table["values"] = sweep["values"]
+            table.update({k: v for k, v in sweep.items() if k != "values"})
+    if tune is not None:
+        table = data.setdefault("tune", {})
+        if isinstance(table, dict):
+            table.update(tune)
+            for key, value in (tune_defaults or {}).items():
+                table.setdefault(key, value)
+    return _config.from_dict(data, source=source)
+
+
+def results_folder(args, default: str):
+    """The checked results folder of a command (kept on ``args`` so that an interrupt or an
+    error removes what it holds)."""
+    from wormjax._app.output import prepare_results_folder
+
+    folder = prepare_results_folder(args.out or default, overwrite=args.overwrite, option="--out")
+    args.results = folder
+    return folder
+
+
+def finish(args, folder, cfg, **extra):
+    """Complete the results folder: manifest.json with the command line, the version and
+    the resolved configuration, then the rename into place."""
+    from wormjax import __version__
+    from wormjax._app import config as _config
+
+    folder.commit(command=["wormjax", *args.argv], wormjax_version=__version__,
+                  configuration=_config.resolve(cfg), **extra)
+    say(args, f"\nwrote {', '.join([*folder.written, 'manifest.json'])} to {folder.path}")
+
+
+def say(args, text: str = "") -> None:
+    print(text)
+
+
+def progress_bar(args, label: str):
+    if args.quiet:
+        return None
+    args.progress = TextProgress(label)
+    return args.progress
+
+
+def history_every(sim, args=None) -> int:
+    if sim.every > 1 or getattr(args, "every", None) is not None:
+        return sim.every
+    return max(1, int(round(HISTORY_SAMPLE / sim.dt)))
+
+
+def format_bytes(n: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n:.0f} B"
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 3600 else f"{s / 3600:.3g} h"
+
+
+def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points: int = 1,
+             iterations: int = 0, response: str = "transient", memory_limit: float = MEMORY_LIMIT) -> dict:
+    """Steps, bytes of the histories held in memory and written, and expected run time (s)
+    of a command, from the stated costs ``STEP_COST``, ``SWEEP_STEP_COST`` and ``START_COST``
+    (a steady state costs about one mesh period of steps).
+
+    Histories that need more than ``memory_limit`` bytes are streamed: ``streamed`` is then
+    True, ``segment_steps`` the steps of each segment (a multiple of ``every``),
+    ``segments`` their number and ``history_memory_bytes`` what one segment holds;
+    ``history_disk_bytes`` is the disk the files need while they are written (a streamed
+    history is written in parts, then assembled: twice its size)."""
+    from wormjax._model import assembly as model
+    from wormjax._response.drive import channel_names
+
+    sim = cfg.simulation
+    if response == "steady":
+        steps = max(1, int(round(1.0 / (float(model.mesh_frequency(cfg.params)) * sim.dt))))
+    else:
+        steps = int(math.ceil(sim.t_end / sim.dt - 1e-9))
+    samples = steps // every + 1 if history and command == "simulate" else 0
+    # t, the kept DOFs and channels, and their min and max over each sample's steps
+    per_sample = 8 * (1 + 3 * (len(sim.dofs) + len(channel_names())))
+    memory = HISTORY_COPIES * samples * per_sample
+    # t, q, vibration with its min and max, F_n with its min and max, transmission error
+    file_bytes = samples * 8 * (1 + 4 * len(sim.dofs) + 4)
+    streamed = memory > memory_limit
+    segment_steps = segments = None
+    if streamed:
+        per_segment = max(1, int(memory_limit // (HISTORY_COPIES * per_sample)))
+        segment_steps = per_segment * every
+        segments = -(-steps // segment_steps)
+        memory = HISTORY_COPIES * per_segment * per_sample
+    if command in ("sweep", "response"):
+        run_time = steps * points * SWEEP_STEP_COST
+    elif command == "tune":
+        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * STEP_COST
+    else:
+        run_time = steps * STEP_COST
+    return dict(steps=steps, points=points, history_samples=samples, history_memory_bytes=memory,
+                history_file_bytes=file_bytes, history_disk_bytes=file_bytes * (2 if streamed else 1),
+                streamed=streamed, segment_steps=segment_steps, segments=segments,
+                expected_seconds=START_COST + run_time,
+                step_cost_s=SWEEP_STEP_COST if command in ("sweep", "response") else STEP_COST,
+                memory_limit_bytes=memory_limit, time_limit_s=TIME_LIMIT)
+
+
+def check_resources(args, cfg, command: str, **kwargs) -> dict:
+    """The run's :func:`estimate`, said on stderr (unless --quiet); above a limit (or where
+    the step resolves no mode that carries the response) a :class:`UsageError` naming the
+    option to change, unless --force."""
+    from wormjax._model import assembly as model
+    from wormjax._integrate import newmark
+
+    limit = memory_limit(args)
+    est = estimate(cfg, command, memory_limit=limit, **kwargs)
+    sim = cfg.simulation
+    force = getattr(args, "force", False)
+    check_disk(args, cfg, est, every=kwargs.get("every", 1))   # not solved by --force
+    if not force:
+        for warning in newmark.check_time_step(model.assemble(cfg.params, cfg.formulation).system, sim.dt):
+            raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
+                             "(or give --force to run anyway)")
+        if est["expected_seconds"] > TIME_LIMIT:
+            raise UsageError(
+                f"--t-end {sim.t_end:g}: {est['steps'] * est['points']:.3g} steps at --dt {sim.dt:g} are expected "
+                f"to take about {_duration(est['expected_seconds'])}, above the limit of {_duration(TIME_LIMIT)}: "
+                "shorten --t-end, raise --dt, or give --force")
+    if not args.quiet:
+        memory = (f", histories {format_bytes(est['history_memory_bytes'])} in memory and "
+                  f"{format_bytes(est['history_file_bytes'])} on disk" if est["history_samples"] else "")
+        runs = f" x {est['points']} points" if est["points"] > 1 else ""
+        print(f"wormjax {command}: {est['steps']} steps{runs}{memory}, expected about "
+              f"{_duration(est['expected_seconds'])}", file=sys.stderr)
+        if est["streamed"]:
+            print(f"wormjax {command}: the histories ({est['history_samples']} samples) do not fit the memory "
+                  f"limit of {format_bytes(limit)} (--memory-limit): streamed to {HISTORY_NPZ} in {est['segments']} "
+                  f"segments of {est['segment_steps']} steps", file=sys.stderr)
+    return est
+
+
+def parse_bytes(text, option: str = "--memory-limit") -> float:
+    """``"2e9"``, ``"500MB"``, ``"1.5 GB"`` -> bytes (decimal units B, kB, MB, GB, TB).
+
+    Args:
+        text: the value given. option: how messages name it.
+
+    Returns:
+        The number of bytes, finite and > 0 (else a :class:`UsageError` naming the value).
+    """
+    units = {"": 1.0, "b": 1.0, "kb": 1e3, "mb": 1e6, "gb": 1e9, "tb": 1e12}
+    match = re.fullmatch(r"\s*([-+0-9.eE]+|nan|inf)\s*([a-zA-Z]*)\s*", str(text), flags=re.IGNORECASE)
+    try:
+        value = float(match.group(1)) * units[match.group(2).lower()]
+    except (AttributeError, KeyError, ValueError):
+        raise UsageError(f"{option} {text}: must be a number of bytes, e.g. 2e9 or 500MB") from None
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{option} {text}: must be finite and > 0 (bytes)")
+    return value
+
+
+def memory_limit(args) -> float:
+    """The memory (bytes) the histories may hold: ``--memory-limit`` or ``MEMORY_LIMIT``."""
+    text = getattr(args, "memory_limit", None)
+    return MEMORY_LIMIT if text is None else parse_bytes(text)
+
+
+def _existing(path: str) -> str:
+    """The nearest existing folder at or above ``path`` (where the files will be written)."""
+    current = os.path.abspath(path)
+    while not os.path.isdir(current) and os.path.dirname(current) != current:
+        current = os.path.dirname(current)
+    return current
+
+
+def check_disk(args, cfg, est: dict, *, every: int = 1) -> None:
+    """Refuse (:class:`UsageError`, whatever --force says) a run whose files would not fit
+    the free space of the results folder's disk (``shutil.disk_usage``).
+
+    Args:
+        args: the command line (``out``, the folder). cfg: the configuration.
+        est: the run's :func:`estimate`. every: steps per history sample.
+    """
+    import shutil
+
+    need = est.get("history_disk_bytes", 0) * DISK_MARGIN
+    if not need:
+        return
+    where = _existing(args.out or ".")
+    try:
+        usage = shutil.disk_usage(where)
+    except OSError:   # the folder check that follows names the problem
+        return
+    if usage.total == 0 or not os.access(where, os.W_OK):   # /proc and the like: the folder check says why
+        return
+    free = usage.free
+    if need > free:
+        how = " (written in parts, then assembled)" if est["streamed"] else ""
+        raise UsageError(
+            f"--t-end {cfg.simulation.t_end:g}: the history ({est['history_samples']} samples, every {every} "
+            f"steps) needs about {format_bytes(need)} on disk{how}, but {where} has {format_bytes(free)} free: raise --every "
+            f"(now {every}), give --history off, shorten --t-end, or choose another --out")
+
+
+def config_header(cfg) -> str:
+    return (f"wormjax configuration: preset {cfg.preset}, wheel {cfg.wheel}, formulation {cfg.formulation}, "
+            f"contact {cfg.contact} (from {cfg.source})")

@@ -1,0 +1,360 @@
+"""The design commands of ``wormjax``: ``sweep``, ``tune`` and ``response`` (the speed
+response, with a contact law its continued branch)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from wormjax._app import common
+
+
+# --- sweep --------------------------------------------------------------------------------
+
+
+def run_sweep(cfg, *, progress=None):
+    """Rows (dicts of the swept values and metric values) of a configuration's [sweep],
+    vmapped in batches by :func:`wormjax._design.sweep.sweep`; every row carries its Floquet radius."""
+    from wormjax._design import sweep as _sweep
+
+    metrics = list(cfg.sweep.metrics)
+    if "floquet_radius" not in metrics:
+        metrics.append("floquet_radius")
+    result = _sweep.sweep(cfg.params, {name: list(values) for name, values in cfg.sweep.values},
+                          mode=cfg.sweep.mode, metrics=tuple(metrics), formulation=cfg.formulation,
+                          contact=cfg.contact, progress=progress, **response_options(cfg, cfg.sweep.response))
+    header = result.header
+    rows = [dict(zip(header, row)) for row in result.to_rows()]
+    return rows, metrics
+
+
+def response_options(cfg, response: str) -> dict:
+    """The keyword arguments of a metric for the response asked for (wormjax.metrics)."""
+    sim = cfg.simulation
+    if response == "steady":
+        return dict(response="steady", dt=sim.dt)
+    return dict(response="transient", t_end=sim.t_end, dt=sim.dt, settle_time=sim.settle)
+
+
+def check_response_flags(args, response: str) -> None:
+    """--t-end sets the length of a run from rest: refused for the steady state."""
+    if response == "steady" and getattr(args, "t_end", None) is not None:
+        raise common.UsageError(f"--t-end {args.t_end:g}: applies to --response transient (a run from rest); "
+                                "the steady state is one mesh period of the periodic orbit")
+
+
+def response_text(cfg, response: str) -> str:
+    sim = cfg.simulation
+    if response == "steady":
+        return f"operating state (one mesh period of the periodic orbit), dt = {sim.dt:g} s"
+    return f"t_end = {sim.t_end:g} s from rest, dt = {sim.dt:g} s, peaks after {sim.settle:g} s"
+
+
+def cmd_sweep(args) -> int:
+    from wormjax._app import plots
+    from wormjax._app.output import summary_table
+
+    sweep_table = {}
+    values = common.parse_set(args.set)
+    if values:
+        sweep_table["values"] = values
+    if args.mode:
+        sweep_table["mode"] = args.mode
+    if args.metrics:
+        sweep_table["metrics"] = [m.strip() for m in args.metrics.split(",") if m.strip()]
+    if args.response:
+        sweep_table["response"] = args.response
+    cfg = common.build_config(args, sweep=sweep_table or None)
+    if cfg.sweep is None:
+        raise common.UsageError("nothing to sweep: give [sweep] in the configuration or --set NAME=V1,V2,...")
+    check_response_flags(args, cfg.sweep.response)
+    est = common.check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size,
+                          response=cfg.sweep.response)
+    folder = common.results_folder(args, "results/sweep")
+    rows, metrics = run_sweep(cfg, progress=common.progress_bar(args, f"sweep ({cfg.sweep.size} runs)"))
+    names = list(cfg.sweep.names)
+    header = names + metrics
+    folder.write_csv("sweep.csv", header, [[row[h] for h in header] for row in rows])
+    folder.write_json(common.SUMMARY_JSON, dict(sweep=cfg.sweep.to_dict(), rows=rows,
+                                         unstable_points=sum(r["floquet_radius"] > 1.0 for r in rows)))
+    x_name = names[0]
+    groups: dict = {}
+    for row in rows:
+        label = ", ".join(f"{n}={row[n]:.4g}" for n in names[1:]) or "all"
+        groups.setdefault(label, []).append(row)
+    xs = sorted({row[x_name] for row in rows})
+    curves = {m: {label: [next((r[m] for r in g if r[x_name] == x), math.nan) for x in xs]
+                  for label, g in groups.items()} for m in metrics}
+    stability = {label: [next((r["floquet_radius"] for r in g if r[x_name] == x), math.nan) for x in xs]
+                 for label, g in groups.items()}
+    fig = plots.sweep_curves(xs, {metric_label(m): c for m, c in curves.items()}, xlabel=param_label(x_name),
+                             stability=stability,
+                             title=f"sweep of {', '.join(names)}: {cfg.preset} preset, {cfg.wheel} wheel, "
+                                   f"{cfg.formulation} mesh, {response_text(cfg, cfg.sweep.response)}")
+    folder.write_figure("sweep.png", fig)
+    plots.close(fig)
+    text = summary_table(rows, header, title=f"sweep ({cfg.sweep.mode}, {len(rows)} runs)")
+    folder.write_text(common.TABLE_TXT, text + "\n")
+    common.say(args, text)
+    unstable = [r for r in rows if r["floquet_radius"] > 1.0]
+    if unstable:
+        peaks = [m for m in metrics if m.startswith(("peak", "rms", "smooth_peak"))]
+        if not peaks:
+            consequence = "the drive is parametrically unstable there"
+        elif cfg.sweep.response == "steady":
+            consequence = f"they have no operating state: their {', '.join(peaks)} values are NaN"
+        else:
+            consequence = f"their {', '.join(peaks)} values only show how far a growing vibration got in t_end"
+        common.say(args, f"warning: {len(unstable)} of {len(rows)} points are Floquet-unstable (radius > 1); "
+                   f"{consequence}")
+    common.finish(args, folder, cfg, estimate=est)
+    return 0
+
+
+def param_label(name: str) -> str:
+    """A parameter's name with its SI unit, for an axis: ``"k_g [N/m]"``."""
+    from wormjax._model.params import field_info
+
+    unit = next((info["unit"] for info in field_info() if info["name"] == name), "")
+    return f"{name} [{unit or '-'}]"
+
+
+def metric_label(metric: str) -> str:
+    """A sweep metric with its unit, for an axis: ``"peak theta_gx [rad]"``."""
+    from wormjax._response.drive import CHANNEL_UNITS, VIBRATION_PREFIX
+
+    kind, _, target = metric.partition(":")
+    if target:
+        unit = CHANNEL_UNITS.get(VIBRATION_PREFIX + target, CHANNEL_UNITS.get(target, ""))
+        return f"{kind} {target} [{unit or '-'}]"
+    return {"floquet_radius": "Floquet radius [-]"}.get(metric, f"{metric} [-]")
+
+
+# --- tune ---------------------------------------------------------------------------------
+
+
+def cmd_tune(args) -> int:
+    from wormjax._app import plots
+    from wormjax._design import tune
+    from wormjax._app.output import summary_table
+    from wormjax._app import config as _config
+
+    tune_table = {}
+    if args.channel:
+        tune_table["channel"] = args.channel
+    if args.parameters:
+        tune_table["parameters"] = [p.strip() for p in args.parameters.split(",") if p.strip()]
+    if args.iterations is not None:
+        tune_table["iterations"] = args.iterations
+    if args.learning_rate is not None:
+        tune_table["learning_rate"] = args.learning_rate
+    if args.response:
+        tune_table["response"] = args.response
+    cfg = common.build_config(args, tune=tune_table, tune_defaults={
+        "channel": tune.DEFAULT_CHANNEL, "parameters": list(tune.DEFAULT_PARAMETERS),
+        "learning_rate": tune.DEFAULT_LEARNING_RATE, "iterations": tune.DEFAULT_ITERATIONS})
+    tc = cfg.tune
+    bounds = tune.default_bounds(cfg.params, tc.parameters)
+    bounds.update(tc.bounds_dict())
+    try:
+        tune.check_bounds(cfg.params, bounds)
+        tune.check_margin(args.margin)
+    except ValueError as err:
+        raise _config.ConfigError(f"config error: {err}") from None
+    if tc.iterations < 1:
+        raise common.UsageError(f"--iterations {tc.iterations}: must be >= 1")
+    check_response_flags(args, tc.response)
+    est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
+    folder = common.results_folder(args, "results/tune")
+    progress = common.progress_bar(args, f"tune ({tc.iterations} iterations)")
+    result = tune.tune(cfg.params, tc.parameters, channel=tc.channel, bounds=bounds, iterations=tc.iterations,
+                       learning_rate=tc.learning_rate, formulation=cfg.formulation, contact=cfg.contact,
+                       margin=args.margin,
+                       **response_options(cfg, tc.response),
+                       progress=None if progress is None else (lambda i, n, rec: progress(i / n, i, n)))
+    from wormjax._response.drive import CHANNEL_UNITS, VIBRATION_PREFIX
+
+    unit = CHANNEL_UNITS[VIBRATION_PREFIX + tc.channel]
+    keys = ["loss", "peak", "floquet_radius", *tc.parameters]
+    header = ["iteration", "loss", "smooth_peak", "floquet_radius", *tc.parameters]
+    folder.write_csv("path.csv", header, [[i] + [rec[k] for k in keys] for i, rec in enumerate(result.path)])
+    folder.write_json(common.SUMMARY_JSON, dict(result.to_dict(), peak_is="smooth peak (soft maximum of |vibration|) "
+                                                                 f"of {tc.channel}, {unit}, in the "
+                                                                 f"{response_text(cfg, tc.response)}"))
+    fig = plots.tuning_path(result.path, tc.parameters, peak_label=f"smooth peak of {tc.channel} [{unit}]",
+                            units={p: param_label(p) for p in tc.parameters},
+                            title=f"tuning of {', '.join(tc.parameters)}: smooth peak of {tc.channel} "
+                                  f"({response_text(cfg, tc.response)})")
+    folder.write_figure("path.png", fig)
+    plots.close(fig)
+    shown = {f"smooth peak [{unit}]": "peak", "Floquet radius": "floquet_radius",
+             **{param_label(p): p for p in tc.parameters}}
+    rows = [{"": "start", **{k: result.path[0][v] for k, v in shown.items()}},
+            {"": "best", **{k: result.best[v] for k, v in shown.items()}}]
+    text = summary_table(rows, title=f"tuning: smooth peak (soft maximum) of {tc.channel} over "
+                                     f"{', '.join(tc.parameters)}")
+    folder.write_text(common.TABLE_TXT, text + "\n")
+    common.say(args, text)
+    common.finish(args, folder, cfg, estimate=est)
+    return 0
+
+
+# --- response -----------------------------------------------------------------------------
+
+
+def parse_speeds(text: str) -> list[float]:
+    """``"300:3000:271"`` (first:last:count, rpm) or ``"1200,1500"`` -> worm speeds (rpm)."""
+    try:
+        if ":" in text:
+            first, last, count = text.split(":")
+            count = int(count)
+            speeds = np.linspace(float(first), float(last), count).tolist() if count >= 1 else []
+        else:
+            speeds = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise common.UsageError(f"--speed {text}: must be FIRST:LAST:COUNT (rpm, e.g. 300:3000:271) or a "
+                         "comma-separated list of speeds") from None
+    if not speeds or not all(math.isfinite(x) and x > 0.0 for x in speeds):
+        raise common.UsageError(f"--speed {text}: must give at least one finite speed > 0 (rpm)")
+    return speeds
+
+
+def cmd_response(args) -> int:
+    from wormjax._app import plots
+    from wormjax._design import speed
+    from wormjax._app.output import summary_table
+    from wormjax._model.params import RPM
+
+    speeds = parse_speeds(args.speed)
+    channels = [c.strip() for c in (args.channels or ",".join(speed.DEFAULT_CHANNELS)).split(",") if c.strip()]
+    from wormjax._design import metrics as _metrics
+
+    for c in channels:
+        try:
+            _metrics.channel_key(c)
+        except KeyError as err:
+            raise common.UsageError(f"--channels {args.channels}: {err.args[0]}") from None
+    cfg = common.build_config(args)
+    check_response_flags(args, "steady")
+    for flag, value, what in (("--sweep-periods", args.sweep_periods, "the brute-force sweep beside the branch"),
+                              ("--max-points", args.max_points, "the continued branch"),
+                              ("--periods", args.periods, "the continued branch"),
+                              ("--accept-residual", args.accept_residual, "the continued branch")):
+        if cfg.contact == "linear" and value is not None:
+            raise common.UsageError(f"{flag} {value}: applies to --contact one_sided or backlash ({what})")
+    if cfg.contact != "linear":
+        periods = speed.SWEEP_PERIODS if args.sweep_periods is None else args.sweep_periods
+        if periods < 1:
+            raise common.UsageError(f"--sweep-periods {periods}: must be an integer >= 1")
+        if args.max_points is not None and args.max_points < 2:
+            raise common.UsageError(f"--max-points {args.max_points}: must be an integer >= 2")
+        if args.periods is not None and args.periods < 1:
+            raise common.UsageError(f"--periods {args.periods}: must be an integer >= 1")
+        if args.accept_residual is not None and not (0.0 < args.accept_residual < 1.0):
+            raise common.UsageError(f"--accept-residual {args.accept_residual}: must be in (0, 1)")
+        rising = all(b > a for a, b in zip(speeds, speeds[1:]))
+        falling = all(b < a for a, b in zip(speeds, speeds[1:]))
+        if len(speeds) < 2 or not (rising or falling):
+            raise common.UsageError(f"--speed {args.speed}: with --contact {cfg.contact} the speeds must be at least two, "
+                             f"increasing or decreasing (the branch runs from the first to the last)")
+        return _contact_response(args, cfg, speeds, channels, periods)
+    slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
+    est = common.check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
+    folder = common.results_folder(args, "results/response")
+    result = speed.speed_response(cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt,
+                                  formulation=cfg.formulation,
+                                  progress=common.progress_bar(args, f"speed response ({len(speeds)} speeds)"))
+    rows = result.rows()
+    header = list(rows[0])
+    folder.write_csv("speed_response.csv", header, [[row[h] for h in header] for row in rows])
+    folder.write_csv("resonances.csv", ["mode", "frequency_Hz", "harmonic", "resonant_rpm"],
+                     [[r["mode"], r["frequency"], r["harmonic"], r["resonant_rpm"]] for r in result.resonances])
+    unstable = [float(x) for x in result.rpm[result.unstable]]
+    folder.write_json(common.SUMMARY_JSON, dict(
+        settings=result.settings, static_mesh_force=result.static_mesh_force, rows=rows,
+        unstable_speeds_rpm=unstable, resonances=result.resonances,
+        dynamic_factor_max=float(np.nanmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor))
+        else None))
+    fig = plots.speed_response(result, title=f"speed response: {cfg.preset} preset, {cfg.wheel} wheel, "
+                                             f"{cfg.formulation} mesh, operating state, dt <= "
+                                             f"{cfg.simulation.dt:g} s")
+    folder.write_figure("speed_response.png", fig)
+    plots.close(fig)
+    worst = int(np.nanargmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor)) else None
+    lines = [f"speed response over {len(speeds)} speeds, {result.rpm.min():g} to {result.rpm.max():g} rpm; "
+             f"static mesh load {result.static_mesh_force:.4g} N"]
+    if worst is not None:
+        lines.append(f"largest dynamic factor K_v = {result.dynamic_factor[worst]:.3g} at "
+                     f"{result.rpm[worst]:.4g} rpm")
+    lines.append(f"{len(unstable)} of {len(speeds)} speeds are Floquet-unstable (no operating state)")
+    near = [dict(mode=r["mode"], harmonic=r["harmonic"], rpm=r["resonant_rpm"], frequency_Hz=r["frequency"])
+            for r in result.resonances]
+    text = "\n".join(lines) + ("\n\n" + summary_table(near, title="Resonances in the range") if near else "")
+    folder.write_text(common.TABLE_TXT, text + "\n")
+    common.say(args, text)
+    common.finish(args, folder, cfg, estimate=est)
+    return 0
+
+
+CONTINUATION_PERIODS = 3000
+
+
+def _contact_response(args, cfg, speeds, channels, periods) -> int:
+    """``wormjax response`` with a contact law: the continued branch and the up/down sweeps."""
+    from wormjax._app import plots
+    from wormjax._design import speed
+    from wormjax._model.params import RPM
+
+    slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
+    # mesh periods: those of the two sweeps, and the branch's (about 100 points of 3 Newton
+    # steps, each a period with 2n + 1 = 29 tangents, counted as 10 periods)
+    est = common.check_resources(args, slowest, "response", history=False,
+                          points=2 * len(speeds) * periods + CONTINUATION_PERIODS, response="steady")
+    folder = common.results_folder(args, "results/response")
+    # the branch options given on the command line; contact_speed_response's defaults for the rest
+    branch = {name: value for name, value in (("max_points", args.max_points), ("periods", args.periods),
+                                              ("accept_residual", args.accept_residual)) if value is not None}
+    try:
+        result = speed.contact_speed_response(
+            cfg.params, speeds, contact=cfg.contact, channels=tuple(channels), dt=cfg.simulation.dt,
+            formulation=cfg.formulation, sweep_periods=periods, **branch,
+            progress=common.progress_bar(args, f"continuation and sweeps ({len(speeds)} speeds)"))
+    except speed.StartOrbitError as err:
+        raise common.UsageError(f"--periods {args.periods}: {err}") from None
+    rows = result.rows()
+    header = list(rows[0])
+    folder.write_csv("speed_response.csv", header, [[row[h] for h in header] for row in rows])
+    sweep_rows = result.sweep_rows()
+    header = list(sweep_rows[0])
+    folder.write_csv("sweep_up_down.csv", header, [[row[h] for h in header] for row in sweep_rows])
+    folder.write_csv("resonances.csv", ["mode", "frequency_Hz", "harmonic", "resonant_rpm"],
+                     [[r["mode"], r["frequency"], r["harmonic"], r["resonant_rpm"]] for r in result.resonances])
+    summary = result.summary()
+    folder.write_json(common.SUMMARY_JSON, dict(summary, folds=result.folds, resonances=result.resonances))
+    fig = plots.contact_speed_response(
+        result, title=f"speed response: {cfg.preset} preset, {cfg.wheel} wheel, {cfg.contact} contact, "
+                      f"{result.settings['steps_per_period']} steps per mesh period")
+    folder.write_figure("speed_response.png", fig)
+    plots.close(fig)
+    folds = ", ".join(f"{f['rpm']:.6g}" for f in result.folds) or "none"
+    orbits = "" if result.settings["periods"] == 1 else f" of {result.settings['periods']}-period orbits"
+    lines = [f"branch{orbits} of {len(result.rpm)} points from {speeds[0]:g} to {speeds[-1]:g} rpm "
+             f"({result.branch.message}); "
+             f"{int(np.count_nonzero(result.unstable))} unstable; largest residual {summary['max_residual']:.2g}",
+             f"folds at {folds} rpm",
+             f"brute-force sweeps ({periods} mesh periods per speed, {len(speeds)} speeds): jump up at "
+             f"{summary['jump_up_rpm']:.6g} rpm, down at {summary['jump_down_rpm']:.6g} rpm; hysteresis band "
+             f"{summary['hysteresis_band_rpm'] or 'none on this grid'}"]
+    beyond = summary["beyond_clearance"]
+    if cfg.contact == "one_sided" and (beyond["branch_points"] or beyond["sweep_up_rpm"] or beyond["sweep_down_rpm"]):
+        lines.append(f"warning: the flanks part by more than the backlash ({result.backlash:.4g} m) at "
+                     f"{beyond['branch_points']} branch points and, in the sweeps, at "
+                     f"{len(beyond['sweep_up_rpm'])} speeds up and {len(beyond['sweep_down_rpm'])} down: a drive "
+                     f"with that clearance strikes its back flank there (--contact backlash models it)")
+    text = "\n".join(lines)
+    folder.write_text(common.TABLE_TXT, text + "\n")
+    common.say(args, text)
+    common.finish(args, folder, cfg, estimate=est)
+    return 0

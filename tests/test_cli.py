@@ -13,7 +13,7 @@ import pytest
 import wormjax
 from wormjax._app import cli
 from wormjax._app import common
-from wormjax._app import config
+from wormjax._app import config_reader
 
 # End-to-end and sweep cases: each compiles its own programs; run with -m slow.
 pytestmark = pytest.mark.slow
@@ -61,7 +61,7 @@ def test_print_config_round_trips(tmp_path, capsys):
     assert rc == 0
     path = tmp_path / "c.toml"
     path.write_text(out)
-    assert config.load(path) == common.build_config(cli.build_parser().parse_args(["simulate", "--wheel", "cast_iron"]))
+    assert config_reader.load(path) == common.build_config(cli.build_parser().parse_args(["simulate", "--wheel", "cast_iron"]))
     assert tomllib.loads(out)["params"]["k_g"] == 0.35e8
     assert not (tmp_path / "results").exists()
 

@@ -8,6 +8,7 @@ import pytest
 
 import wormjax
 from wormjax._app import config as C
+from wormjax._app import config_reader as R
 from wormjax._model.params import ARCMINUTE, DEGREE, RPM, SCALAR_FIELDS
 
 EXAMPLE = """
@@ -56,7 +57,7 @@ k_g = [3e7, 8e7]
 
 def _error(data, source="run.toml") -> str:
     with pytest.raises(C.ConfigError) as info:
-        C.from_dict(data, source=source)
+        R.from_dict(data, source=source)
     message = str(info.value)
     assert message.startswith(f"config error in {source}: "), message
     assert "\n" not in message
@@ -73,7 +74,7 @@ def _toml_error(text: str) -> str:
 def test_load_example_file(tmp_path):
     path = tmp_path / "run.toml"
     path.write_text(EXAMPLE)
-    c = C.load(path)
+    c = R.load(path)
     p = c.params
     assert c.preset == "paper" and c.wheel == "bronze" and c.formulation == "consistent"
     assert p.mu == 0.06 and p.k_g == 3.5e7
@@ -92,7 +93,7 @@ def test_load_example_file(tmp_path):
 
 
 def test_empty_config_is_the_default_preset_and_defaults():
-    c = C.from_dict({})
+    c = R.from_dict({})
     assert c.params == wormjax.paper_preset()
     assert c.formulation == C.DEFAULT_FORMULATION and c.preset == "paper" and c.wheel == "bronze"
     s = c.simulation
@@ -105,7 +106,7 @@ def test_empty_config_is_the_default_preset_and_defaults():
 def test_simulation_defaults_are_read_from_the_module_constants(monkeypatch):
     monkeypatch.setattr(C, "DEFAULT_T_END", 3.0)
     monkeypatch.setattr(C, "DEFAULT_EVERY", 7)
-    s = C.from_dict({}).simulation
+    s = R.from_dict({}).simulation
     assert s.t_end == 3.0 and s.every == 7
 
 
@@ -127,7 +128,7 @@ OVERRIDES = [
 
 @pytest.mark.parametrize("preset, data", OVERRIDES)
 def test_round_trip_through_resolve_and_toml(preset, data):
-    c = C.from_dict({"preset": preset, **data})
+    c = R.from_dict({"preset": preset, **data})
     resolved = C.resolve(c)
     # resolve is complete: every parameter in SI, the shape, the defaults (a settling time
     # left out follows the rule of t_end, so it stays out)
@@ -135,12 +136,12 @@ def test_round_trip_through_resolve_and_toml(preset, data):
     given = data.get("simulation", {})
     assert set(resolved["simulation"]) == set(C.SIMULATION_KEYS) - ({"settle_time"} - set(given))
     assert resolved["fluctuation"]["kind"] == data["fluctuation"]["kind"]
-    assert C.from_dict(resolved) == c
+    assert R.from_dict(resolved) == c
     text = C.dumps_toml(resolved, header="resolved configuration")
     assert text.startswith("# resolved configuration\n")
     parsed = tomllib.loads(text)
     assert parsed == resolved
-    again = C.from_dict(parsed)
+    again = R.from_dict(parsed)
     assert again == c
     # exact, field by field (== on Config goes through the same floats, check it does)
     for name in SCALAR_FIELDS:
@@ -148,22 +149,22 @@ def test_round_trip_through_resolve_and_toml(preset, data):
 
 
 def test_config_equality_sees_every_part():
-    base = C.from_dict({})
-    assert C.from_dict({}) == base
-    assert C.from_dict({"params": {"mu": 0.0500001}}) != base
-    assert C.from_dict({"formulation": "paper"}) != base
-    assert C.from_dict({"simulation": {"every": 2}}) != base
-    assert C.from_dict({"fluctuation": {"kind": "table", "values": [1.0, 2.0]}}) != \
-        C.from_dict({"fluctuation": {"kind": "table", "values": [1.0, 2.5]}})
-    assert C.from_dict({"sweep": {"values": {"mu": [0.05]}}}) != base
+    base = R.from_dict({})
+    assert R.from_dict({}) == base
+    assert R.from_dict({"params": {"mu": 0.0500001}}) != base
+    assert R.from_dict({"formulation": "paper"}) != base
+    assert R.from_dict({"simulation": {"every": 2}}) != base
+    assert R.from_dict({"fluctuation": {"kind": "table", "values": [1.0, 2.0]}}) != \
+        R.from_dict({"fluctuation": {"kind": "table", "values": [1.0, 2.5]}})
+    assert R.from_dict({"sweep": {"values": {"mu": [0.05]}}}) != base
 
 
 def test_fluctuation_defaults_come_from_the_preset():
     p = wormjax.consistent_preset()
-    c = C.from_dict({"preset": "consistent", "fluctuation": {"kind": "smoothed"}})
+    c = R.from_dict({"preset": "consistent", "fluctuation": {"kind": "smoothed"}})
     assert c.params.fluctuation.contact_ratio == p.fluctuation.contact_ratio
     assert c.params.fluctuation.width == wormjax._model.fluctuation.Smoothed().width
-    h = C.from_dict({"fluctuation": {"kind": "harmonic", "cos": [0.2, 0.1]}}).params.fluctuation
+    h = R.from_dict({"fluctuation": {"kind": "harmonic", "cos": [0.2, 0.1]}}).params.fluctuation
     np.testing.assert_array_equal(np.asarray(h.sin), [0.0, 0.0])
 
 
@@ -190,7 +191,7 @@ def test_dumps_toml_general_values():
 
 def test_degree_and_rpm_conversions_are_exact():
     paper = wormjax.paper_preset()
-    c = C.from_dict({"params": {"lead_angle_deg": 3 + 58 / 60, "normal_pressure_angle_deg": 14 + 33 / 60,
+    c = R.from_dict({"params": {"lead_angle_deg": 3 + 58 / 60, "normal_pressure_angle_deg": 14 + 33 / 60,
                                 "pressure_angle_deg": 20, "worm_speed_rpm": 1500, "motor_power": 370}})
     assert c.params.lead_angle == paper.lead_angle == 3 * DEGREE + 58 * ARCMINUTE
     assert c.params.normal_pressure_angle == paper.normal_pressure_angle
@@ -201,15 +202,15 @@ def test_degree_and_rpm_conversions_are_exact():
 
 
 def test_motor_power_uses_the_overridden_speed():
-    c = C.from_dict({"params": {"worm_speed_rpm": 3000, "motor_power": 500.0}})
+    c = R.from_dict({"params": {"worm_speed_rpm": 3000, "motor_power": 500.0}})
     assert c.params.motor_torque == 500.0 / (3000 * RPM)
     # without motor_power the preset's torque is kept
-    assert C.from_dict({"params": {"worm_speed_rpm": 3000}}).params.motor_torque == \
+    assert R.from_dict({"params": {"worm_speed_rpm": 3000}}).params.motor_torque == \
         wormjax.paper_preset().motor_torque
 
 
 def test_sweep_and_bounds_accept_degrees():
-    c = C.from_dict({"sweep": {"values": {"lead_angle_deg": [3, 4]}},
+    c = R.from_dict({"sweep": {"values": {"lead_angle_deg": [3, 4]}},
                      "tune": {"channel": "x1", "parameters": ["lead_angle"],
                               "bounds": {"lead_angle_deg": [2, 6]}}})
     assert c.sweep.values == (("lead_angle", (3 * DEGREE, 4 * DEGREE)),)
@@ -223,7 +224,7 @@ def test_error_message_format_example():
     message = _error({"params": {"k_g": -1.0}})
     assert message == "config error in run.toml: [params] k_g = -1.0: must be > 0 (N/m)"
     with pytest.raises(ValueError):  # ConfigError is a ValueError
-        C.from_dict({"params": {"k_g": -1.0}})
+        R.from_dict({"params": {"k_g": -1.0}})
 
 
 def test_unknown_top_level_key():
@@ -425,19 +426,19 @@ def test_toml_syntax_error_names_the_file(tmp_path):
     path = tmp_path / "broken.toml"
     path.write_text("[params]\nmu = = 0.1\n")
     with pytest.raises(C.ConfigError) as info:
-        C.load(path)
+        R.load(path)
     assert str(path) in str(info.value) and "TOML syntax error" in str(info.value)
 
 
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(C.ConfigError) as info:
-        C.load(tmp_path / "nope.toml")
+        R.load(tmp_path / "nope.toml")
     assert "nope.toml" in str(info.value)
 
 
 def test_error_carries_the_key_path():
     with pytest.raises(C.ConfigError) as info:
-        C.from_dict({"simulation": {"dt": -1.0}}, source="x.toml")
+        R.from_dict({"simulation": {"dt": -1.0}}, source="x.toml")
     assert info.value.key == "simulation.dt" and info.value.source == "x.toml"
 
 
@@ -447,10 +448,10 @@ def test_metric_names_are_checked_by_the_metrics_grammar():
 
 
 def test_settle_time_left_out_follows_t_end_and_stays_out_of_the_file():
-    short = C.from_dict({"simulation": {"t_end": 0.2}}).simulation
+    short = R.from_dict({"simulation": {"t_end": 0.2}}).simulation
     assert short.settle_time is None and short.settle == pytest.approx(0.05)
-    written = tomllib.loads(C.dumps_toml(C.resolve(C.from_dict({}))))
+    written = tomllib.loads(C.dumps_toml(C.resolve(R.from_dict({}))))
     assert "settle_time" not in written["simulation"]
     # a file written without it then accepts a shorter run
     written["simulation"]["t_end"] = 0.2
-    assert C.from_dict(written).simulation.settle == pytest.approx(0.05)
+    assert R.from_dict(written).simulation.settle == pytest.approx(0.05)

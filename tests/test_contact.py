@@ -12,6 +12,7 @@ import pytest
 
 import wormjax
 from wormjax._app import config
+from wormjax._app import config_reader
 from wormjax._model import contact
 from wormjax._model import fluctuation
 from wormjax._model import assembly as model
@@ -210,16 +211,16 @@ def test_one_sided_warns_where_the_back_flank_would_strike():
 
 def test_bad_contact_input_names_key_and_value():
     with pytest.raises(config.ConfigError, match='contact = "sticky"'):
-        config.from_dict({"contact": "sticky"})
+        config_reader.from_dict({"contact": "sticky"})
     with pytest.raises(config.ConfigError, match="backlash.*contact = \"backlash\""):
-        config.from_dict({"params": {"backlash": 2e-4}})
+        config_reader.from_dict({"params": {"backlash": 2e-4}})
     with pytest.raises(config.ConfigError, match="backlash.*>= 0"):
-        config.from_dict({"contact": "backlash", "params": {"backlash": -1e-4}})
+        config_reader.from_dict({"contact": "backlash", "params": {"backlash": -1e-4}})
     with pytest.raises(ValueError, match="contact must be one of"):
         wormjax.simulate(wormjax.paper_preset(), t_end=0.01, contact="sticky")
-    cfg = config.from_dict({"contact": "backlash", "params": {"backlash": 2e-4}})
+    cfg = config_reader.from_dict({"contact": "backlash", "params": {"backlash": 2e-4}})
     assert cfg.contact == "backlash" and float(cfg.params.backlash) == 2e-4
-    assert config.from_dict(config.resolve(cfg)) == cfg
+    assert config_reader.from_dict(config.resolve(cfg)) == cfg
 
 
 def test_default_backlash_is_iso_minimum():

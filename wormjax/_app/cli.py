@@ -73,7 +73,8 @@ def _attach_negative_values(argv):
 
 def build_parser() -> argparse.ArgumentParser:
     from wormjax import __version__
-    from wormjax._app.config import FORMULATIONS, PRESETS, WHEELS
+    from wormjax._app.config import PRESETS, WHEELS
+    from wormjax._model.mesh import FORMULATIONS
     from wormjax._model.contact import LAWS as CONTACT_LAWS
 
     parser = _Parser(prog="wormjax", description="Dynamics of a 14-DOF worm gear drive.")

@@ -116,13 +116,13 @@ def _parse_param(items) -> dict:
 
 def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, tune_defaults: dict | None = None):
     """The checked :class:`wormjax._app.config.Config` of a command line (raises ConfigError)."""
-    from wormjax._app import config as _config
+    from wormjax._app import config_reader as _config_reader
 
     source = "<command line>"
     data: dict = {}
     if getattr(args, "config", None):
         source = args.config
-        data = _config.read_toml(args.config)
+        data = _config_reader.read_toml(args.config)
         if not data:
             raise UsageError(f"--config {args.config}: the file holds no settings (an empty configuration is "
                              "refused; leave out --config for the built-in preset)")
@@ -160,7 +160,7 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, t
             table.update(tune)
             for key, value in (tune_defaults or {}).items():
                 table.setdefault(key, value)
-    return _config.from_dict(data, source=source)
+    return _config_reader.from_dict(data, source=source)
 
 
 def results_folder(args, default: str):

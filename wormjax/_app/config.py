@@ -77,7 +77,8 @@ back reproduces the same :class:`Config`.
 
 Example:
     >>> from wormjax._app import config
-    >>> c = config.from_dict({"params": {"mu": 0.06}, "simulation": {"t_end": 1.0}})
+    >>> from wormjax._app import config_reader
+    >>> c = config_reader.from_dict({"params": {"mu": 0.06}, "simulation": {"t_end": 1.0}})
     >>> float(c.params.mu), c.simulation.t_end, c.simulation.dt
     (0.06, 1.0, 5e-06)
 """
@@ -85,26 +86,18 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import itertools
 import math
-import numbers
-import os
-import re
-import tomllib
 from collections.abc import Mapping
 
 import numpy as np
+import tomli_w
 
-from wormjax._model import contact as _contact
 from wormjax._model import fluctuation as _fluctuation
-from wormjax._model import params as _params
 from wormjax._model import presets as _presets
-from wormjax import _checks
 from wormjax import _defaults
-from wormjax._design import metrics as _metrics
-from wormjax._model.mesh import DOF_NAMES, FORMULATIONS
-from wormjax._model.params import DEGREE, RPM, SCALAR_FIELDS, Params
+from wormjax._model.mesh import DOF_NAMES
+from wormjax._model.params import SCALAR_FIELDS, Params
 
 # --- defaults (read when a configuration is built, so they may be changed) -------------
 DEFAULT_PRESET = "paper"
@@ -141,10 +134,7 @@ SIMULATION_KEYS = ("t_end", "dt", "settle_time", "dofs", "every", "gamma", "beta
 SWEEP_KEYS = ("mode", "metrics", "values", "response")
 TUNE_KEYS = ("channel", "parameters", "iterations", "learning_rate", "bounds", "response")
 
-_FIELD_INFO = {info["name"]: info for info in _params.field_info()}
 # Fields of the shapes whose default is the preset's contact ratio.
-_LEVEL_FIELDS = ("contact_ratio", "mean_level", "level")
-_SHAPE_FIELD_NAMES = sorted({f.name for cls in _fluctuation.SHAPES.values() for f in dataclasses.fields(cls)})
 
 
 class ConfigError(ValueError):
@@ -167,7 +157,7 @@ class ConfigError(ValueError):
 class SimulationConfig:
     """[simulation]: time span, step, reductions window, kept histories, Newmark constants.
 
-    Build it through :func:`from_dict` to have it checked; the defaults are the module's
+    Build it through :func:`wormjax._app.config_reader.from_dict` to have it checked; the defaults are the module's
     ``DEFAULT_*`` constants at the time of construction. ``settle_time`` None (left out)
     is :func:`wormjax._defaults.settle_time` of t_end (read it as :attr:`settle`).
     """
@@ -285,499 +275,9 @@ class Config:
     __hash__ = None
 
 
-# --- reading -----------------------------------------------------------------------------
-
-_MISSING = object()
-
-
-def _type_name(value) -> str:
-    if isinstance(value, (bool, np.bool_)):
-        return "a boolean"
-    if isinstance(value, str):
-        return "a string"
-    if isinstance(value, numbers.Integral):
-        return "an integer"
-    if isinstance(value, numbers.Real):
-        return "a float"
-    if isinstance(value, (list, tuple)):
-        return "an array"
-    if isinstance(value, Mapping):
-        return "a table"
-    return f"a {type(value).__name__}"
-
-
-def _show(value) -> str:
-    """A value as it would be written in the file (long arrays shortened)."""
-    try:
-        if isinstance(value, (list, tuple)) and len(value) > 8:
-            head = ", ".join(_toml_value(v) for v in value[:6])
-            return f"[{head}, ... ({len(value)} items)]"
-        if isinstance(value, Mapping):
-            return "{" + ", ".join(f"{_toml_key(str(k))} = {_show(v)}" for k, v in value.items()) + "}"
-        return _toml_value(value)
-    except TypeError:
-        return repr(value)
-
-
-def _reword(message: str, name: str) -> str:
-    """``"k_g must be > 0 (N/m), got -1.0"`` -> ``"must be > 0 (N/m)"`` (the value is shown
-    separately); other messages unchanged."""
-    match = re.match(rf"^(?:fluctuation\.)?{re.escape(name)} (must .*?)(?:, got .*)?$", message, re.S)
-    return match.group(1) if match else message
-
-
-def _suggest(key: str, known) -> str:
-    match = difflib.get_close_matches(key, list(known), n=1, cutoff=0.6)
-    return f"; did you mean {match[0]!r}?" if match else ""
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def _is_integer(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
-
-
-class _Reader:
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, section: str, key: str | None, value, problem: str):
-        if key is None:
-            where = f"[{section}]" if section else "configuration"
-            path = section or None
-        else:
-            where = (f"[{section}] " if section else "") + key
-            path = f"{section}.{key}" if section else key
-        if value is not _MISSING:
-            where += f" = {_show(value)}"
-        raise ConfigError(f"config error in {self.source}: {where}: {problem}", source=self.source, key=path)
-
-    def table(self, section: str, value) -> Mapping:
-        if not isinstance(value, Mapping):
-            where = section.rsplit(".", 1)
-            parent, key = (where[0], where[1]) if len(where) == 2 else ("", section)
-            self.fail(parent, key, value, f"must be a table ([{section}]), got {_type_name(value)}")
-        return value
-
-    def keys(self, section: str, table: Mapping, allowed, hints: dict | None = None) -> None:
-        allowed = list(allowed)
-        for key, value in table.items():
-            if key in allowed:
-                continue
-            problem = "unknown key"
-            if hints and key in hints:
-                problem += "; " + hints[key]
-            else:
-                problem += _suggest(key, allowed)
-                if len(allowed) <= 12:
-                    problem += f" (known keys: {', '.join(allowed)})"
-            self.fail(section, key, value, problem)
-
-    def number(self, section, key, value, unit: str | None = None) -> float:
-        if not _is_number(value):
-            unit_text = f" ({unit})" if unit and unit != "-" else ""
-            self.fail(section, key, value, f"must be a number{unit_text}, got {_type_name(value)}")
-        return float(value)
-
-    def finite(self, section, key, value, unit: str | None = None) -> float:
-        x = self.number(section, key, value, unit)
-        if not math.isfinite(x):
-            self.fail(section, key, value, "must be finite")
-        return x
-
-    def integer(self, section, key, value) -> int:
-        if not _is_integer(value):
-            self.fail(section, key, value, f"must be an integer, got {_type_name(value)}")
-        return int(value)
-
-    def string(self, section, key, value, choices=None, what: str = "value") -> str:
-        if not isinstance(value, str):
-            self.fail(section, key, value, f"must be a string, got {_type_name(value)}")
-        if choices is not None and value not in choices:
-            self.fail(section, key, value,
-                      f"unknown {what}{_suggest(value, choices)} (known: {', '.join(choices)})")
-        return value
-
-    def array(self, section, key, value) -> list:
-        if not isinstance(value, (list, tuple)):
-            self.fail(section, key, value, f"must be an array, got {_type_name(value)}")
-        if len(value) == 0:
-            self.fail(section, key, value, "must not be empty")
-        return list(value)
-
-    def strings(self, section, key, value, choices=None, what: str = "name") -> tuple[str, ...]:
-        items = self.array(section, key, value)
-        for i, item in enumerate(items):
-            if not isinstance(item, str):
-                self.fail(section, key, value, f"item {i} = {_show(item)} must be a string, got {_type_name(item)}")
-            if choices is not None and item not in choices:
-                self.fail(section, key, value,
-                          f"unknown {what} {item!r}{_suggest(item, choices)} (known: {', '.join(choices)})")
-        duplicates = sorted({item for item in items if items.count(item) > 1})
-        if duplicates:
-            self.fail(section, key, value, f"{duplicates[0]!r} is given twice")
-        return tuple(items)
-
-    def numbers(self, section, key, value, unit: str | None = None) -> list[float]:
-        items = self.array(section, key, value)
-        out = []
-        for i, item in enumerate(items):
-            if not _is_number(item):
-                unit_text = f" ({unit})" if unit and unit != "-" else ""
-                self.fail(section, key, value, f"item {i} = {_show(item)} must be a number{unit_text}, "
-                                               f"got {_type_name(item)}")
-            out.append(float(item))
-        return out
-
-
-def _param_key(key: str):
-    """(field, scale, unit as written) of a [params]-style key, or None."""
-    if key in SCALAR_FIELDS:
-        return key, None, _FIELD_INFO[key]["unit"]
-    for suffix, unit, scale in ((DEG_SUFFIX, "rad", DEGREE), (RPM_SUFFIX, "rad/s", RPM)):
-        base = key[: -len(suffix)]
-        if key.endswith(suffix) and base in SCALAR_FIELDS and _FIELD_INFO[base]["unit"] == unit:
-            return base, scale, suffix[1:]
-    return None
-
-
-def _param_keys() -> list[str]:
-    keys = list(SCALAR_FIELDS)
-    for name in SCALAR_FIELDS:
-        unit = _FIELD_INFO[name]["unit"]
-        if unit == "rad":
-            keys.append(name + DEG_SUFFIX)
-        elif unit == "rad/s":
-            keys.append(name + RPM_SUFFIX)
-    return keys
-
-
-def _param_hint(key: str) -> str | None:
-    """Why a key is not a parameter, for keys that are close to being one."""
-    if key == "fluctuation" or key in _SHAPE_FIELD_NAMES:
-        return "the mesh fluctuation is set in the [fluctuation] section"
-    for suffix, unit in ((DEG_SUFFIX, "rad"), (RPM_SUFFIX, "rad/s")):
-        base = key[: -len(suffix)]
-        if key.endswith(suffix) and base in SCALAR_FIELDS:
-            return (f"{base} is in {_FIELD_INFO[base]['unit']}; the suffix {suffix} is only for "
-                    f"fields in {unit}")
-    return None
-
-
-def _check_param(reader, section, key, raw, base: Params, field: str, x: float, scale, *,
-                 prefix: str = "") -> None:
-    """Run params.validate on ``base`` with ``field = x`` and re-raise with the key path."""
-    try:
-        _params.validate(dataclasses.replace(base, **{field: x}))
-    except ValueError as err:
-        problem = _reword(str(err), field)
-        if scale is not None:
-            problem += f" (that is {field} = {x!r} {_FIELD_INFO[field]['unit']})"
-        reader.fail(section, key, raw, prefix + problem)
-
-
-def _read_param_values(reader, section: str, table: Mapping, base: Params, *, arrays: bool,
-                       allow_power: bool):
-    """Parse a table of parameter keys -> {field: (key, raw, converted)} with duplicate and
-    unknown-key checks; ``arrays``: values are lists of numbers."""
-    allowed = _param_keys() + ([MOTOR_POWER] if allow_power else [])
-    hints = {k: h for k in table if (h := _param_hint(k)) is not None}
-    if not allow_power and MOTOR_POWER in table:
-        hints[MOTOR_POWER] = "give motor_torque (N m) here"
-    reader.keys(section, table, allowed, hints)
-    out: dict = {}
-    for key, raw in table.items():
-        if key == MOTOR_POWER:
-            continue
-        field, scale, unit = _param_key(key)
-        if field in out:
-            other_key, other_raw, _, _ = out[field]
-            reader.fail(section, key, raw, f"{other_key} = {_show(other_raw)} is also given; "
-                                           f"give only one of {other_key} and {key}")
-        if arrays:
-            values = reader.numbers(section, key, raw, unit)
-            converted = [v if scale is None else v * scale for v in values]
-        else:
-            x = reader.number(section, key, raw, unit)
-            converted = x if scale is None else x * scale
-        out[field] = (key, raw, converted, scale)
-    return out
-
-
-def _read_params(reader: _Reader, table, base: Params) -> Params:
-    table = reader.table("params", table)
-    entries = _read_param_values(reader, "params", table, base, arrays=False, allow_power=True)
-    for field, (key, raw, x, scale) in entries.items():
-        _check_param(reader, "params", key, raw, base, field, x, scale)
-    overrides = {field: x for field, (_, _, x, _) in entries.items()}
-    if MOTOR_POWER in table:
-        raw = table[MOTOR_POWER]
-        if "motor_torque" in entries:
-            reader.fail("params", MOTOR_POWER, raw, f"motor_torque = {_show(entries['motor_torque'][1])} is "
-                                                    "also given; give only one of motor_torque and motor_power")
-        power = reader.finite("params", MOTOR_POWER, raw, "W")
-        if power < 0.0:
-            reader.fail("params", MOTOR_POWER, raw, "must be >= 0 (W)")
-        speed = overrides.get("worm_speed", float(base.worm_speed))
-        overrides["motor_torque"] = power / speed
-        _check_param(reader, "params", MOTOR_POWER, raw, base, "motor_torque", overrides["motor_torque"], 1.0)
-    new = dataclasses.replace(base, **overrides)
-    try:
-        return _params.validate(new)
-    except ValueError as err:  # per-field checks passed; kept for checks across fields
-        reader.fail("params", None, _MISSING, str(err))
-
-
-def _read_fluctuation(reader: _Reader, table, base: Params):
-    table = reader.table("fluctuation", table)
-    kinds = sorted(_fluctuation.SHAPES)
-    if "kind" not in table:
-        reader.fail("fluctuation", "kind", _MISSING, f"missing (required): one of {', '.join(kinds)}")
-    kind = reader.string("fluctuation", "kind", table["kind"], kinds, what="fluctuation kind")
-    fields = dataclasses.fields(_fluctuation.SHAPES[kind])
-    reader.keys("fluctuation", table, ["kind"] + [f.name for f in fields])
-    scalar = {f.name: f for f in fields if f.default is not dataclasses.MISSING}
-    arrays = [f.name for f in fields if f.name not in scalar]
-    preset_level = float(base.fluctuation.mean())
-    values = {}
-    for name, f in scalar.items():
-        if name in table:
-            values[name] = reader.number("fluctuation", name, table[name])
-        else:
-            values[name] = preset_level if name in _LEVEL_FIELDS else float(f.default)
-    given = [name for name in arrays if name in table]
-    for name in given:
-        values[name] = reader.numbers("fluctuation", name, table[name])
-    for name in arrays:
-        if name in given:
-            continue
-        if not given:
-            reader.fail("fluctuation", name, _MISSING, f"missing (required for kind {kind!r})")
-        values[name] = [0.0] * len(values[given[0]])
-    try:
-        shape = _fluctuation.from_config(kind, **values)
-    except ValueError as err:
-        message = str(err)
-        match = re.match(r"^fluctuation\.(\w+) must ", message)
-        if match and match.group(1) in table:
-            name = match.group(1)
-            reader.fail("fluctuation", name, table[name], _reword(message, name))
-        reader.fail("fluctuation", "kind", kind, message)
-    low, _ = shape.extremes()
-    if float(low) < 0.0:
-        reader.fail("fluctuation", "kind", kind,
-                    f"f(t) counts the pairs in contact and must stay >= 0; its minimum is {float(low)!r}")
-    return shape
-
-
-def _read_simulation(reader: _Reader, table) -> SimulationConfig:
-    s = "simulation"
-    table = reader.table(s, {} if table is _MISSING else table)
-    reader.keys(s, table, SIMULATION_KEYS)
-    defaults = SimulationConfig()
-
-    def get(key, read):
-        return read(s, key, table[key]) if key in table else getattr(defaults, key)
-
-    def check(key, value, fn):
-        # the integrator's own check, so that what passes here runs
-        try:
-            return fn()
-        except (TypeError, ValueError) as err:
-            reader.fail(s, key, table.get(key, value), _reword(str(err), key))
-
-    t_end = get("t_end", lambda *a: reader.finite(*a, "s"))
-    if not t_end > 0.0:
-        reader.fail(s, "t_end", table["t_end"], "must be > 0 (s)")
-    dt = get("dt", lambda *a: reader.finite(*a, "s"))
-    if not dt > 0.0:
-        reader.fail(s, "dt", table["dt"], "must be > 0 (s)")
-    if not dt <= t_end:
-        reader.fail(s, "dt", table.get("dt", dt), f"must be <= t_end = {t_end!r} (s)")
-    settle = None
-    if "settle_time" in table:
-        settle = reader.finite(s, "settle_time", table["settle_time"])
-        if not settle >= 0.0:
-            reader.fail(s, "settle_time", table["settle_time"], "must be >= 0 (s)")
-        if not settle < t_end:
-            reader.fail(s, "settle_time", table["settle_time"],
-                        f"must be < t_end = {t_end!r} (s) so that something is left to reduce "
-                        f"(leave it out for min({_defaults.SETTLE_TIME:g} s, t_end / "
-                        f"{1 / _defaults.SETTLE_FRACTION:g}))")
-    dofs = get("dofs", lambda sec, key, v: reader.strings(sec, key, v, DOF_NAMES, what="DOF"))
-    every = get("every", reader.integer)
-    if not every >= 1:
-        reader.fail(s, "every", table["every"], "must be >= 1")
-    gamma = get("gamma", reader.finite)
-    beta = get("beta", reader.finite)
-    check("gamma", gamma, lambda: _checks.scheme(gamma, _defaults.BETA))
-    check("beta", beta, lambda: _checks.scheme(_defaults.GAMMA, beta))
-    if not gamma <= GAMMA_MAX:
-        reader.fail(s, "gamma", table.get("gamma", gamma), f"must be in [0.5, {GAMMA_MAX}]")
-    return SimulationConfig(t_end=t_end, dt=dt, settle_time=settle, dofs=tuple(dofs), every=every,
-                            gamma=gamma, beta=beta)
-
-
-def _read_sweep(reader: _Reader, table, base: Params) -> SweepConfig:
-    s = "sweep"
-    table = reader.table(s, table)
-    reader.keys(s, table, SWEEP_KEYS)
-    mode = reader.string(s, "mode", table["mode"], SWEEP_MODES, what="mode") if "mode" in table \
-        else DEFAULT_SWEEP_MODE
-    response = reader.string(s, "response", table["response"], _metrics.RESPONSES, what="response") \
-        if "response" in table else DEFAULT_RESPONSE
-    metrics = tuple(DEFAULT_SWEEP_METRICS)
-    if "metrics" in table:
-        metrics = reader.strings(s, "metrics", table["metrics"])
-        for name in metrics:
-            try:
-                _metrics.parse(name)
-            except (TypeError, ValueError) as err:
-                reader.fail(s, "metrics", table["metrics"], str(err))
-    if "values" not in table:
-        reader.fail(s, "values", _MISSING, "missing (required): give [sweep.values] with at least one "
-                                           "parameter, e.g. mu = [0.05, 0.06]")
-    values_table = reader.table("sweep.values", table["values"])
-    if not values_table:
-        reader.fail(s, "values", values_table, "must name at least one parameter, e.g. mu = [0.05, 0.06]")
-    entries = _read_param_values(reader, "sweep.values", values_table, base, arrays=True, allow_power=False)
-    for field, (key, raw, converted, scale) in entries.items():
-        for i, x in enumerate(converted):
-            _check_param(reader, "sweep.values", key, raw, base, field, x, scale,
-                         prefix=f"item {i} = {_show(raw[i])}: ")
-    if mode == "zip":
-        lengths = {entries[f][0]: len(entries[f][2]) for f in entries}
-        if len(set(lengths.values())) > 1:
-            text = ", ".join(f"{k}: {n}" for k, n in lengths.items())
-            reader.fail(s, "mode", "zip", f"needs arrays of equal length in [sweep.values], got {text}")
-    values = tuple((field, tuple(converted)) for field, (_, _, converted, _) in entries.items())
-    return SweepConfig(values=values, mode=mode, metrics=metrics, response=response)
-
-
-def _read_tune(reader: _Reader, table, params: Params) -> TuneConfig:
-    s = "tune"
-    table = reader.table(s, table)
-    reader.keys(s, table, TUNE_KEYS)
-    if "channel" not in table:
-        reader.fail(s, "channel", _MISSING, "missing (required): the DOF whose peak is minimised, "
-                                            f"one of {', '.join(DOF_NAMES)}")
-    channel = reader.string(s, "channel", table["channel"], DOF_NAMES, what="DOF")
-    if "parameters" not in table:
-        reader.fail(s, "parameters", _MISSING, 'missing (required): the Params fields to tune, e.g. ["k_w"]')
-    parameters = reader.strings(s, "parameters", table["parameters"], SCALAR_FIELDS, what="parameter")
-    iterations = (reader.integer(s, "iterations", table["iterations"]) if "iterations" in table
-                  else DEFAULT_TUNE_ITERATIONS)
-    if not iterations >= 1:
-        reader.fail(s, "iterations", table["iterations"], "must be >= 1")
-    lr = reader.finite(s, "learning_rate", table["learning_rate"]) if "learning_rate" in table \
-        else DEFAULT_LEARNING_RATE
-    if not lr > 0.0:
-        reader.fail(s, "learning_rate", table["learning_rate"], "must be > 0")
-    bounds = []
-    if "bounds" in table:
-        bounds_table = reader.table("tune.bounds", table["bounds"])
-        entries = _read_param_values(reader, "tune.bounds", bounds_table, params, arrays=True, allow_power=False)
-        for field, (key, raw, converted, scale) in entries.items():
-            if field not in parameters:
-                reader.fail("tune.bounds", key, raw, f"{field} is not in [tune] parameters "
-                                                     f"({', '.join(parameters)})")
-            if len(converted) != 2:
-                reader.fail("tune.bounds", key, raw, f"must be [low, high], got {len(converted)} items")
-            for i, x in enumerate(converted):
-                try:
-                    _params.validate(dataclasses.replace(params, **{field: x}))
-                except ValueError as err:
-                    reader.fail("tune.bounds", key, raw, f"item {i} = {_show(raw[i])}: {_reword(str(err), field)}")
-            low, high = converted
-            if not low < high:
-                reader.fail("tune.bounds", key, raw, "must be [low, high] with low < high")
-            start = float(getattr(params, field))
-            if not low <= start <= high:
-                reader.fail("tune.bounds", key, raw,
-                            f"the starting value {field} = {start!r} {_FIELD_INFO[field]['unit']} "
-                            "is outside the bounds")
-            bounds.append((field, (low, high)))
-    response = reader.string(s, "response", table["response"], _metrics.RESPONSES, what="response") \
-        if "response" in table else DEFAULT_RESPONSE
-    return TuneConfig(channel=channel, parameters=parameters, iterations=iterations, learning_rate=lr,
-                      bounds=tuple(bounds), response=response)
-
-
-def from_dict(data: Mapping, source: str = "<dict>") -> Config:
-    """Check a configuration given as a dict (as read from TOML) and build the :class:`Config`.
-
-    Raises :class:`ConfigError` at the first problem.
-    """
-    reader = _Reader(source)
-    if not isinstance(data, Mapping):
-        reader.fail("", None, data, f"must be a table, got {_type_name(data)}")
-    known = list(TOP_LEVEL_KEYS) + list(SECTIONS)
-    for key, value in data.items():
-        if key in known:
-            continue
-        if isinstance(value, Mapping):
-            match = difflib.get_close_matches(key, SECTIONS, n=1, cutoff=0.6)
-            hint = f"; did you mean [{match[0]}]?" if match else ""
-            reader.fail(key, None, _MISSING, f"unknown section{hint} (known sections: "
-                                             f"{', '.join(SECTIONS)})")
-        reader.fail("", key, value, f"unknown key{_suggest(key, known)} (known: {', '.join(known)})")
-    for key in SECTIONS:
-        if key in data and not isinstance(data[key], Mapping):
-            reader.fail("", key, data[key], f"must be a table ([{key}]), got {_type_name(data[key])}")
-
-    preset = reader.string("", "preset", data["preset"], PRESETS, what="preset") if "preset" in data \
-        else DEFAULT_PRESET
-    wheel = reader.string("", "wheel", data["wheel"], WHEELS, what="wheel material") if "wheel" in data \
-        else DEFAULT_WHEEL
-    formulation = (reader.string("", "formulation", data["formulation"], FORMULATIONS, what="formulation")
-                   if "formulation" in data else DEFAULT_FORMULATION)
-    try:
-        base = _presets.preset(preset, wheel=wheel)
-    except ValueError as err:
-        reader.fail("", "preset", preset, str(err))
-
-    contact = (reader.string("", "contact", data["contact"], _contact.LAWS, what="contact law")
-               if "contact" in data else "linear")
-    params = _read_params(reader, data["params"], base) if "params" in data else base
-    if contact != "backlash" and float(params.backlash) != float(base.backlash):
-        reader.fail("params", "backlash", float(params.backlash),
-                    f"is used only with contact = \"backlash\" (here contact = \"{contact}\"); set "
-                    f"contact = \"backlash\" or leave backlash out")
-    if "fluctuation" in data:
-        params = dataclasses.replace(params, fluctuation=_read_fluctuation(reader, data["fluctuation"], base))
-    simulation = _read_simulation(reader, data.get("simulation", _MISSING))
-    sweep = _read_sweep(reader, data["sweep"], params) if "sweep" in data else None
-    tune = _read_tune(reader, data["tune"], params) if "tune" in data else None
-    return Config(params=params, formulation=formulation, contact=contact, preset=preset, wheel=wheel,
-                  simulation=simulation, sweep=sweep, tune=tune, source=source)
-
-
-def read_toml(path) -> dict:
-    """The raw table of a TOML file; an unreadable file or bad syntax is a :class:`ConfigError`."""
-    source = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except OSError as err:
-        raise ConfigError(f"config error in {source}: cannot read the file: {err.strerror or err}",
-                          source=source) from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"config error in {source}: TOML syntax error: {err}", source=source) from None
-    except UnicodeDecodeError as err:
-        raise ConfigError(f"config error in {source}: the file is not UTF-8 text ({err.reason} at byte "
-                          f"{err.start})", source=source) from None
-
-
-def load(path) -> Config:
-    """Read and check a TOML configuration file; every problem is a :class:`ConfigError`."""
-    return from_dict(read_toml(path), source=os.fspath(path))
-
-
 def resolve(config: Config) -> dict:
     """The complete configuration as a plain dict: every Params field in SI, the shape,
-    every section with its defaults filled in. ``from_dict(resolve(c)) == c``."""
+    every section with its defaults filled in. ``config_reader.from_dict(resolve(c)) == c``."""
     p = config.params
     out = dict(
         preset=config.preset,
@@ -797,75 +297,22 @@ def resolve(config: Config) -> dict:
 
 # --- writing TOML -------------------------------------------------------------------------
 
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
-_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
 
-
-def _toml_string(text: str) -> str:
-    out = []
-    for ch in text:
-        if ch in _ESCAPES:
-            out.append(_ESCAPES[ch])
-        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
-            out.append(f"\\u{ord(ch):04X}")
-        else:
-            out.append(ch)
-    return '"' + "".join(out) + '"'
-
-
-def _toml_key(key: str) -> str:
-    if not isinstance(key, str):
-        raise TypeError(f"TOML keys must be strings, got {key!r}")
-    return key if _BARE_KEY.match(key) else _toml_string(key)
-
-
-def _toml_float(x: float) -> str:
-    if math.isnan(x):
-        return "nan"
-    if math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    return repr(x)  # shortest string that reads back to the same float; always has "." or "e"
-
-
-def _toml_value(value) -> str:
-    if isinstance(value, (bool, np.bool_)):
-        return "true" if value else "false"
-    if isinstance(value, numbers.Integral):
-        return str(int(value))
-    if isinstance(value, numbers.Real):
-        return _toml_float(float(value))
-    if isinstance(value, str):
-        return _toml_string(value)
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-        return _toml_value(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} {value!r} as a TOML value")
-
-
-def _emit_table(lines: list, path: tuple, table: Mapping) -> None:
-    plain = [(k, v) for k, v in table.items() if not isinstance(v, Mapping)]
-    tables = [(k, v) for k, v in table.items() if isinstance(v, Mapping)]
-    if path and (plain or not tables):
-        if lines:
-            lines.append("")
-        lines.append("[" + ".".join(_toml_key(k) for k in path) + "]")
-    for key, value in plain:
-        if isinstance(value, (list, tuple)) and any(isinstance(v, Mapping) for v in value):
-            raise TypeError(f"arrays of tables are not supported ({'.'.join(path + (key,))})")
-        lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
-    for key, value in tables:
-        _emit_table(lines, path + (key,), value)
+def plain_values(value):
+    """numpy scalars and arrays as the Python values tomli-w writes."""
+    if isinstance(value, Mapping):
+        return {k: plain_values(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [plain_values(v) for v in (value.tolist() if isinstance(value, np.ndarray) else value)]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 def dumps_toml(resolved: Mapping, *, header: str | None = None) -> str:
-    """TOML text of a nested dict of strings, numbers, booleans, arrays of those and tables
-    (e.g. :func:`resolve`'s result). Floats are written with ``repr``, so they read back
-    exactly; ``tomllib.loads(dumps_toml(d)) == d`` for such dicts with list arrays.
+    """TOML text (tomli-w) of a nested dict of strings, numbers, booleans, arrays of those
+    and tables (e.g. :func:`resolve`'s result); floats read back exactly, so
+    ``tomllib.loads(dumps_toml(d)) == d`` for such dicts with list arrays.
     ``header``: text written first as ``#`` comment lines."""
-    lines: list[str] = []
-    if header:
-        lines.extend(f"# {text}".rstrip() for text in header.splitlines())
-    _emit_table(lines, (), resolved)
-    return "\n".join(lines) + "\n"
+    lines = [f"# {text}".rstrip() for text in header.splitlines()] if header else []
+    return "\n".join(lines + [tomli_w.dumps(plain_values(resolved))]).rstrip("\n") + "\n"

@@ -5,7 +5,7 @@ simulation from rest that reaches the same orbit.
 
     python studies/design_tuning.py --out results/design_tuning
     python studies/design_tuning.py --smoke --out /tmp/tuning
-    python studies/design_tuning.py --more --objective theta_gx
+    python studies/design_tuning.py --more --channel theta_gx
 
 The objective is the smooth peak (power mean) of the DOF's vibration over one mesh period
 of the periodic steady state (``response="steady"``, :func:`wormjax.steady_state`), whose

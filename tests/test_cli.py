@@ -139,7 +139,7 @@ def test_sweep_from_config_zip(tmp_path, capsys):
 
 
 def test_tune_few_steps(tmp_path, capsys, figures):
-    rc, out, err = run(["tune", *STEADY, "--steps", "2", "--out", str(tmp_path / "t")], capsys)
+    rc, out, err = run(["tune", *STEADY, "--iterations", "2", "--out", str(tmp_path / "t")], capsys)
     assert rc == 0, err
     summary = json.loads((tmp_path / "t" / "summary.json").read_text())
     assert len(summary["path"]) == 3

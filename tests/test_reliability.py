@@ -24,7 +24,7 @@ from wormjax._app import common
 pytestmark = pytest.mark.slow
 
 COMMANDS = ("simulate", "modes", "sweep", "tune", "check")
-EXTRA = {"sweep": ["--set", "mu=0.05,0.06", "--response", "transient"], "tune": ["--steps", "1", "--response", "transient"]}
+EXTRA = {"sweep": ["--set", "mu=0.05,0.06", "--response", "transient"], "tune": ["--iterations", "1", "--response", "transient"]}
 INTEGRATING = ("simulate", "sweep", "tune")  # the commands a horizon applies to
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -103,9 +103,6 @@ def _options(response, dt, steps_per_period, t_end, settle_time, chunk_steps, bl
     :data:`wormjax._defaults.DT` for a run from rest."""
     check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
     if response == "transient":
-        if steps_per_period is not None:
-            raise ValueError(f"steps_per_period applies to response='steady' (one mesh period of the orbit); "
-                             f"a run from rest takes dt, got steps_per_period = {steps_per_period!r}")
         if block_steps is not None and not (isinstance(block_steps, int) and block_steps >= 0):
             raise ValueError(f"block_steps must be an integer >= 0, got {block_steps!r}")
         return _defaults.DT if dt is None else dt

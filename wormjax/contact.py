@@ -118,54 +118,68 @@ def law_loads(contact: Contact, f, delta, rate, back_delta, back_rate):
 def step_coefficients(contact: Contact, f, flexibility, a1):
     """What the step's loads at t_n+1 need of f(t_n+1), ahead of the loop (vectorised in f).
 
-    With ``lam = f + eta a1`` (a flank's law per unit compression of the step, its rate
-    moving by ``a1`` times it), a flank alone carries ``max(0, push) / (1 + lam F_ii)`` and
-    moves the other flank's push by ``-lam F_oi`` per unit load; both together solve
-    ``(I + lam F) s = push``.
+    The step is the linear mesh's (spring f and damper eta in place, Sherman-Morrison weight
+    ``weight = f / (1 + f F_00)``) plus the loads the law adds to it at t_n+1: the drive
+    flank's release r and the back flank's load s_b. Through the linear mesh a unit load of
+    flank j moves flank i's compression by ``-Fl_ij`` with ``Fl = F - weight F[:, 0] F[0, :]``,
+    and its law by ``-lam Fl_ij`` with ``lam = f + eta a1`` (the rate moves by a1 times the
+    compression).
 
     Args:
         contact: the law. f: f(t_n+1) (...,).
-        flexibility: (2, 2) ``[[w.P, w.P_b], [w_b.P, w_b.P_b]]`` with P, P_b the new state's
-            displacement response to a unit load of each flank.
+        flexibility: (2, 2) F, ``[[w.P, w.P_b], [w_b.P, w_b.P_b]]`` with P, P_b the linear-mesh
+            step's displacement response to a unit load of each flank without the mesh spring
+            at t_n+1 (A^-1 u, A^-1 u_b; A holds the mesh damper).
         a1: gamma / (beta dt).
 
     Returns:
-        One flank: (...,) the load per unit push. Two flanks: (..., 8) the gains of the
-        drive and back flank alone, ``lam F_10`` and ``lam F_01`` (the other flank's push per
-        unit load of each), and ``(I + lam F)^-1`` by rows.
+        (..., 3) for one flank: the weight, ``1 - weight F_00`` (the drive flank's response
+        through the mesh spring) and the release per unit tension ``1 / (1 - lam Fl_00)``.
+        (..., 10) for two flanks: those three, ``weight F_01``, ``lam Fl_10`` (the back flank's
+        law per unit release), ``1 / (1 + lam Fl_11)`` (the back flank's gain with the drive
+        flank loaded) and, by rows, the inverse of ``[[1 - lam Fl_00, -lam Fl_01],
+        [lam Fl_10, 1 + lam Fl_11]]`` (the drive flank released and the back flank loaded).
     """
+    weight = f / (1.0 + f * flexibility[0, 0])
     lam = f + contact.damping * a1
+    spring = 1.0 - weight * flexibility[0, 0]
+    fl = lambda i, j: flexibility[i, j] - weight * flexibility[i, 0] * flexibility[0, j]  # noqa: E731
+    a = 1.0 - lam * fl(0, 0)
     if not contact.has_back_flank:
-        return 1.0 / (1.0 + lam * flexibility[0, 0])
-    a, b = 1.0 + lam * flexibility[0, 0], lam * flexibility[0, 1]
-    e, d = lam * flexibility[1, 0], 1.0 + lam * flexibility[1, 1]
+        return jnp.stack([weight, spring, 1.0 / a], axis=-1)
+    b, e, d = -lam * fl(0, 1), lam * fl(1, 0), 1.0 + lam * fl(1, 1)
     det = a * d - b * e       # Cramer's rule: no LAPACK under vmap
-    return jnp.stack([1.0 / a, 1.0 / d, e, b, d / det, -b / det, -e / det, a / det], axis=-1)
+    return jnp.stack([weight, spring, 1.0 / a, weight * flexibility[0, 1], e, 1.0 / d,
+                      d / det, -b / det, -e / det, a / det], axis=-1)
 
 
 def step_loads(contact: Contact, coefficients, push):
-    """The mesh loads at t_n+1 of one implicit Newmark step.
+    """The loads the law adds to the linear mesh at t_n+1 of one implicit Newmark step.
 
     Args:
         contact: the law. coefficients: :func:`step_coefficients` of this step.
-        push: (k,) each flank's law at the free solution (no mesh load at t_n+1),
-            ``f c + eta c'`` with c the compression (clearance taken off the back flank's)
-            and c' its rate.
+        push: (k,) each flank's linear-mesh law ``f delta + eta delta'`` at the linear-mesh
+            solution of the step (the clearance taken off the back flank's compression).
 
     Returns:
-        (s, s_b) at t_n+1: the drive flank's solution where the back flank stays unloaded
-        at it, else the back flank's where the drive flank stays unloaded at it, else both.
+        (r, s_b) at t_n+1: the drive flank's release (>= 0, the load that cancels the linear
+        mesh's tension, so that the flank carries ``max(0, f delta + eta delta')``) and the
+        back flank's load. Both are exactly 0 where the drive flank pushes and the back flank
+        stays open: the step is then the linear mesh's. Else the drive flank's release where
+        the back flank stays unloaded at it, else the back flank's load with the drive flank
+        released where the drive flank stays unloaded at it, else the back flank's load with
+        the drive flank loaded.
     """
-    if not contact.has_back_flank:
-        s = jnp.maximum(0.0, push[0]) * coefficients
-        return s, jnp.zeros_like(s)
     k = coefficients
-    alone, alone_b = jnp.maximum(0.0, push[0]) * k[0], jnp.maximum(0.0, push[1]) * k[1]
-    back_at_drive = push[1] - k[2] * alone          # the back flank's law at the drive's solution
-    drive_at_back = push[0] - k[3] * alone_b
-    both, both_b = k[4] * push[0] + k[5] * push[1], k[6] * push[0] + k[7] * push[1]
+    release = jnp.maximum(0.0, -push[0]) * k[..., 2]
+    if not contact.has_back_flank:
+        return release, jnp.zeros_like(release)
+    back_at_drive = push[1] - k[..., 4] * release      # the back flank's law at the drive's solution
+    r_apart, s_apart = (k[..., 6] * -push[0] + k[..., 7] * push[1],
+                        k[..., 8] * -push[0] + k[..., 9] * push[1])
+    both_b = push[1] * k[..., 5]
     drive_only = back_at_drive <= 0.0
-    back_only = ~drive_only & (drive_at_back <= 0.0)
-    s = jnp.where(drive_only, alone, jnp.where(back_only, 0.0, both))
-    s_b = jnp.where(drive_only, 0.0, jnp.where(back_only, alone_b, both_b))
-    return s, s_b
+    back_only = ~drive_only & (s_apart > 0.0) & (r_apart >= 0.0)
+    r = jnp.where(drive_only, release, jnp.where(back_only, r_apart, 0.0))
+    s_b = jnp.where(drive_only, 0.0, jnp.where(back_only, s_apart, both_b))
+    return r, s_b

@@ -160,12 +160,17 @@ def assemble(params, formulation: str = "consistent", contact: str = "linear") -
     mesh_mass = 1.0 / jnp.sum(d**2 / jnp.diag(M))
     c_mesh = 2.0 * p.mesh_damping_ratio * jnp.sqrt(level * k_wg * mesh_mass)
     C_structure = p.rayleigh_alpha * M + modal_damping(M, K_mean, r, l, p.modal_damping_ratio)
+    # The mesh's damping per unit mesh stiffness (its damper and the Rayleigh term of its mean
+    # stiffness): in C as eta outer(u, d) for the linear mesh, the law's damping otherwise.
+    # One expression for both, so that a law's step (wormjax.step.linear_mesh) has the linear
+    # mesh's C to the bit.
+    eta = c_mesh / k_wg + p.rayleigh_beta * level
+    C = C_structure + p.rayleigh_beta * Kc
     law = None
     if contact == "linear":
-        C = C_structure + p.rayleigh_beta * K_mean - c_mesh * jnp.outer(b, d)
+        C = C + eta * jnp.outer(kt_force, d)
     else:
-        C = C_structure + p.rayleigh_beta * Kc
-        law = _contact_law(p, formulation, contact, c_mesh / k_wg + p.rayleigh_beta * level, k_wg)
+        law = _contact_law(p, formulation, contact, eta, k_wg)
 
     motor = -p.motor_torque  # the sense that presses the flank, see module docstring
     receiver = -motor * l[_I_M] / l[_I_R]

@@ -62,12 +62,9 @@ jax.tree_util.register_dataclass(
 
 
 def linear_system(system):
-    """The same drive with the linear mesh: the law's damper back in C, no contact law."""
-    law = system.contact
-    if law is None:
-        return system
-    C = system.C + law.damping * jnp.outer(system.kt_force, system.kt_deflection)
-    return dataclasses.replace(system, C=C, contact=None)
+    """The same drive with the linear mesh: the law's damper back in C, no contact law
+    (:func:`wormjax.step.linear_mesh`, the system a law's step is built on)."""
+    return _step.linear_mesh(system)
 
 
 def advance(op, z, xs):

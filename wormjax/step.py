@@ -58,7 +58,9 @@ __all__ = [
     "inputs",
     "inputs_at",
     "jacobian",
+    "law_rows",
     "levels",
+    "linear_mesh",
     "linearise",
     "mesh_loads",
     "sherman_morrison_weight",
@@ -135,33 +137,42 @@ jax.tree_util.register_dataclass(
 class ContactOperator:
     """The step of a system with a contact law (:mod:`wormjax.contact`), a pytree.
 
-    base: the :class:`StepOperator` of the system without the mesh (its C without the mesh
-    damper) whose ``mesh_now``/``mesh_next`` carry the drive flank's load.
-    transition: (2n + 4k, 2n) for k flanks (1 one-sided, 2 with backlash): rows L (of base),
-    the law's rows and the law's rows times L: one product gives L z, the flanks'
-    compressions and eta times their rates now, and those of the free solution's L z part
-    (no second product in the step's chain), so a flank's law is ``max(0, f y_q + y_v)``.
+    The step is the linear mesh's (``base``: the :class:`StepOperator` of the system with the
+    law's damper put back in C, :func:`linear_mesh`) plus the loads the law adds to it: the
+    drive flank's release ``r = max(0, -(f delta + eta delta'))``, which cancels the linear
+    mesh's tension, and the back flank's load s_b, at t_n from the state and at t_n+1 by
+    :func:`wormjax.contact.step_loads`. Where the drive flank pushes and the back flank stays
+    open both are exactly 0 and the step does the linear mesh's arithmetic.
+
+    transition: (2n + 2 + 4k, 2n) for k flanks (1 one-sided, 2 with backlash): the rows of
+    base, the law's rows and the law's rows times L: one product gives the linear step's
+    ``y``, the flanks' compressions and eta times their rates now, and those of the linear
+    solution's L z part (no second product in the step's chain).
     probe: (2k, 2n) rows giving the flanks' compressions and then their rates of a state,
     (w . q [, w_b . q], w . v [, w_b . v]).
-    free_offset: (2k,) the law's rows applied to base.offset, the clearance taken off the back
-    flank's compression. free_loads: (2k, k) the law's rows applied to what a unit load of
-    each flank at t_n does to z_n+1.
-    clear: (k,) the clearance of each flank's compression (0 for the drive flank).
-    loads_now, loads_next: (k, 2n) what a unit load of each flank at t_n, t_n+1 does to z_n+1.
-    flexibility: (2, 2) the flanks' compressions per unit load at t_n+1 (both flanks).
-    a1: gamma / (beta dt). accel_back: (n,) M^-1 u_b. contact: the law.
+    free_offset, free_now, free_next, free_back: (2k,) the law's rows applied to base.offset
+    (the clearance taken off the back flank's compression), base.mesh_now, base.mesh_next and
+    back_now. back_now, back_next: (2n,) what a unit load of the back flank at t_n, t_n+1
+    does to z_n+1 without the mesh spring at t_n+1; c_back: its t_n load's part of the
+    Sherman-Morrison scalar c. clear: (k,) the clearance of each flank's compression.
+    flexibility: (2, 2) the flanks' compressions per unit load at t_n+1 without the mesh
+    spring (:func:`wormjax.contact.step_coefficients`). a1: gamma / (beta dt).
+    accel_back: (n,) M^-1 u_b. contact: the law.
     """
 
     base: StepOperator
     transition: jax.Array
     probe: jax.Array
-    loads_now: jax.Array
-    loads_next: jax.Array
+    free_offset: jax.Array
+    free_now: jax.Array
+    free_next: jax.Array
+    free_back: jax.Array
+    back_now: jax.Array
+    back_next: jax.Array
+    c_back: jax.Array
     flexibility: jax.Array
     a1: jax.Array
     accel_back: jax.Array
-    free_offset: jax.Array
-    free_loads: jax.Array
     clear: jax.Array
     contact: _contact.Contact
 
@@ -228,10 +239,20 @@ def _build(system, dt, gamma, beta, load_direction=None) -> StepOperator:
     )
 
 
+def linear_mesh(system):
+    """The same drive with the linear mesh: the law's damper ``eta outer(u, w)`` back in C,
+    no contact law (the system itself where it has none)."""
+    law = system.contact
+    if law is None:
+        return system
+    C = system.C + law.damping * jnp.outer(system.kt_force, system.kt_deflection)
+    return dataclasses.replace(system, C=C, contact=None)
+
+
 def _build_contact(system, dt, gamma, beta, load_direction=None) -> ContactOperator:
     contact = system.contact
-    drive = dataclasses.replace(system, contact=None)
-    base = _build(drive, dt, gamma, beta, load_direction)
+    linear = linear_mesh(system)
+    base = _build(linear, dt, gamma, beta, load_direction)
     n = system.M.shape[0]
     u_b, w_b, w = contact.back_force, contact.back_deflection, system.kt_deflection
     pad = jnp.zeros(n)
@@ -241,23 +262,22 @@ def _build_contact(system, dt, gamma, beta, load_direction=None) -> ContactOpera
                       + [jnp.concatenate([pad, d]) for d in deflections])
     rows = probe * jnp.concatenate([jnp.ones(k), jnp.full(k, contact.damping)])[:, None]
     if contact.has_back_flank:
-        back = _build(dataclasses.replace(drive, kt_force=u_b, kt_deflection=w_b), dt, gamma, beta)
-        back_now, back_next, accel_back = back.mesh_now, back.mesh_next, back.accel_mesh
+        # The back flank's loads through the linear step: its mesh_now / mesh_next / c_mesh.
+        back = _build(dataclasses.replace(linear, kt_force=u_b), dt, gamma, beta)
+        back_now, back_next, c_back, accel_back = back.mesh_now, back.mesh_next, back.c_mesh, back.accel_mesh
     else:
         back_now = back_next = jnp.zeros(2 * n)
-        accel_back = pad
-    responses = jnp.stack([base.mesh_next[:n], back_next[:n]], axis=1)   # P, P_b
-    flexibility = jnp.stack([w, w_b]) @ responses
-    loads_now = jnp.stack([base.mesh_now, back_now][:k])
+        c_back, accel_back = jnp.zeros(()), pad
+    responses = jnp.stack([base.mesh_next[:n], back_next[:n]], axis=1)   # A^-1 u, A^-1 u_b
     clear = jnp.stack([0.0, contact.clearance])[:k]
     L = base.transition[: 2 * n]
     return ContactOperator(
-        base=base, transition=jnp.concatenate([L, rows, rows @ L]), probe=probe,
-        loads_now=loads_now, loads_next=jnp.stack([base.mesh_next, back_next][:k]),
-        flexibility=flexibility, a1=newmark_constants(dt, gamma, beta)["a1"],
-        accel_back=accel_back,
+        base=base, transition=jnp.concatenate([base.transition, rows, rows @ L]), probe=probe,
         free_offset=rows @ base.offset - jnp.concatenate([clear, jnp.zeros(k)]),
-        free_loads=rows @ loads_now.T, clear=clear, contact=contact)
+        free_now=rows @ base.mesh_now, free_next=rows @ base.mesh_next, free_back=rows @ back_now,
+        back_now=back_now, back_next=back_next, c_back=c_back,
+        flexibility=(jnp.stack([w, w_b]) @ responses).at[0, 0].set(base.flexibility), a1=newmark_constants(dt, gamma, beta)["a1"],
+        accel_back=accel_back, clear=clear, contact=contact)
 
 
 def _build_any(system, dt, gamma, beta, load_direction=None):
@@ -326,27 +346,44 @@ def inputs(system, op: StepOperator, dt, k0, count: int, load=None) -> StepInput
 
 
 def _apply_contact(op: ContactOperator, z, x: StepInputs):
-    """The step with a contact law: the loads at t_n from the law at (q_n, v_n), those at
+    """The step with a contact law: the linear mesh's step (the same operations, in the same
+    order) with the law's loads added, those at t_n from the law at (q_n, v_n), those at
     t_n+1 by :func:`wormjax.contact.step_loads`; still one product with the transition.
     Written flank by flank in scalars: the fewest operations in the step's chain."""
     base, m, k = op.base, op.size, op.flanks
+    weight, spring = x.weight_next[..., 0], x.weight_next[..., 1]
     y = op.transition @ z
-    free = y[m + 2 * k:] + op.free_offset                   # the law's rows of L z + offset
-    loads_now = []
-    for i in range(k):     # the law at (q_n, v_n); the rate rows carry eta
-        s_i = jnp.maximum(0.0, x.f_now * (y[m + i] - op.clear[i]) + y[m + k + i])
-        free = free - s_i * op.free_loads[:, i]
-        loads_now.append(s_i)
-    load = None
+    p = y[m + 1]
+    law = y[m + 2: m + 2 + 2 * k]                              # compressions, eta rates at t_n
+    release = jnp.maximum(0.0, -(x.f_now * law[0] + law[k]))
+    back = 0.0
+    if k > 1:
+        back = jnp.maximum(0.0, x.f_now * (law[1] - op.clear[1]) + law[k + 1])
+    c = y[m] + base.c_offset - x.f_now * base.c_mesh * p
+    z_next = y[:m] + base.offset - (x.f_now * p) * base.mesh_now
+    free = y[m + 2 + 2 * k:] + op.free_offset - (x.f_now * p) * op.free_now
+    # The law's loads at t_n: exactly 0 (and nothing changes) while the flanks stay loaded.
+    c = c - release * base.c_mesh - back * op.c_back
+    z_next = z_next - release * base.mesh_now - back * op.back_now
+    free = free - release * op.free_now - back * op.free_back
     if x.g_now is not None:
-        load = x.g_now * base.load_now + x.g_next * base.load_next
-        free = free + op.transition[m: m + 2 * k] @ load
+        c = c + x.g_now * base.c_load_now + x.g_next * base.c_load_next
+        z_next = z_next + x.g_now * base.load_now + x.g_next * base.load_next
+        free = free + law_rows(op) @ (x.g_now * base.load_now + x.g_next * base.load_next)
+    z_next = z_next - (weight * c) * base.mesh_next
+    free = free - (weight * c) * op.free_next
     push = [x.f_next * free[i] + free[k + i] for i in range(k)]
-    loads_next = _contact.step_loads(op.contact, x.weight_next, push)[:k]
-    z_next = y[:m] + base.offset
-    for i in range(k):
-        z_next = z_next - loads_now[i] * op.loads_now[i] - loads_next[i] * op.loads_next[i]
-    return z_next if load is None else z_next + load
+    r, s_b = _contact.step_loads(op.contact, x.weight_next, push)
+    if k == 1:
+        return z_next - (r * spring) * base.mesh_next
+    return z_next - (r * spring - s_b * x.weight_next[..., 3]) * base.mesh_next - s_b * op.back_next
+
+
+def law_rows(op: ContactOperator) -> jax.Array:
+    """(2k, 2n) the law's rows of the transition: the flanks' compressions and eta times
+    their rates."""
+    m, k = op.size, op.flanks
+    return op.transition[m + 2: m + 2 + 2 * k]
 
 
 def apply(op: StepOperator, z, x: StepInputs):
@@ -446,12 +483,14 @@ def acceleration(op: StepOperator, q, v, f, g=None, w=None):
     shape, None without a time-dependent load); w: the deflection row (default the
     operator's; a contact law reads its own)."""
     if isinstance(op, ContactOperator):
+        # The linear mesh's accelerations, the drive flank's release and the back flank's load.
         base = op.base
-        s, s_b = mesh_loads(op, jnp.concatenate([q, v], axis=-1), f)
-        a = (base.accel_load - v @ base.accel_v.T - q @ base.accel_q.T - s[..., None] * base.accel_mesh
-             - s_b[..., None] * op.accel_back)
-        if g is not None:
-            a = a + g[..., None] * base.accel_dir
+        y = jnp.concatenate([q, v], axis=-1) @ op.probe.T
+        k = op.flanks
+        linear = f * y[..., 0] + op.contact.damping * y[..., k]
+        _, s_b = mesh_loads(op, jnp.concatenate([q, v], axis=-1), f)
+        a = (acceleration(base, q, v, f, g)
+             - jnp.maximum(0.0, -linear)[..., None] * base.accel_mesh - s_b[..., None] * op.accel_back)
         return a
     n = op.accel_q.shape[0]
     w = op.transition[op.size + 1, :n] if w is None else w

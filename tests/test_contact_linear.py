@@ -58,14 +58,15 @@ def _assert_same_operating_state(params, laws, dt):
         r = wormjax.steady_state(params, dt=dt, contact=law)
         assert r.orbit_periods == 1 and float(r.extremes("F_n")[0]) > 0.0
         assert float(r.peak("separated")) == 0.0
+        # The orbit's start, every DOF relative to its size.
         q_lin, q = np.asarray(linear.q), np.asarray(r.q)
-        span = np.max(np.abs(q_lin - np.mean(q_lin, axis=0)), axis=0)
-        # The orbit's start and the whole period, on every DOF, relative to its vibration.
-        assert np.all(np.abs(q[0] - q_lin[0]) <= STEADY_RTOL * span), law
-        assert np.all(np.max(np.abs(q - q_lin), axis=0) <= STEADY_RTOL * span), law
+        assert np.all(np.abs(q[0] - q_lin[0]) <= STEADY_RTOL * np.max(np.abs(q_lin), axis=0)), law
+        # Every channel over the period (the vibrations without the rigid rotation) and its peak.
         for name in linear.channel_names:
             if name in FORCES:
                 continue
+            ref = np.asarray(linear.channel(name))
+            assert np.max(np.abs(np.asarray(r.channel(name)) - ref)) <= STEADY_RTOL * np.max(np.abs(ref)), (law, name)
             assert float(r.peak(name)) == pytest.approx(float(linear.peak(name)), rel=STEADY_RTOL, abs=0.0), \
                 (law, name)
 

@@ -27,21 +27,27 @@ The laws (:data:`LAWS`):
   back flank ``s_b = max(0, f delta_b + eta delta_b')``.
 
 Each law is a function of the state (q, v), so the accelerations the step needs follow
-from the equation of motion at t_n as for the linear mesh. One implicit Newmark step with
-a law (:func:`step_loads`; what depends on f(t_n+1) alone, :func:`step_coefficients`, is
-computed ahead of the loop): the new state is the free solution (no mesh load at t_n+1)
-minus the responses to the new loads, so each flank's new compression is ``delta = c - F s``
-(c the free solution's, F the step's flexibility) and its rate ``delta' = c' - a1 F s``
-(a1 = gamma / (beta dt)). For one flank the load solves ``s = max(0, f delta + eta delta')``,
-a continuous, monotone piecewise-linear equation with a unique solution on one of two
-pieces:
+from the equation of motion at t_n as for the linear mesh. The mesh's damping eta is the
+linear mesh's (its damper and the Rayleigh term of its mean stiffness, ``beta mean(f)``;
+:func:`wormjax.assemble`), acting in contact only. One implicit Newmark step with a law is
+the linear mesh's step (spring and damper in place, :func:`wormjax.step.linear_mesh`) plus
+the loads the law adds to it: the drive flank's release ``r = max(0, -(f delta + eta
+delta'))``, the load that cancels the linear mesh's tension (the flank then carries
+``max(0, f delta + eta delta')``), and the back flank's load s_b. At t_n they follow from
+the state; at t_n+1 (:func:`step_loads`; what depends on f(t_n+1) alone,
+:func:`step_coefficients`, is computed ahead of the loop) each flank's law moves linearly
+with the new loads from its value x at the linear-mesh solution: ``x - lam Fl r`` (lam =
+f + eta a1, a1 = gamma / (beta dt), Fl the step's flexibility through the linear mesh).
+For the drive flank alone the release solves ``r = max(0, -(x - lam Fl r))``, a continuous,
+monotone piecewise-linear equation with a unique solution on one of two pieces:
 
-- free: ``f c + eta c' <= 0`` (the law gives no load at the free state), s = 0;
-- contact: ``s = (f c + eta c') / (1 + (f + eta a1) F)`` otherwise (then s > 0).
+- contact: ``x >= 0``, r = 0: the step is the linear mesh's, operation for operation, so a
+  law whose flanks stay loaded steps as the linear mesh to the bit;
+- free: ``r = -x / (1 - lam Fl)`` otherwise (then the flank carries nothing).
 
 With two flanks, the drive flank's solution stands when the back flank stays unloaded at
-it, else the back flank's when the drive flank stays unloaded at it, else both are loaded
-together (both flanks closed by a radial approach, a 2 x 2 solve).
+it, else the back flank's (the drive flank released) when the drive flank stays unloaded
+at it, else both are loaded together (both flanks closed by a radial approach).
 
 Order: a step that crosses a contact change switches the law inside the step, so the
 scheme is first order in dt across it (second order between changes); docs/model.md

@@ -6,15 +6,17 @@
 - Kc = diag(k_x1, k_y1, k_z1, k_x2, k_y2, k_z2) (+) the rotational block (42): bearing
   tilting k_wx, k_wz, k_gy, k_gz and the shafts worm-motor k_wy, wheel-receiver k_gx.
 - Kt = -k_wg outer(b(mu), d), one tooth pair (see :mod:`wormjax.mesh`).
-- C = alpha M + beta (Kc + mean(f) Kt) + c_m (-outer(b(mu), d)) + C_modal, with the mesh
-  damping c_m = 2 zeta sqrt(mean(f) k_wg m_e), m_e = 1 / (d^T M^-1 d) the mass the mesh
-  sees along its normal, and C_modal the modal damping of every elastic mode of the
-  mean-stiffness drive (:func:`modal_damping`).
+- C = alpha M + beta Kc + C_modal + eta k_wg (-outer(b(mu), d)): the mesh's damping per
+  unit mesh stiffness eta = c_m / k_wg + beta mean(f) (the mesh damper c_m = 2 zeta
+  sqrt(mean(f) k_wg m_e), m_e = 1 / (d^T M^-1 d) the mass the mesh sees along its normal,
+  and the Rayleigh term of the mean mesh stiffness, so that C = alpha M + beta (Kc +
+  mean(f) Kt) - c_m outer(b(mu), d) + C_modal), with C_modal the modal damping of every
+  elastic mode of the mean-stiffness drive (:func:`modal_damping`).
 - With a contact law (``contact="one_sided"`` or ``"backlash"``, :mod:`wormjax.contact`)
-  the mesh's dampers act only in contact: C keeps alpha M + beta Kc + C_modal, and the
-  mesh damper c_m plus the Rayleigh term of the mesh, beta mean(f) k_wg, become the law's
-  ``damping`` eta = c_m / k_wg + beta mean(f). The back flank carries b_back(mu) and
-  d_back of :mod:`wormjax.mesh` with the clearance ``backlash``.
+  the mesh's damping acts only in contact: C keeps alpha M + beta Kc + C_modal and eta
+  becomes the law's ``damping`` (the same number: where the flanks stay loaded the law is
+  the linear mesh, its damping included). The back flank carries b_back(mu) and d_back of
+  :mod:`wormjax.mesh` with the clearance ``backlash``.
 - F: the motor torque on theta_M in the sense that presses the flank (F_n > 0: with the
   signs of (1)-(17) that is -theta_wy), the receiver torque on theta_R that balances it
   in the model's own quasi-static equilibrium.

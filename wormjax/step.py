@@ -276,8 +276,8 @@ def _build_contact(system, dt, gamma, beta, load_direction=None) -> ContactOpera
         free_offset=rows @ base.offset - jnp.concatenate([clear, jnp.zeros(k)]),
         free_now=rows @ base.mesh_now, free_next=rows @ base.mesh_next, free_back=rows @ back_now,
         back_now=back_now, back_next=back_next, c_back=c_back,
-        flexibility=(jnp.stack([w, w_b]) @ responses).at[0, 0].set(base.flexibility), a1=newmark_constants(dt, gamma, beta)["a1"],
-        accel_back=accel_back, clear=clear, contact=contact)
+        flexibility=(jnp.stack([w, w_b]) @ responses).at[0, 0].set(base.flexibility),
+        a1=newmark_constants(dt, gamma, beta)["a1"], accel_back=accel_back, clear=clear, contact=contact)
 
 
 def _build_any(system, dt, gamma, beta, load_direction=None):
@@ -346,37 +346,42 @@ def inputs(system, op: StepOperator, dt, k0, count: int, load=None) -> StepInput
 
 
 def _apply_contact(op: ContactOperator, z, x: StepInputs):
-    """The step with a contact law: the linear mesh's step (the same operations, in the same
-    order) with the law's loads added, those at t_n from the law at (q_n, v_n), those at
-    t_n+1 by :func:`wormjax.contact.step_loads`; still one product with the transition.
-    Written flank by flank in scalars: the fewest operations in the step's chain."""
+    """The step with a contact law: the linear mesh's step with the law's loads added, those
+    at t_n from the law at (q_n, v_n), those at t_n+1 by :func:`wormjax.contact.step_loads`;
+    still one product with the transition. Each load is added to a linear-mesh term
+    (``f_n p + r_n``, ``weight c + r spring``), so that where the loads are 0 the step is the
+    linear mesh's to the bit. Written flank by flank in scalars: the fewest operations in
+    the step's chain."""
     base, m, k = op.base, op.size, op.flanks
     weight, spring = x.weight_next[..., 0], x.weight_next[..., 1]
     y = op.transition @ z
     p = y[m + 1]
     law = y[m + 2: m + 2 + 2 * k]                              # compressions, eta rates at t_n
-    release = jnp.maximum(0.0, -(x.f_now * law[0] + law[k]))
-    back = 0.0
-    if k > 1:
-        back = jnp.maximum(0.0, x.f_now * (law[1] - op.clear[1]) + law[k + 1])
     c = y[m] + base.c_offset - x.f_now * base.c_mesh * p
-    z_next = y[:m] + base.offset - (x.f_now * p) * base.mesh_now
+    z_next = y[:m] + base.offset
     free = y[m + 2 + 2 * k:] + op.free_offset - (x.f_now * p) * op.free_now
-    # The law's loads at t_n: exactly 0 (and nothing changes) while the flanks stay loaded.
-    c = c - release * base.c_mesh - back * op.c_back
-    z_next = z_next - release * base.mesh_now - back * op.back_now
-    free = free - release * op.free_now - back * op.free_back
     if x.g_now is not None:
         c = c + x.g_now * base.c_load_now + x.g_next * base.c_load_next
         z_next = z_next + x.g_now * base.load_now + x.g_next * base.load_next
         free = free + law_rows(op) @ (x.g_now * base.load_now + x.g_next * base.load_next)
-    z_next = z_next - (weight * c) * base.mesh_next
+    # The law's rows of the linear-mesh solution, and what a load at t_n moves them by (its
+    # part of weight c included): computed off the chain from the loads at t_n to the push.
     free = free - (weight * c) * op.free_next
+    release = jnp.maximum(0.0, -(x.f_now * law[0] + law[k]))
+    free = free - release * (op.free_now - (weight * base.c_mesh) * op.free_next)
+    c = c - release * base.c_mesh
+    z_next = z_next - (x.f_now * p + release) * base.mesh_now
+    if k > 1:
+        back = jnp.maximum(0.0, x.f_now * (law[1] - op.clear[1]) + law[k + 1])
+        free = free - back * (op.free_back - (weight * op.c_back) * op.free_next)
+        c = c - back * op.c_back
+        z_next = z_next - back * op.back_now
     push = [x.f_next * free[i] + free[k + i] for i in range(k)]
     r, s_b = _contact.step_loads(op.contact, x.weight_next, push)
     if k == 1:
-        return z_next - (r * spring) * base.mesh_next
-    return z_next - (r * spring - s_b * x.weight_next[..., 3]) * base.mesh_next - s_b * op.back_next
+        return z_next - (weight * c + r * spring) * base.mesh_next
+    return (z_next - (weight * c + r * spring - s_b * x.weight_next[..., 3]) * base.mesh_next
+            - s_b * op.back_next)
 
 
 def law_rows(op: ContactOperator) -> jax.Array:

@@ -1,5 +1,5 @@
 """Checks shared by the tests of hand-written reverse passes (tests/test_newmark.py's
-folded chunks, tests/test_blocks.py's samples of blocks)."""
+folded chunks, tests/test_blocks.py's chain of blocks)."""
 
 import jax
 import jax.numpy as jnp

@@ -206,25 +206,25 @@ def _random_observables():
                                      pytest.param((1.0, 0, 0, 0, 0), marks=pytest.mark.slow),
                                      pytest.param((0, 0, 0, 1.0, -2.0), marks=pytest.mark.slow)],
                          ids=["all", "peaks", "sums"])
-def test_the_samples_reverse_pass_equals_autodiff_of_the_plain_blocks(weights):
-    # CheckpointAdjoint takes the samples of a chunk of blocks back by hand, nothing where
-    # their cotangents are zero (a peak's outside the chunk that holds it); DirectAdjoint is
-    # JAX's autodiff of the plain blocks: the same gradient of the system, q0 and channels.
+def test_the_blocks_reverse_pass_equals_autodiff_of_the_plain_blocks(weights):
+    # CheckpointAdjoint takes the chain of blocks back by hand (one transposed G^b a block);
+    # DirectAdjoint is JAX's autodiff of the plain blocks: the same gradient of the system,
+    # q0 and channels.
     system, obs = _rectangular_system(), _random_observables()
     q0 = jnp.asarray(np.random.default_rng(6).standard_normal(4) * 0.01)
     loss = _blocks_loss(weights, obs)
-    by_hand = hand_and_autodiff_gradients(loss, (system, q0, obs), "_block_samples")
+    by_hand = hand_and_autodiff_gradients(loss, (system, q0, obs), "_block_chain")
     assert float(jnp.max(jnp.abs(by_hand[1]))) > 0.0        # q0 moves the loss
     assert float(jnp.max(jnp.abs(by_hand[2].matrix))) > 0.0  # and so do the channels
 
 
 @pytest.mark.slow
-def test_the_samples_reverse_pass_splits_ties_as_autodiff_does():
+def test_the_blocks_reverse_pass_splits_ties_as_autodiff_does():
     assert_ties_split_as_autodiff_does(_rectangular_system(), t_end=2.0, dt=2e-3, block_steps=8)
 
 
 @pytest.mark.slow
-def test_the_samples_reverse_pass_under_vmap_equals_each_run_alone():
+def test_the_blocks_reverse_pass_under_vmap_equals_each_run_alone():
     system, obs = _rectangular_system(), _random_observables()
     loss = _blocks_loss((1.0, 0.0, -0.7, 0.0, 0.0), obs)
     q0 = jnp.asarray(np.random.default_rng(6).standard_normal(4) * 0.01)

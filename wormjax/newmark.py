@@ -20,10 +20,9 @@ How a run is differentiated is chosen by ``adjoint=`` (as in diffrax):
 
 Where f is piecewise constant and a stretch of a run keeps no history, a linear mesh with
 few channels goes in blocks (:mod:`wormjax.blocks`): one state per block of b steps, the
-samples from row tables; blocks have their own reverse pass (one transposed product a
-block) under :class:`CheckpointAdjoint`, and the samples of a chunk of blocks go back
-(``_block_samples``) only where their cotangents are not zero (a peak's reaches the chunk
-that holds it).
+samples from row tables; under :class:`CheckpointAdjoint` the chain of blocks has its own
+reverse pass (``_block_chain``: one transposed product a block), and JAX differentiates the
+samples.
 
 Units: SI throughout (s, m, rad, kg, N, N m); f is dimensionless.
 
@@ -587,8 +586,7 @@ PROGRESS_REPORTS = 100
 BACKWARD_UNROLL = 2
 # Names of what a chunk of blocks keeps for its reverse pass (jax.checkpoint's policy).
 BLOCK_STARTS, BLOCK_SAMPLES = "wormjax_block_starts", "wormjax_block_samples"
-# Name of what a folded chunk (_fold) or a chunk's block samples (_block_samples) keep for
-# the reverse pass: the samples' extremes.
+# Name of what a folded chunk (_fold) keeps for the reverse pass: the samples' extremes.
 CHUNK_REDUCTIONS = "wormjax_chunk_reductions"
 
 
@@ -966,59 +964,6 @@ def _block_chain_bwd(unroll, residuals, cotangents):
 _block_chain.defvjp(_block_chain_fwd, _block_chain_bwd)
 
 
-def _block_samples_forward(t, branch, starts, stepped, mask):
-    Y = _blocks.samples(t, branch, starts, stepped)
-    return Y, _response.sample_extremes(Y, mask.reshape(-1))
-
-
-@jax.custom_vjp
-def _block_samples(t, branch, starts, stepped, mask):
-    """The samples of J blocks (:func:`wormjax.blocks.samples`) and their extremes
-    (:func:`wormjax.response.sample_extremes`, mask (J, b)), with a reverse pass that
-    does nothing where their cotangents are zero (a peak's, in all chunks of blocks but
-    the one or two that hold it)."""
-    return _block_samples_forward(t, branch, starts, stepped, mask)
-
-
-def _block_samples_fwd(t, branch, starts, stepped, mask):
-    # symbolic_zeros: each argument comes as a CustomVJPPrimal
-    t, branch, starts, stepped, mask = jax.tree_util.tree_map(
-        lambda a: a.value, (t, branch, starts, stepped, mask))
-    Y, extremes = _block_samples_forward(t, branch, starts, stepped, mask)
-    # Named: the chunk's checkpoint keeps the samples and their extremes (about c floats a
-    # step), so the reverse pass forms no sample again.
-    Y, extremes = checkpoint_name(Y, BLOCK_SAMPLES), checkpoint_name(extremes, CHUNK_REDUCTIONS)
-    return (Y, extremes), (t, branch, starts, Y, extremes, mask)
-
-
-def _block_samples_bwd(residuals, cotangents):
-    """The reverse pass of :func:`_block_samples`: the samples' cotangents (those given
-    and the extremes') back through the tables to the block starts, only where one of
-    them is not zero."""
-    t, branch, starts, Y, extremes, mask = residuals
-    Y_bar, extremes_bar = cotangents
-    is_zero = lambda ct: isinstance(ct, jax.custom_derivatives.SymbolicZero)
-    extremes_bar = tuple(jnp.zeros_like(e) if is_zero(ct) else ct for ct, e in zip(extremes_bar, extremes))
-    given = () if is_zero(Y_bar) else (Y_bar,)
-
-    def pullback():
-        (Y_all,) = jax.vjp(lambda y: _response.sample_extremes(y, mask.reshape(-1)), Y)[1](extremes_bar)
-        if given:
-            Y_all = Y_all + Y_bar
-        t_bar, starts_bar = jax.vjp(lambda tt, s: _blocks.samples(tt, branch, s, 0.0), t, starts)[1](Y_all)
-        return t_bar, starts_bar, Y_all.reshape(mask.shape + Y.shape[-1:])
-
-    def nothing():
-        return (jax.tree_util.tree_map(jnp.zeros_like, t), jnp.zeros_like(starts),
-                jnp.zeros(mask.shape + Y.shape[-1:]))
-
-    t_bar, starts_bar, stepped_bar = jax.lax.cond(_any_nonzero(*extremes_bar, *given), pullback, nothing)
-    return t_bar, None, starts_bar, stepped_bar, None
-
-
-_block_samples.defvjp(_block_samples_fwd, _block_samples_bwd, symbolic_zeros=True)
-
-
 def _block_chunk(run: _Run, count: int):
     """The checkpointed body that advances ``count`` blocks (:mod:`wormjax.blocks`) from
     step ``start``; it also carries the first block whose samples or last state are not
@@ -1026,8 +971,6 @@ def _block_chunk(run: _Run, count: int):
     plan, op, t = run.plan, run.op, run.tables
     b = plan.block
     chain = _block_chain if plan.custom_vjp else _chain_forward
-    # The samples' reverse pass by hand (_block_samples) where it is written: no power mean.
-    samples_by_hand = plan.custom_vjp and plan.power is None
     offsets = b * jnp.arange(count)
 
     def chunk(carry, start):
@@ -1037,14 +980,11 @@ def _block_chunk(run: _Run, count: int):
         windows = f[offsets[:, None] + jnp.arange(b + 1)]
         z, starts, stepped = chain(plan.unroll, op, t.powers, t.level_rows, t.high, z, branch, windows)
         mask = (start + 1 + jnp.arange(count * b) >= plan.k_settle).reshape(count, b)
-        if samples_by_hand:
-            Y, extremes = _block_samples(t, branch, starts, stepped, mask)
-        else:
-            Y, extremes = checkpoint_name(_blocks.samples(t, branch, starts, stepped), BLOCK_SAMPLES), None
+        Y = checkpoint_name(_blocks.samples(t, branch, starts, stepped), BLOCK_SAMPLES)
         # Summed block by block, as a run's chunks of steps are: one reduction over the whole
         # chunk summed in another order for another number of designs vmapped together (the
         # RMS of a sweep moved by 1 ulp between 4 designs on one device and 2 on each of two).
-        red = _response.reduction_update_blocks(red, Y.reshape(count, b, -1), mask, plan.power, extremes=extremes)
+        red = _response.reduction_update_blocks(red, Y.reshape(count, b, -1), mask, plan.power)
         ends = jnp.concatenate([starts[1:], z[None]])
         block_bad = ~jnp.all(jnp.isfinite(Y).reshape(count, -1), axis=1) | ~jnp.all(jnp.isfinite(ends), axis=1)
         first = jnp.argmax(block_bad)
@@ -1055,7 +995,7 @@ def _block_chunk(run: _Run, count: int):
 
     # The block starts and samples are kept (about (2n / b + c) floats a step): the reverse
     # pass then recomputes only what is cheap, not the blocks themselves.
-    keep = jax.checkpoint_policies.save_only_these_names(BLOCK_STARTS, BLOCK_SAMPLES, CHUNK_REDUCTIONS)
+    keep = jax.checkpoint_policies.save_only_these_names(BLOCK_STARTS, BLOCK_SAMPLES)
     return jax.checkpoint(chunk, prevent_cse=False, policy=keep)
 
 

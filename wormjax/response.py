@@ -447,13 +447,11 @@ def sums_cotangents(matrix, ref, scaled, q, f, mask, ct_sum_sq, ct_sum):
     return q_bar, matrix_bar, ref_bar, f_bar
 
 
-def reduction_update_blocks(red: Reduction, y, mask, power: float | None = None, extremes=None) -> Reduction:
+def reduction_update_blocks(red: Reduction, y, mask, power: float | None = None) -> Reduction:
     """:func:`reduction_update` of the samples of J blocks, y (J, b, n_channels) with mask
     (J, b), summed as J updates of one block each would sum them (each block's sums, then
     the blocks in order), so that the result does not depend on how XLA splits one
-    reduction over all of them (which changes with the number of runs vmapped together).
-    ``extremes``: the :func:`sample_extremes` of all J b samples, where already taken (not
-    with a power mean)."""
+    reduction over all of them (which changes with the number of runs vmapped together)."""
     if power is not None:
         def fold(red, block):
             return reduction_update(red, *block, power), None
@@ -468,9 +466,7 @@ def reduction_update_blocks(red: Reduction, y, mask, power: float | None = None,
                                  jnp.sum(jnp.where(mb, yb, 0.0), axis=0)]), None
 
     (sum_sq, total), _ = jax.lax.scan(add, jnp.stack([red.sum_sq, red.sum]), (y, mask))
-    if extremes is None:
-        extremes = sample_extremes(y.reshape((-1, y.shape[-1])), mask.reshape(-1))
-    peak, high, low = extremes
+    peak, high, low = sample_extremes(y.reshape((-1, y.shape[-1])), mask.reshape(-1))
     return Reduction(peak=jnp.maximum(red.peak, peak), max=jnp.maximum(red.max, high),
                      min=jnp.minimum(red.min, low), sum_sq=sum_sq, sum=total)
 

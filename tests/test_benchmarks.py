@@ -150,3 +150,30 @@ def test_device_cases_in_the_table_and_targets():
         assert row["value"] == 20.0 and row["met"] is False
     text = suite.table(res)
     assert "two processes" in text and "2 processes" in text
+
+
+def test_rules_are_switched_off_and_back():
+    import jax
+    import jax.numpy as jnp
+
+    import wormjax
+    from benchmarks import bench_rules
+    from wormjax import newmark
+
+    sysm = wormjax.system.from_matrices(np.eye(2), 0.1 * np.eye(2), np.diag([1.0, 4.0]), 0.5 * np.ones((2, 2)),
+                                        np.ones(2))
+
+    def program():
+        return str(jax.make_jaxpr(lambda q0: newmark.integrate(
+            sysm, t_end=1.0, dt=1e-2, q0=q0, v0=jnp.zeros(2), save=newmark.Save(history=False)).stats.peak)(
+            jnp.ones(2)))
+
+    before = {attr: getattr(newmark, attr) for rule in bench_rules.OFF.values() for attr in rule}
+    assert "_fold" in program()
+    with bench_rules.switched_off("fold"):
+        assert "_fold" not in program() and "_steps" in program()
+    with bench_rules.switched_off("fold+steps+anywhere+chain+blocks"):
+        assert "custom_vjp" not in program()
+        assert newmark._block_chain is newmark._chain_forward
+    assert all(getattr(newmark, attr) is value for attr, value in before.items())
+    assert "_fold" in program()

@@ -11,10 +11,11 @@ How a run is differentiated is chosen by ``adjoint=`` (as in diffrax):
 - :class:`CheckpointAdjoint` (default): reverse mode only. Each chunk without a
   time-dependent load is its own differentiable primitive whose reverse pass is one
   ``step.transpose`` per step, with the operator cotangents taken afterwards as matrix
-  products (``step.cotangents``); about twice as cheap as autodiff of the scan. A chunk of a
-  stepped run that keeps no history (linear mesh, no power mean) also takes its channels and
-  reductions back by hand (``_fold``): the sums from the states' moments, the extremes only
-  where one is.
+  products (``step.cotangents``); about three times as cheap as autodiff of the scan. A
+  chunk of a stepped run that keeps no history (linear mesh, no power mean) also takes its
+  channels and reductions back by hand (``_fold``): the sums from the states' moments, the
+  extremes only where one is, skipped for all designs of a ``jax.vmap`` where none needs
+  them (``_anywhere``). benchmarks/bench_rules.py measures what each rule buys.
 - :class:`DirectAdjoint`: the plain scan, differentiated by JAX itself: forward mode
   (``jax.jvp``, ``jax.jacfwd``), reverse mode and higher derivatives (hessians).
 
@@ -131,8 +132,9 @@ class CheckpointAdjoint:
 
 @dataclasses.dataclass(frozen=True)
 class DirectAdjoint:
-    """The plain checkpointed scan, differentiated by JAX: supports ``jax.jvp``,
-    ``jax.jacfwd``, ``jax.hessian`` and reverse mode (which costs about twice
+    """The plain checkpointed scan, differentiated by JAX (no hand-written rule on any path:
+    stepped, in blocks, with a contact law): supports ``jax.jvp``, ``jax.jacfwd``,
+    ``jax.hessian`` and reverse mode (which costs about three times
     :class:`CheckpointAdjoint`'s)."""
 
 

@@ -906,7 +906,7 @@ def _block_chain(unroll, op, powers, level_rows, high, z0, branch, windows):
 
 def _block_chain_fwd(unroll, op, powers, level_rows, high, z0, branch, windows):
     z_end, starts, stepped = _chain_forward(unroll, op, powers, level_rows, high, z0, branch, windows)
-    # Named, in the output too (the samples' reverse pass reads them): the chunk's checkpoint
+    # Named, in the output too (the reverse pass of the samples reads them): the chunk's checkpoint
     # keeps the block starts instead of running the blocks again.
     starts = checkpoint_name(starts, BLOCK_STARTS)
     return (z_end, starts, stepped), (op, powers, level_rows, high, starts, branch, windows)

@@ -38,7 +38,7 @@ SHAFT_PAIRS = {10: 11, 11: 10, 12: 13, 13: 12}   # theta_wy-theta_M, theta_gx-th
 def structure():
     """(nonzero entries of L0, singular values of L - L0 over the largest)."""
     p = wormjax.paper_preset()
-    system = model.assemble(p, "consistent").system
+    system = model.assemble(p, formulation="consistent").system
     mesh_free = dataclasses.replace(system, C=p.rayleigh_alpha * system.M + p.rayleigh_beta * system.Kc,
                                     kt_force=jnp.zeros_like(system.kt_force))
     L = np.asarray(step.build(system, 1e-5).transition[:STATE])

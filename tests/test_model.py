@@ -41,7 +41,7 @@ def test_dof_order_is_that_of_equation_34(paper):
 @pytest.mark.parametrize("formulation", FORMULATIONS)
 @pytest.mark.parametrize("mu", MUS)
 def test_mesh_stiffness_is_rank_one(paper, formulation, mu):
-    Kt = np.asarray(wormjax.assemble(paper.replace(mu=mu), formulation).Kt)
+    Kt = np.asarray(wormjax.assemble(paper.replace(mu=mu), formulation=formulation).Kt)
     s = np.linalg.svd(Kt, compute_uv=False)
     assert s[0] > 0
     assert s[1] < 1e-12 * s[0]
@@ -67,7 +67,7 @@ def test_friction_makes_the_mesh_non_symmetric(paper):
 @pytest.mark.parametrize("formulation", FORMULATIONS)
 @pytest.mark.parametrize("mu", MUS)
 def test_exactly_one_rigid_body_mode(paper, formulation, mu):
-    m = wormjax.modes(paper.replace(mu=mu), formulation)
+    m = wormjax.modes(paper.replace(mu=mu), formulation=formulation)
     for state in m.states.values():
         assert len(state.rigid) == 1
         shape = state.shapes[:, state.rigid[0]].real
@@ -92,14 +92,14 @@ def test_rigid_mode_turns_at_the_kinematic_speed_ratio():
 
 def test_literal_mesh_has_negative_stiffness_on_x2_and_theta_gx(paper):
     """MODEL_NOTES note 10: the literal signs put negative mesh stiffness on theta_gx and x2."""
-    a = wormjax.assemble(paper, "paper")
+    a = wormjax.assemble(paper, formulation="paper")
     diag = np.diag(np.asarray(a.Kt))
     assert diag[mesh.dof_index("x2")] < 0
     assert diag[mesh.dof_index("theta_gx")] < 0
     consistent = np.diag(np.asarray(wormjax.assemble(paper.replace(mu=0.0)).Kt))
     assert (consistent >= -1e-9 * consistent.max()).all()
     # the literal mesh is not symmetric even without friction
-    Kt0 = np.asarray(wormjax.assemble(paper.replace(mu=0.0), "paper").Kt)
+    Kt0 = np.asarray(wormjax.assemble(paper.replace(mu=0.0), formulation="paper").Kt)
     assert np.abs(Kt0 - Kt0.T).max() > 1e-2 * np.abs(Kt0).max()
 
 
@@ -107,7 +107,7 @@ def test_literal_mesh_goes_unstable_where_it_outweighs_the_bearings(paper):
     """At Table 2's stiffnesses the bearings hide the negative mesh terms (real, positive
     eigenvalues); a stiffer mesh makes the literal model flutter, then diverge. The
     consistent mesh stays real and positive at the same levels."""
-    literal = wormjax.assemble(paper, "paper")
+    literal = wormjax.assemble(paper, formulation="paper")
     consistent = wormjax.assemble(paper.replace(mu=0.0))
     from wormjax._model.modal import eigen
     assert not eigen(literal.M, literal.K(1.0)).flutter
@@ -132,16 +132,16 @@ def _in_millimetres(p):
 def test_units_scale_as_their_dimensions(paper, formulation):
     """In (mm, kg, s) a matrix entry (i, j) scales as length**(2 - p_i - p_j), p = 1 for a
     translation, 0 for a rotation; loads as length**(2 - p_i)."""
-    a = wormjax.assemble(paper, formulation)
-    b = wormjax.assemble(_in_millimetres(paper), formulation)
+    a = wormjax.assemble(paper, formulation=formulation)
+    b = wormjax.assemble(_in_millimetres(paper), formulation=formulation)
     p = np.array([0 if n.startswith("theta") else 1 for n in mesh.DOF_NAMES])
     factor = 1000.0 ** (2 - p[:, None] - p[None, :])
     for name in ("M", "C", "Kc", "Kt"):
         A, B = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         np.testing.assert_allclose(B, A * factor, rtol=1e-11, atol=1e-11 * np.abs(B).max(), err_msg=name)
     np.testing.assert_allclose(np.asarray(b.F), np.asarray(a.F) * 1000.0 ** (2 - p), rtol=1e-11)
-    fa = wormjax.modes(paper, formulation).states["mean"].frequencies
-    fb = wormjax.modes(_in_millimetres(paper), formulation).states["mean"].frequencies
+    fa = wormjax.modes(paper, formulation=formulation).states["mean"].frequencies
+    fb = wormjax.modes(_in_millimetres(paper), formulation=formulation).states["mean"].frequencies
     np.testing.assert_allclose(fb[1:], fa[1:], rtol=1e-8)
 
 
@@ -202,7 +202,7 @@ def test_efficiency_gradient_matches_finite_differences(paper):
 
 @pytest.mark.parametrize("formulation", FORMULATIONS)
 def test_balanced_load_has_a_static_equilibrium_that_presses_the_flank(paper, formulation):
-    a = wormjax.assemble(paper, formulation)
+    a = wormjax.assemble(paper, formulation=formulation)
     l = np.asarray(a.left_null)
     F = np.asarray(a.F)
     assert abs(l @ F) < 1e-12 * np.abs(F).max()
@@ -220,7 +220,7 @@ def test_torque_balance_carries_the_efficiency(paper, formulation):
     under the motor torque, and output over input power along the rigid rotation (the null
     vector of K by SVD) is the efficiency."""
     p = paper.replace(mu=0.07)
-    a = wormjax.assemble(p, formulation)
+    a = wormjax.assemble(p, formulation=formulation)
     K = np.asarray(a.K(a.mean_fluctuation))
     i_m, i_r = mesh.dof_index("theta_M"), mesh.dof_index("theta_R")
     free = [i for i in range(mesh.N_DOF) if i != i_r]
@@ -234,7 +234,7 @@ def test_torque_balance_carries_the_efficiency(paper, formulation):
     omega *= np.sign(float(a.motor_torque) * omega[i_m])   # the motor turns the way it pushes
     power_in = float(a.motor_torque) * omega[i_m]
     power_out = -reaction * omega[i_r]
-    assert power_out / power_in == pytest.approx(float(wormjax.efficiency(p, formulation)), rel=1e-9)
+    assert power_out / power_in == pytest.approx(float(wormjax.efficiency(p, formulation=formulation)), rel=1e-9)
     if formulation == "consistent":   # the literal mesh turns the wheel backwards: no physical bound
         assert 0.0 < power_out < power_in
         assert power_out / power_in == pytest.approx(numpy_reference.worm_efficiency(p), rel=1e-9)
@@ -251,7 +251,7 @@ def test_static_normal_load_matches_the_motor_torque(paper):
 
 def test_unknown_formulation_is_refused(paper):
     with pytest.raises(ValueError, match="formulation.*'literal'"):
-        wormjax.assemble(paper, "literal")
+        wormjax.assemble(paper, formulation="literal")
 
 
 def test_modal_damping_derivatives_at_zero_ratio_match_finite_differences(paper):

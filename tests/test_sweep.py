@@ -81,7 +81,7 @@ def test_zip_mode_and_floquet_radius(paper):
                 metrics=("floquet_radius",), dt=1e-5)
     assert r.shape == (2,)
     for i, (mu, b) in enumerate(r.points):
-        ref = wormjax.floquet_radius(paper.replace(mu=mu, rayleigh_beta=b), 1e-5)
+        ref = wormjax.floquet_radius(paper.replace(mu=mu, rayleigh_beta=b), dt=1e-5)
         np.testing.assert_allclose(r.metrics["floquet_radius"][i], float(ref), rtol=1e-9)
 
 

@@ -271,7 +271,7 @@ def check_resources(args, cfg, command: str, **kwargs) -> dict:
     force = getattr(args, "force", False)
     check_disk(args, cfg, est, every=kwargs.get("every", 1))   # not solved by --force
     if not force:
-        for warning in newmark.check_time_step(model.assemble(cfg.params, cfg.formulation).system, sim.dt):
+        for warning in newmark.check_time_step(model.assemble(cfg.params, formulation=cfg.formulation).system, sim.dt):
             raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
                              "(or give --force to run anyway)")
         if est["expected_seconds"] > TIME_LIMIT:

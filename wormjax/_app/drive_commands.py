@@ -16,7 +16,7 @@ from wormjax._app import common
 def _natural_frequencies(params, formulation):
     from wormjax._model import modal
 
-    state = modal.modes(params, formulation).states["mean"]
+    state = modal.modes(params, formulation=formulation).states["mean"]
     return [float(f) for f in state.elastic_frequencies if np.isfinite(f)]
 
 
@@ -34,7 +34,7 @@ def run_simulation(cfg, *, progress=None, every: int | None = None, history: boo
         dofs=sim.dofs, every=common.history_every(sim) if every is None else every, gamma=sim.gamma, beta=sim.beta,
         progress=progress, history=history, envelope=history, segment_steps=segment_steps, on_segment=on_segment)
     summary = response.summary()
-    summary["load"] = model.load_report(cfg.params, cfg.formulation)
+    summary["load"] = model.load_report(cfg.params, formulation=cfg.formulation)
     summary["mesh_frequency"] = float(model.mesh_frequency(cfg.params))
     summary["natural_frequencies_mean_f"] = _natural_frequencies(cfg.params, cfg.formulation)
     summary["amplitudes_about"] = ("static equilibrium at the mean mesh stiffness (rigid-body rotation "
@@ -230,7 +230,7 @@ def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     from wormjax._design import speed
     from wormjax._model.params import RPM
 
-    m = modal.modes(cfg.params, cfg.formulation)
+    m = modal.modes(cfg.params, formulation=cfg.formulation)
     f_mesh = float(model.mesh_frequency(cfg.params))
     rpm0 = float(cfg.params.worm_speed) / RPM
     per_rpm = f_mesh / rpm0
@@ -328,7 +328,7 @@ def check_text(cfg) -> tuple[str, dict]:
             value = float(value)
         rows.append({"parameter": info["name"], "value": value, "unit": info["unit"], "meaning": info["doc"]})
     lines += ["", summary_table(rows, title="Parameters (SI)")]
-    load = model.load_report(cfg.params, cfg.formulation)
+    load = model.load_report(cfg.params, formulation=cfg.formulation)
     lines += ["", summary_table([{"quantity": k, "value": v, "unit": LOAD_UNITS.get(k, "-")}
                                  for k, v in load.items()], title=f"Load report ({cfg.formulation} mesh)")]
     return "\n".join(lines), dict(geometry=found, parameters=rows, load=load)

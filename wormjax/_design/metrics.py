@@ -150,7 +150,7 @@ def run_stats(params, *, channels=None, response: str = "steady", dt: float | No
         observables.
     """
     dt = _options(response, dt, steps_per_period, t_end, settle_time, chunk_steps, block_steps)
-    assembly = _assembly.assemble(params, formulation, contact)
+    assembly = _assembly.assemble(params, formulation=formulation, contact=contact)
     static = _assembly.static_equilibrium(assembly)
     obs = _drive.drive_observables(params, assembly, static)
     if channels is not None:

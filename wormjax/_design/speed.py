@@ -103,7 +103,7 @@ def resonances(params, rpm_min: float = 0.0, rpm_max: float = float("inf"), *, h
     Returns:
         A list of dicts: mode, frequency (Hz), harmonic, resonant_rpm.
     """
-    state = _modal.modes(params, formulation).states["mean"]
+    state = _modal.modes(params, formulation=formulation).states["mean"]
     per_rpm = float(_assembly.mesh_frequency(params)) / (float(params.worm_speed) / RPM)
     elastic = sorted(float(f) for i, f in enumerate(state.frequencies) if i not in state.rigid and np.isfinite(f))
     out = []
@@ -146,7 +146,7 @@ def speed_response(params, rpm, *, channels=DEFAULT_CHANNELS, dt: float = _defau
     result = _sweep.sweep(base, {"worm_speed": list(rpm * RPM)}, mode="zip", metrics=names, response="steady",
                           dt=dt, formulation=formulation, gamma=gamma, beta=beta, batch_size=batch_size,
                           shard=shard, progress=progress)
-    assembly = _assembly.assemble(params, formulation)
+    assembly = _assembly.assemble(params, formulation=formulation)
     static = _assembly.static_equilibrium(assembly)
     static_force = float(assembly.mean_fluctuation * assembly.pair_stiffness
                          * (assembly.deflection_vector @ static))

@@ -122,12 +122,26 @@ class NonFiniteError(FloatingPointError):
 
 @dataclasses.dataclass(frozen=True)
 class CheckpointAdjoint:
-    """Reverse mode through checkpointed chunks with a hand-written reverse pass (default).
+    """Reverse mode through checkpointed chunks with hand-written reverse passes (default).
 
     Memory about ``n_steps / chunk_steps + chunk_steps`` states (and 3 floats a channel a
     chunk); no forward mode (a ``jax.jvp`` raises). Runs with a time-dependent
-    :class:`Load` are differentiated by autodiff of the same checkpointed scan.
+    :class:`Load` or a contact law are differentiated by autodiff of the same checkpointed
+    scan.
     """
+
+    folds = True   # a chunk that keeps no history may take its channels back by hand (_fold)
+
+    def steps(self, unroll, op, z0, xs):
+        """(z_k, Z) of a sequence of steps (:func:`steps`), reverse pass by hand where written."""
+        # The hand-written reverse pass is that of the linear step without a load.
+        if xs.g_now is None and isinstance(op, _step.StepOperator):
+            return _steps(unroll, op, z0, xs)
+        return _steps_forward(unroll, op, z0, xs)
+
+    def block_chain(self, *args):
+        """The chain of blocks of a chunk (:func:`_chain_forward`), reverse pass by hand."""
+        return _block_chain(*args)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,6 +150,16 @@ class DirectAdjoint:
     stepped, in blocks, with a contact law): supports ``jax.jvp``, ``jax.jacfwd``,
     ``jax.hessian`` and reverse mode (which costs about three times
     :class:`CheckpointAdjoint`'s)."""
+
+    folds = False
+
+    def steps(self, unroll, op, z0, xs):
+        """(z_k, Z) of a sequence of steps (:func:`steps`), as JAX differentiates the scan."""
+        return _steps_forward(unroll, op, z0, xs)
+
+    def block_chain(self, *args):
+        """The chain of blocks of a chunk, as JAX differentiates it."""
+        return _chain_forward(*args)
 
 
 ADJOINTS = (CheckpointAdjoint, DirectAdjoint)
@@ -226,7 +250,7 @@ class _Plan:
     first_alone: bool = True  # the first kept sample is the window's first (no steps before it in its bin)
     fit_chunk: bool = False   # the chunk length may move to divide a segment exactly
     power: float | None = None
-    custom_vjp: bool = True
+    adjoint: CheckpointAdjoint | DirectAdjoint = CheckpointAdjoint()
     envelope: bool = False
     block: int = 0            # steps of a block where f is piecewise constant (0: steps only)
 
@@ -359,7 +383,7 @@ def _make_plan(system, *, t_end, dt, gamma, beta, save, load, progress, chunk_st
         history=bool(save.history), velocities=bool(save.velocities),
         accelerations=bool(save.accelerations), has_load=load is not None, unroll=int(unroll),
         progress=progress is not None and not tracing, fit_chunk=chunk_steps is None,
-        custom_vjp=isinstance(adjoint, CheckpointAdjoint), block=block, **kept,
+        adjoint=adjoint, block=block, **kept,
     )
 
 
@@ -767,10 +791,7 @@ def steps(op: _step.StepOperator, z0, xs: _step.StepInputs, *, adjoint=Checkpoin
     if not isinstance(adjoint, ADJOINTS):
         raise TypeError(f"adjoint must be wormjax._integrate.newmark.CheckpointAdjoint() or DirectAdjoint(), got {adjoint!r}")
     unroll = default_unroll(isinstance(op, _step.ContactOperator)) if unroll is None else unroll
-    # The hand-written reverse pass is that of the linear step; a contact law's is autodiff.
-    if isinstance(adjoint, CheckpointAdjoint) and xs.g_now is None and isinstance(op, _step.StepOperator):
-        return _steps(unroll, op, z0, xs)
-    return _steps_forward(unroll, op, z0, xs)
+    return adjoint.steps(unroll, op, z0, xs)
 
 
 def _nonfinite(bad, Z, start):
@@ -787,7 +808,7 @@ def _chunk(run: _Run, length: int, keep: bool):
     # The reverse pass of steps, channels and reductions in one (_fold), where it is written;
     # not in a run in blocks, whose stepped stretches are short: folded, they slowed its
     # whole program (bench_sweep's one-channel gradient, 12 -> 16 ms).
-    fold = (not plan.block and not keep and plan.custom_vjp and plan.power is None
+    fold = (not plan.block and not keep and plan.adjoint.folds and plan.power is None
             and run.load is None and not _has_contact(run))
 
     def folded(carry, start):
@@ -808,8 +829,7 @@ def _chunk(run: _Run, length: int, keep: bool):
         g = None if run.load is None else jax.vmap(run.load.shape)(ks * plan.dt)
         xs = _step.inputs_at(op, f, g)
         f_next = f[1:]
-        adjoint = CheckpointAdjoint() if plan.custom_vjp else DirectAdjoint()
-        z, Z = steps(op, z, xs, adjoint=adjoint, unroll=plan.unroll)
+        z, Z = plan.adjoint.steps(plan.unroll, op, z, xs)
         Z = Z if (keep_full or plan.keep_v) else Z[:, :n]
         q = Z[:, :n]
         mask = start + 1 + jnp.arange(length) >= plan.k_settle
@@ -972,7 +992,7 @@ def _block_chunk(run: _Run, count: int):
     finite (its first step and state, or -1), for :func:`_first_nonfinite_in_block`."""
     plan, op, t = run.plan, run.op, run.tables
     b = plan.block
-    chain = _block_chain if plan.custom_vjp else _chain_forward
+    chain = plan.adjoint.block_chain
     offsets = b * jnp.arange(count)
 
     def chunk(carry, start):

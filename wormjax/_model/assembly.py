@@ -132,7 +132,7 @@ def check_formulation(formulation: str) -> None:
         raise ValueError(f"formulation must be one of {_mesh.FORMULATIONS}, got {formulation!r}")
 
 
-def assemble(params, formulation: str = "consistent", contact: str = "linear") -> Assembly:
+def assemble(params, *, formulation: str = "consistent", contact: str = "linear") -> Assembly:
     """Assemble M, C, Kc, Kt and the balanced load F of a parameter set.
 
     formulation: ``"consistent"`` (default; Lagrange-consistent mesh) or ``"paper"``
@@ -299,7 +299,7 @@ def _ratio_at(params, mu, formulation):
     return power_ratio(r, l)
 
 
-def efficiency(params, formulation: str = "consistent"):
+def efficiency(params, *, formulation: str = "consistent"):
     """Efficiency of the drive with the worm driving, from the model's own quasi-static
     equilibrium (see the module docstring); differentiable.
 
@@ -312,37 +312,37 @@ def efficiency(params, formulation: str = "consistent"):
     return _ratio_at(params, params.mu, formulation)
 
 
-def back_driving_efficiency(params, formulation: str = "consistent"):
+def back_driving_efficiency(params, *, formulation: str = "consistent"):
     """Efficiency with the wheel driving the worm; <= 0 means the drive self-locks."""
     check_formulation(formulation)
     return 1.0 / _ratio_at(params, -params.mu, formulation)
 
 
-def self_locking_friction(params, formulation: str = "consistent", *, tol: float = 1e-12) -> float:
+def self_locking_friction(params, *, formulation: str = "consistent", tol: float = 1e-12) -> float:
     """The friction coefficient above which the drive cannot be driven back from the wheel
     (the root of the back-driving efficiency in mu, found by bisection on the model)."""
     lo, hi = 0.0, 1.0
-    if float(back_driving_efficiency(params.replace(mu=hi), formulation)) > 0.0:
+    if float(back_driving_efficiency(params.replace(mu=hi), formulation=formulation)) > 0.0:
         return float("inf")
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
-        if float(back_driving_efficiency(params.replace(mu=mid), formulation)) > 0.0:
+        if float(back_driving_efficiency(params.replace(mu=mid), formulation=formulation)) > 0.0:
             lo = mid
         else:
             hi = mid
     return 0.5 * (lo + hi)
 
 
-def load_report(params, formulation: str = "consistent") -> dict:
+def load_report(params, *, formulation: str = "consistent") -> dict:
     """Torques, efficiencies and self-locking of a parameter set, as plain floats."""
-    a = assemble(params, formulation)
-    back = float(back_driving_efficiency(params, formulation))
+    a = assemble(params, formulation=formulation)
+    back = float(back_driving_efficiency(params, formulation=formulation))
     return dict(
         motor_torque=float(a.motor_torque),
         receiver_torque=float(a.receiver_torque),
-        efficiency=float(efficiency(params, formulation)),
+        efficiency=float(efficiency(params, formulation=formulation)),
         back_driving_efficiency=back,
         self_locking=bool(back <= 0.0),
-        self_locking_friction=self_locking_friction(params, formulation),
+        self_locking_friction=self_locking_friction(params, formulation=formulation),
         speed_ratio=float(np.asarray(a.rigid_mode[_I_M] / a.rigid_mode[_I_R])),
     )

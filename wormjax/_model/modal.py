@@ -92,7 +92,7 @@ def eigen(M, K, level: float = float("nan")) -> ModalState:
                       flutter=complex_)
 
 
-def modes(params, formulation: str = "consistent", *, levels=None) -> Modes:
+def modes(params, *, formulation: str = "consistent", levels=None) -> Modes:
     """Natural frequencies and mode shapes at the extremes and mean of f.
 
     levels: optional dict name -> level of f, default {"min", "mean", "max"} of the shape.
@@ -103,7 +103,7 @@ def modes(params, formulation: str = "consistent", *, levels=None) -> Modes:
         >>> len(m.states["mean"].rigid)
         1
     """
-    a = _assembly.assemble(params, formulation)
+    a = _assembly.assemble(params, formulation=formulation)
     if levels is None:
         low, high = params.fluctuation.extremes()
         levels = {"min": float(low), "mean": float(a.mean_fluctuation), "max": float(high)}

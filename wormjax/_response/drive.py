@@ -262,6 +262,6 @@ def with_warnings(response: DriveResponse, found: list, where: str, backlash: fl
 @functools.partial(jax.jit, static_argnames=("formulation", "contact"))
 def drive_parts(params, *, formulation, contact="linear"):
     """The assembled drive, its static equilibrium and its channels, in one compiled call."""
-    assembly = _assembly.assemble(params, formulation, contact)
+    assembly = _assembly.assemble(params, formulation=formulation, contact=contact)
     static = _assembly.static_equilibrium(assembly)
     return assembly, static, drive_observables(params, assembly, static)

@@ -31,7 +31,7 @@ from wormjax._response import drive as _drive
 @functools.partial(jax.jit, static_argnames=("steps", "formulation", "gamma", "beta", "adjoint"))
 def _steady_parts(params, *, steps, formulation, gamma, beta, adjoint):
     """The orbit, its period response with the drive's channels, the static state, closure."""
-    assembly = _assembly.assemble(params, formulation)
+    assembly = _assembly.assemble(params, formulation=formulation)
     static = _assembly.static_equilibrium(assembly)
     orbit = _orbit.periodic_orbit(assembly.system, gamma=gamma, beta=beta, steps_per_period=steps)
     out = _orbit.orbit_response(assembly.system, orbit, _drive.drive_observables(params, assembly, static),
@@ -216,6 +216,6 @@ def floquet_radius(params, *, steps_per_period: int | None = None, dt: float | N
         >>> bool(wormjax.floquet_radius(wormjax.paper_preset()) < 1.0)
         True
     """
-    assembly = _assembly.assemble(params, formulation)
+    assembly = _assembly.assemble(params, formulation=formulation)
     steps, dt_used = _orbit.resolve_steps(_assembly.mesh_frequency(params), dt, steps_per_period)
     return _stability.radius(assembly.system, dt_used, gamma=gamma, beta=beta, steps_per_period=steps)

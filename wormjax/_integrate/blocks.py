@@ -44,7 +44,6 @@ import jax.numpy as jnp
 
 from wormjax import _checks
 from wormjax._model import fluctuation as _fluctuation
-from wormjax._periodic import period as _period
 from wormjax._integrate import step as _step
 
 __all__ = ["DEFAULT_BLOCK", "MAX_BLOCK", "MIN_BLOCK", "SAMPLE_BYTES", "STEPPED", "TABLE_BYTES", "Tables",
@@ -108,7 +107,7 @@ def block_length(system, dt: float, n_steps: int, channels: int, state_size: int
         channels: the channels reduced. state_size: 2n.
 
     Returns:
-        0 where f is not piecewise constant (:func:`wormjax._periodic.period.has_two_levels`), the
+        0 where f is not piecewise constant (:func:`wormjax._model.fluctuation.has_two_levels`), the
         run is shorter than two blocks or its channels' rows cost more than a quarter of a
         step (``c (2n + 1) > (2n + 2) 2n / 4``: the samples alone would cost nearly what
         the steps and their channels do); otherwise a power of 2: the one nearest above
@@ -118,7 +117,7 @@ def block_length(system, dt: float, n_steps: int, channels: int, state_size: int
         keeps the tables within :data:`TABLE_BYTES`; 0 where that is below
         :data:`MIN_BLOCK`.
     """
-    if not _period.has_two_levels(system) or 4 * channels * (state_size + 1) > state_size * (state_size + 2):
+    if not _fluctuation.has_two_levels(system.fluctuation) or 4 * channels * (state_size + 1) > state_size * (state_size + 2):
         return 0
     freq = _checks.concrete_float(system.mesh_frequency)
     if freq is None or not freq > 0.0:

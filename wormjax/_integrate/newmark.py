@@ -52,10 +52,10 @@ from jax.ad_checkpoint import checkpoint_name
 
 from wormjax._integrate import blocks as _blocks
 from wormjax import _checks
-from wormjax._periodic import period as _period
 from wormjax._integrate import response as _response
 from wormjax._model import statics as _statics
 from wormjax._integrate import step as _step
+from wormjax._model import fluctuation as _fluctuation
 from wormjax._integrate.response import Observables, Response, Save, State, Stats, combine_stats, observables
 
 __all__ = [
@@ -397,7 +397,7 @@ def _block_steps(system, dt, n_steps, load, block_steps, channels, state_size) -
         return 0
     if block_steps is None:
         return _blocks.block_length(system, dt, n_steps, channels, state_size)
-    return int(block_steps) if _period.has_two_levels(system) and 2 * block_steps <= n_steps else 0
+    return int(block_steps) if _fluctuation.has_two_levels(system.fluctuation) and 2 * block_steps <= n_steps else 0
 
 
 # ----------------------------------------------------------------------------- integrate

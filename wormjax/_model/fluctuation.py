@@ -227,6 +227,12 @@ class Constant(_Shape):
 SHAPES = {cls.kind: cls for cls in (Rectangular, Smoothed, Harmonic, Table, Constant)}
 
 
+def has_two_levels(shape) -> bool:
+    """Whether the shape is piecewise constant with at most one switch per period (static):
+    the runs in blocks and the two-level period maps rest on it."""
+    return isinstance(shape, (Rectangular, Constant))
+
+
 def _check_contact_ratio(value) -> None:
     if isinstance(value, jax.core.Tracer):
         return

@@ -31,16 +31,18 @@ import math
 import jax
 import jax.numpy as jnp
 
+from wormjax._integrate import blocks as _blocks
 from wormjax._model import fluctuation as _fluctuation
 from wormjax._integrate import step as _step
 
 __all__ = ["TwoLevel", "block_size", "has_two_levels", "level_samples", "period_map", "power",
-           "powers_of_rows", "squarings", "two_level", "two_level_map"]
+           "squarings", "two_level", "two_level_map"]
 
 
 def has_two_levels(system) -> bool:
-    """Whether f is piecewise constant with at most one switch per period (static)."""
-    return isinstance(system.fluctuation, (_fluctuation.Rectangular, _fluctuation.Constant))
+    """Whether the system's f is piecewise constant with at most one switch per period
+    (static; :func:`wormjax._model.fluctuation.has_two_levels`)."""
+    return _fluctuation.has_two_levels(system.fluctuation)
 
 
 def squarings(G, bits: int):
@@ -139,31 +141,15 @@ def block_size(steps: int) -> int:
     return 1 << max(0, math.ceil(math.log2(max(1.0, math.sqrt(steps)))))
 
 
-def powers_of_rows(A, X0, count: int):
-    """``X0 A^i`` for i = 0 .. count - 1 stacked (count, c, d): a scan of row products.
-
-    Args:
-        A: (d, d). X0: (c, d) the first rows. count: number of rows (static).
-
-    Returns:
-        (count, c, d).
-    """
-    def body(X, _):
-        return X @ A, X
-
-    _, Xs = jax.lax.scan(body, X0, None, length=count)
-    return Xs
-
-
 def level_samples(powers, x0, rows, count: int, block: int):
     """``rows @ G^k x0`` for k = 0 .. >= count - 1 from the :func:`squarings` of G.
 
-    With k = j b + i (b = ``block``): ``rows G^k x0 = (rows G^i) ((G^b)^j x0)``: the row
-    table ``rows G^i`` (b, c, d) and the block starts ``(G^b)^j x0`` (J, d) are two short
-    scans of row and vector products (:func:`powers_of_rows`), then one
-    (b c, d) x (d, J) product gives every sample: about ``(b c + J) d^2`` flops in
-    ``b + J`` serial products instead of the ``count d^2`` flops and ``count`` serial
-    steps of a scan of the steps (c, the number of channels, is small).
+    The samples of a run in blocks (:func:`wormjax._integrate.blocks.row_powers`): with
+    k = j b + i, ``rows G^k x0 = (rows G^i) ((G^b)^j x0)``, the row table ``rows G^i``
+    (b, c, d) by doubling and the block starts ``(G^b)^j x0`` (J, d) by a short scan,
+    then one (b c, d) x (d, J) product gives every sample: about ``(b c + J) d^2`` flops
+    in ``log b + J`` serial products instead of the ``count d^2`` flops and ``count``
+    serial steps of a scan of the steps (c, the number of channels, is small).
 
     Args:
         powers: (bits, d, d) the squarings of G (2^bits >= count).
@@ -171,14 +157,18 @@ def level_samples(powers, x0, rows, count: int, block: int):
         count: samples needed. block: b, a power of 2 below 2^bits.
 
     Returns:
-        Y (J b, c): the channel values of ``G^k x0`` in order of k, J = ceil(count / b).
+        Y (J b + 1, c): the channel values of ``G^k x0`` in order of k, J = ceil(count / b).
     """
     blocks = -(-count // block)
     G, G_block = powers[0], powers[block.bit_length() - 1]
-    table = powers_of_rows(G, rows, block)                          # rows G^i
-    starts = powers_of_rows(G_block.T, x0[None], blocks)[:, 0]      # (G^b)^j x0
-    Y = jnp.einsum("icd,jd->jic", table, starts)
-    return Y.reshape(blocks * block, rows.shape[0])
+    table, _ = _blocks.row_powers(G, rows, block)                   # rows G^i, i = 1 .. b
+
+    def next_start(x, _):
+        return G_block @ x, x
+
+    _, starts = jax.lax.scan(next_start, x0, None, length=blocks)   # (G^b)^j x0
+    Y = jnp.einsum("icd,jd->jic", table, starts).reshape(blocks * block, rows.shape[0])
+    return jnp.concatenate([(rows @ x0)[None], Y])
 
 
 def period_map(system, op, dt, steps: int):

@@ -37,28 +37,29 @@ import jax.numpy as jnp  # noqa: E402
 import wormjax  # noqa: E402
 from benchmarks import bench_alternatives as alt  # noqa: E402
 from wormjax._design import metrics as _metrics  # noqa: E402
-from wormjax._integrate import newmark as _newmark  # noqa: E402
 from wormjax._integrate import response as _response  # noqa: E402
 from wormjax._design import sweep as _sweep  # noqa: E402
 from wormjax._defaults import DT  # noqa: E402
+from wormjax._integrate import adjoints as _adjoints  # noqa: E402
+from wormjax._integrate import plan as _plan  # noqa: E402
 
 
 def _plain_fold(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
     """The chunk's steps (``_steps``, itself switched off with "steps"), channels and
     reductions as the plain chunk forms them."""
-    z_end, Z = _newmark._steps(unroll, op, z0, xs)
+    z_end, Z = _adjoints._steps(unroll, op, z0, xs)
     q = Z[:, :op.size // 2]
-    red = _response.reduction_update(red, _newmark._channels_of(dofs, obs, q, f_next), mask)
-    return z_end, red, _newmark._nonfinite(jnp.asarray(-1), q, -1)
+    red = _response.reduction_update(red, _response.channels_of(dofs, obs, q, f_next), mask)
+    return z_end, red, _response.first_nonfinite(jnp.asarray(-1), q, -1)
 
 
 # What replaces each rule: its own forward code, which JAX differentiates.
 OFF = {
-    "fold": dict(_fold=_plain_fold),
-    "steps": dict(_steps=_newmark._steps_forward),
-    "anywhere": dict(_anywhere=lambda flag: flag),
-    "chain": dict(_block_chain=_newmark._chain_forward),
-    "blocks": dict(_block_steps=lambda *args: 0),
+    "fold": (_adjoints, dict(fold=_plain_fold)),
+    "steps": (_adjoints, dict(_steps=_adjoints.steps_forward)),
+    "anywhere": (_adjoints, dict(_anywhere=lambda flag: flag)),
+    "chain": (_adjoints, dict(_block_chain=_adjoints.chain_forward)),
+    "blocks": (_plan, dict(_block_steps=lambda *args: 0)),
 }
 ROWS = {
     "sweep_grad": ("-", "chain"),
@@ -70,22 +71,23 @@ ROWS = {
 
 @contextlib.contextmanager
 def switched_off(variant: str, clear: bool = True):
-    """The module with the rules of ``variant`` ("-": none; "a+b": both) replaced; with
+    """The modules with the rules of ``variant`` ("-": none; "a+b": both) replaced; with
     ``clear``, the jit caches emptied on entry and exit, so that no variant runs a program
     traced for another (compiled objects are kept)."""
     names = [] if variant == "-" else variant.split("+")
-    saved = {}
+    saved = []
     for name in names:
-        for attr, value in OFF[name].items():
-            saved[attr] = getattr(_newmark, attr)
-            setattr(_newmark, attr, value)
+        module, rules = OFF[name]
+        for attr, value in rules.items():
+            saved.append((module, attr, getattr(module, attr)))
+            setattr(module, attr, value)
     if clear:
         jax.clear_caches()
     try:
         yield
     finally:
-        for attr, value in saved.items():
-            setattr(_newmark, attr, value)
+        for module, attr, value in reversed(saved):
+            setattr(module, attr, value)
         if clear:
             jax.clear_caches()
 
@@ -109,7 +111,7 @@ def gradient_row(row: str, rounds: int) -> dict:
         arg, gradient = jnp.asarray(params.mu), jax.value_and_grad(forward)
     else:
         n_steps = math.ceil(0.1 / DT - 1e-9)
-        one = alt.peak_function(params, 0.1, chunk_steps=_newmark.default_chunk(n_steps, designs=8))
+        one = alt.peak_function(params, 0.1, chunk_steps=_plan.default_chunk(n_steps, designs=8))
         arg, forward, gradient = jnp.linspace(0.05, 0.08, 8), jax.vmap(one), jax.vmap(jax.value_and_grad(one))
     calls = {"forward": _compiled(forward, arg, "-")}
     for variant in ROWS[row]:

@@ -110,7 +110,7 @@ def sweep_child(b: int, t_end: float, repeats: int) -> dict:
     the B runs' states of a chunk in the cache (as simulate's docstring says to)."""
     params, _ = alt.paper()
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
-    chunk = wormjax._integrate.newmark.default_chunk(n_steps, designs=b)
+    chunk = wormjax._integrate.plan.default_chunk(n_steps, designs=b)
     fn = jax.vmap(alt.peak_function(params, t_end, chunk_steps=chunk))
     mus = jnp.linspace(0.02, 0.08, b)
     _, compile_s, run_s, _ = alt.compile_and_time(fn, mus, repeats=repeats)
@@ -157,7 +157,7 @@ def gradient_sweep(quick: bool, designs: int = 8, t_end=None, repeats=None) -> d
     t_end = (0.02 if quick else 0.1) if t_end is None else t_end
     repeats = (3 if quick else 7) if repeats is None else repeats
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
-    fn = alt.peak_function(params, t_end, chunk_steps=wormjax._integrate.newmark.default_chunk(n_steps, designs=designs))
+    fn = alt.peak_function(params, t_end, chunk_steps=wormjax._integrate.plan.default_chunk(n_steps, designs=designs))
     mus = jnp.linspace(0.05, 0.08, designs)
     fwd, c_fwd, _, _ = alt.compile_and_time(jax.vmap(fn), mus, repeats=1)
     vg, c_vg, _, _ = alt.compile_and_time(jax.vmap(jax.value_and_grad(fn)), mus, repeats=1)

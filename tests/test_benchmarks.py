@@ -168,12 +168,12 @@ def test_rules_are_switched_off_and_back():
             sysm, t_end=1.0, dt=1e-2, q0=q0, v0=jnp.zeros(2), save=newmark.Save(history=False)).stats.peak)(
             jnp.ones(2)))
 
-    before = {attr: getattr(newmark, attr) for rule in bench_rules.OFF.values() for attr in rule}
+    before = {(module, attr): getattr(module, attr) for module, rule in bench_rules.OFF.values() for attr in rule}
     assert "_fold" in program()
     with bench_rules.switched_off("fold"):
         assert "_fold" not in program() and "_steps" in program()
     with bench_rules.switched_off("fold+steps+anywhere+chain+blocks"):
         assert "custom_vjp" not in program()
-        assert newmark._block_chain is newmark._chain_forward
-    assert all(getattr(newmark, attr) is value for attr, value in before.items())
+        assert bench_rules._adjoints._block_chain is bench_rules._adjoints.chain_forward
+    assert all(getattr(module, attr) is value for (module, attr), value in before.items())
     assert "_fold" in program()

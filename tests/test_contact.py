@@ -21,6 +21,7 @@ from wormjax._periodic import shooting
 from wormjax._integrate import step
 from wormjax._periodic import orbit as steady
 from wormjax._model import system
+from wormjax._integrate import plan
 
 import contact_reference as ref
 
@@ -63,7 +64,7 @@ def test_step_with_a_load_equals_dense_reference(law):
     sys_ = _contact_system(case["M"], case["C0"], case["Kc"], case["u"], case["w"], case["F"], law=law,
                            eta=case["eta"], u_b=case["u_b"], w_b=case["w_b"], clearance=case["clearance"],
                            f=f, mesh_frequency=0.37)
-    load = newmark.Load(direction=jnp.array([1.0, 0.0]), shape=newmark.Cosine(frequency=0.21, amplitude=1.2))
+    load = plan.Load(direction=jnp.array([1.0, 0.0]), shape=plan.Cosine(frequency=0.21, amplitude=1.2))
     q0, v0 = np.array([0.1, 0.0]), np.zeros(2)
     q, v = _run(sys_, dt, n_steps, q0, v0, load)
     t = np.arange(n_steps + 1) * dt
@@ -90,7 +91,7 @@ def test_gear_pair_with_clearance_converges_to_event_located():
     T = 2 * np.pi / Omega
     sys_ = _contact_system(ks["M"], ks["C0"], ks["Kc"], ks["u"], ks["w"], ks["F"], law="backlash", eta=ks["eta"],
                            u_b=ks["u_b"], w_b=ks["w_b"], clearance=ks["clearance"])
-    load = newmark.Load(direction=jnp.ones(1), shape=newmark.Cosine(frequency=freq, amplitude=ks["load_amp"]))
+    load = plan.Load(direction=jnp.ones(1), shape=plan.Cosine(frequency=freq, amplitude=ks["load_amp"]))
     q0, v0 = np.array([0.1]), np.array([-0.8])        # thrown off the drive flank
     t_ref = np.linspace(0.0, periods * T, periods * 8 + 1)
     kwargs = {k: v for k, v in ks.items() if k != "load_amp"}
@@ -301,7 +302,7 @@ def test_gear_pair_jump_frequencies():
     def periods(z, Omega):
         T = 2 * jnp.pi / Omega
         dt = T / per
-        load = newmark.Load(direction=jnp.ones(1), shape=newmark.Cosine(frequency=Omega / (2 * jnp.pi),
+        load = plan.Load(direction=jnp.ones(1), shape=plan.Cosine(frequency=Omega / (2 * jnp.pi),
                                                                          amplitude=ks["load_amp"]))
         op = step.build(sys_, dt, 0.5, 0.25, load.direction)
         xs = step.inputs(sys_, op, dt, 0, per * (settle + measure), load=load)

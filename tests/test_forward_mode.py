@@ -16,7 +16,9 @@ from wormjax._model import contact
 from wormjax._model import fluctuation
 from wormjax._integrate import newmark
 from wormjax._integrate import step
-from wormjax._integrate.newmark import Cosine, DirectAdjoint, Load, Save, integrate
+from wormjax._integrate.newmark import DirectAdjoint, Save, integrate
+from wormjax._integrate.plan import Cosine, Load
+from wormjax._integrate import plan as run_plan
 
 
 def _system(*, rectangular=False, law=None, n=4, seed=3):
@@ -89,9 +91,9 @@ def test_jvp_of_a_run_in_blocks_is_the_reverse_mode_gradient():
     # 2000 steps in blocks of 8 (the stepped blocks hold the switches of f)
     save = Save(history=False, observables=_observables(), dofs=(0, 2), settle_time=0.5)
     system = _system(rectangular=True)
-    plan = newmark._make_plan(system, t_end=4.0, dt=2e-3, gamma=0.5, beta=0.25, save=save, load=None,
-                              progress=None, chunk_steps=None, unroll=None, adjoint=DirectAdjoint(),
-                              tracing=False, block_steps=8)
+    plan = run_plan.make_plan(system, t_end=4.0, dt=2e-3, gamma=0.5, beta=0.25, save=save, load=None,
+                                  progress=None, chunk_steps=None, unroll=None, adjoint=DirectAdjoint(),
+                                  tracing=False, block_steps=8)
     assert plan.block == 8
     _assert_jvp_is_the_gradient(system, save, t_end=4.0, dt=2e-3, block_steps=8)
 
@@ -123,9 +125,9 @@ def test_a_direct_adjoint_run_holds_no_custom_vjp(case):
     kw = dict(kw)
     system = _system(rectangular=kw.pop("rectangular", False), law=kw.pop("law", None))
     run = dict(t_end=1.0, dt=2e-3, chunk_steps=40, **kw)
-    plan = newmark._make_plan(system, gamma=0.5, beta=0.25, save=save, progress=None, unroll=None,
-                              adjoint=DirectAdjoint(), tracing=False,
-                              **{k: run.get(k) for k in ("t_end", "dt", "load", "chunk_steps", "block_steps")})
+    plan = run_plan.make_plan(system, gamma=0.5, beta=0.25, save=save, progress=None, unroll=None,
+                                  adjoint=DirectAdjoint(), tracing=False,
+                                  **{k: run.get(k) for k in ("t_end", "dt", "load", "chunk_steps", "block_steps")})
     assert (plan.block > 0) == ("blocks" in case)
     for adjoint in (DirectAdjoint(), newmark.CheckpointAdjoint()):
         program = str(jax.make_jaxpr(_loss(system, save, adjoint, **run))(jnp.ones(3)))

@@ -17,7 +17,8 @@ from wormjax._model import fluctuation
 from wormjax._integrate import newmark
 from wormjax._integrate import response
 from wormjax._model import statics
-from wormjax._integrate.newmark import Cosine, Load, NonFiniteError, Save, integrate, observables
+from wormjax._integrate.newmark import NonFiniteError, Save, integrate, observables
+from wormjax._integrate.plan import Cosine, Load
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from benchmarks import baselines  # noqa: E402
@@ -471,7 +472,7 @@ def test_progress_is_reported_about_a_hundred_times_however_many_chunks():
 
 @pytest.mark.parametrize("n_steps", [1, 100, 10_000, 65_536, 2_000_000, 10**8, 10**9])
 def test_default_chunk_stays_cached_and_bounds_the_checkpoints(n_steps):
-    from wormjax._integrate.newmark import CACHED_CHUNK, MAX_CHECKPOINTS, default_chunk
+    from wormjax._integrate.plan import CACHED_CHUNK, MAX_CHECKPOINTS, default_chunk
 
     chunk = default_chunk(n_steps)
     assert 64 <= chunk and math.ceil(n_steps / chunk) <= max(MAX_CHECKPOINTS, 1)
@@ -482,7 +483,7 @@ def test_default_chunk_stays_cached_and_bounds_the_checkpoints(n_steps):
 @pytest.mark.parametrize("n_steps", [1_000, 10_000, 2_000_000, 10**9])
 @pytest.mark.parametrize("designs", [2, 8, 32, 64, 512])
 def test_default_chunk_of_a_batch_keeps_its_states_in_the_budget(n_steps, designs):
-    from wormjax._integrate.newmark import BATCH_CHUNK_BYTES, MAX_CHECKPOINTS, MIN_BATCH_CHUNK, default_chunk
+    from wormjax._integrate.plan import BATCH_CHUNK_BYTES, MAX_CHECKPOINTS, MIN_BATCH_CHUNK, default_chunk
 
     single, chunk = default_chunk(n_steps), default_chunk(n_steps, designs=designs)
     assert chunk <= single and math.ceil(n_steps / chunk) <= MAX_CHECKPOINTS

@@ -113,7 +113,9 @@ def test_tune_lowers_the_smooth_peak_within_its_bounds(paper):
 
 def test_speed_response_equals_the_operating_state_at_each_speed(paper):
     rpm = [1200.0, 1500.0]
-    r = wormjax.speed_response(paper, rpm, channels=("theta_gy",), dt=2e-4)
+    # dt: STEPS steps per period at the lowest speed (20 Hz), the operating states' programs
+    r = wormjax.speed_response(paper, rpm, channels=("theta_gy",), dt=1.0 / (20.0 * STEPS))
+    assert r.settings["steps_per_period"] == STEPS
     for i, speed in enumerate(rpm):
         state = wormjax.steady_state(paper.replace(worm_speed=speed * 2 * math.pi / 60),
                                      steps_per_period=r.settings["steps_per_period"])
@@ -126,7 +128,7 @@ def test_use_cpu_devices_reports_what_jax_has():
 
 # --- the command line ------------------------------------------------------------------------
 
-SMALL = ["--t-end", "0.01", "--dt", "2e-4", "--quiet"]
+SMALL = ["--t-end", "0.01", "--dt", "2e-4", "--quiet", "--force"]   # a coarse step: --force
 
 
 def _command(tmp_path, *argv):
@@ -149,9 +151,9 @@ def test_every_command_writes_its_results(tmp_path):
     _command(tmp_path, "modes", "--quiet")
     _command(tmp_path, "check", "--quiet")
     out = _command(tmp_path, "sweep", "--set", "mu=0.05,0.06", "--metrics", "peak:theta_gy,floquet_radius",
-                   "--dt", "2e-4", "--quiet")
+                   "--dt", "2e-4", "--quiet", "--force")
     assert (out / "sweep.csv").read_text().count("\n") == 3
-    out = _command(tmp_path, "tune", "--parameters", "k_g", "--iterations", "1", "--dt", "2e-4", "--quiet")
+    out = _command(tmp_path, "tune", "--parameters", "k_g", "--iterations", "1", "--dt", "2e-4", "--quiet", "--force")
     assert len(json.loads((out / "summary.json").read_text())["path"]) == 2
-    out = _command(tmp_path, "response", "--speed", "1200:1500:2", "--dt", "2e-4", "--quiet")
+    out = _command(tmp_path, "response", "--speed", "1200:1500:2", "--dt", "2e-4", "--quiet", "--force")
     assert (out / "speed_response.csv").read_text().count("\n") == 3

@@ -11,9 +11,9 @@ import pytest
 
 import wormjax
 from wormjax._model import fluctuation
-from wormjax._integrate import newmark
 from wormjax._integrate import step
 from wormjax._integrate.newmark import CheckpointAdjoint, DirectAdjoint, Save, integrate
+from wormjax._integrate import plan
 
 
 def small_system(n=5, seed=3, *, load=True):
@@ -65,7 +65,7 @@ def test_linearise_and_transpose_describe_the_step():
     sysm = small_system()
     dt = 1e-2
     direction = np.linspace(-1.0, 1.0, 5)
-    load = newmark.Load(direction=jnp.asarray(direction), shape=newmark.Cosine(3.0))
+    load = plan.Load(direction=jnp.asarray(direction), shape=plan.Cosine(3.0))
     op = step.build(sysm, dt, 0.5, 0.25, load.direction)
     xs = step.inputs(sysm, op, dt, 3, 4, load)
     rng = np.random.default_rng(1)

@@ -68,8 +68,8 @@ def test_a_wide_batch_runs_in_short_chunks_with_the_same_results(paper):
     kw = dict(KW, t_end=0.1)
     r = S.sweep(paper, {"mu": mus}, metrics=names, **kw)
     designs = -(-32 // len(jax.devices()))
-    chunk = wormjax._integrate.newmark.default_chunk(10_000, designs=designs)
-    assert r.settings["chunk_steps"] == chunk < wormjax._integrate.newmark.default_chunk(10_000)
+    chunk = wormjax._integrate.plan.default_chunk(10_000, designs=designs)
+    assert r.settings["chunk_steps"] == chunk < wormjax._integrate.plan.default_chunk(10_000)
     for i in (0, 19):
         single = M.metrics(paper.replace(mu=float(mus[i])), names, **kw)
         for name, value in zip(names, single):

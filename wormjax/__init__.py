@@ -48,7 +48,7 @@ from wormjax._model.assembly import (  # noqa: E402
     self_locking_friction,
     static_equilibrium,
 )
-from wormjax._integrate.newmark import CheckpointAdjoint, DirectAdjoint  # noqa: E402
+from wormjax._integrate.adjoints import CheckpointAdjoint, DirectAdjoint  # noqa: E402
 from wormjax._model.params import Params  # noqa: E402
 from wormjax._model.presets import consistent_preset, paper_preset, preset  # noqa: E402
 from wormjax._response.drive import CHANNEL_UNITS, DriveResponse, channel_names

@@ -49,6 +49,7 @@ from wormjax._integrate import newmark as _newmark
 from wormjax import _files
 from wormjax._model import params as _params
 from wormjax._periodic import orbit as _orbit
+from wormjax._integrate import plan as _plan
 
 MODES = ("grid", "zip")
 DEFAULT_METRICS = _defaults.SWEEP_METRICS
@@ -368,7 +369,7 @@ def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_st
               gamma, beta, adjoint, designs=1, schedule_varies=False):
     """The metric settings of a sweep as a hashable tuple (the compiled function's key).
     A transient run's chunk defaults to one that keeps the states of a chunk of the
-    ``designs`` a device runs at once in the cache (:func:`wormjax._integrate.newmark.default_chunk`);
+    ``designs`` a device runs at once in the cache (:func:`wormjax._integrate.plan.default_chunk`);
     where the swept values change f's schedule (``schedule_varies``) it is stepped without
     blocks (each design's blocks would switch apart, and a vmapped switch runs every branch)."""
     _metrics.check_response(response, t_end=t_end, settle_time=settle_time, chunk_steps=chunk_steps)
@@ -381,7 +382,7 @@ def _kw_items(response, t_end, dt, settle_time, formulation, sharpness, chunk_st
         items += (("dt", float(dt)),)
         t_end = _defaults.T_END if t_end is None else float(t_end)
         if chunk_steps is None and designs > 1:
-            chunk_steps = _newmark.default_chunk(_newmark.step_count(t_end, dt), designs=designs)
+            chunk_steps = _plan.default_chunk(_plan.step_count(t_end, dt), designs=designs)
         items += (("t_end", t_end), ("settle_time", _defaults.settle_time(t_end, settle_time)),
                   ("chunk_steps", None if chunk_steps is None else int(chunk_steps)))
         if schedule_varies:

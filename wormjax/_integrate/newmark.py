@@ -6,24 +6,9 @@ is checkpointed, so reverse-mode gradients through two million steps need memory
 ``n_chunks + chunk_steps`` states. Only what :class:`~wormjax._integrate.response.Save` asks for is
 kept: histories (decimated, windowed) and running reductions.
 
-How a run is differentiated is chosen by ``adjoint=`` (as in diffrax):
-
-- :class:`CheckpointAdjoint` (default): reverse mode only. Each chunk without a
-  time-dependent load is its own differentiable primitive whose reverse pass is one
-  ``step.transpose`` per step, with the operator cotangents taken afterwards as matrix
-  products (``step.cotangents``); about three times as cheap as autodiff of the scan. A
-  chunk of a stepped run that keeps no history (linear mesh, no power mean) also takes its
-  channels and reductions back by hand (``_fold``): the sums from the states' moments, the
-  extremes only where one is, skipped for all designs of a ``jax.vmap`` where none needs
-  them (``_anywhere``). benchmarks/bench_rules.py measures what each rule buys.
-- :class:`DirectAdjoint`: the plain scan, differentiated by JAX itself: forward mode
-  (``jax.jvp``, ``jax.jacfwd``), reverse mode and higher derivatives (hessians).
-
-Where f is piecewise constant and a stretch of a run keeps no history, a linear mesh with
-few channels goes in blocks (:mod:`wormjax.blocks`): one state per block of b steps, the
-samples from row tables; under :class:`CheckpointAdjoint` the chain of blocks has its own
-reverse pass (``_block_chain``: one transposed product a block), and JAX differentiates the
-samples.
+How a run is differentiated is chosen by ``adjoint=``
+(:mod:`wormjax._integrate.adjoints`); the plan of a run, its static shape checked before
+anything is traced, is :mod:`wormjax._integrate.plan`.
 
 Units: SI throughout (s, m, rad, kg, N, N m); f is dimensionless.
 
@@ -39,9 +24,7 @@ Example:
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import math
 import warnings
 from typing import Callable, NamedTuple
 
@@ -51,18 +34,18 @@ import numpy as np
 from jax.ad_checkpoint import checkpoint_name
 
 from wormjax._integrate import blocks as _blocks
+from wormjax._integrate import adjoints as _adjoints
+from wormjax._integrate import plan as _plan
+from wormjax._integrate.adjoints import CheckpointAdjoint, DirectAdjoint
 from wormjax import _checks
 from wormjax._integrate import response as _response
 from wormjax._model import statics as _statics
 from wormjax._integrate import step as _step
-from wormjax._model import fluctuation as _fluctuation
 from wormjax._integrate.response import Observables, Response, Save, State, Stats, combine_stats, observables
 
 __all__ = [
     "CheckpointAdjoint",
-    "Cosine",
     "DirectAdjoint",
-    "Load",
     "NonFiniteError",
     "Observables",
     "Response",
@@ -71,98 +54,14 @@ __all__ = [
     "Stats",
     "check_time_step",
     "combine_stats",
-    "default_chunk",
-    "default_unroll",
     "integrate",
     "observables",
-    "step_count",
     "steps",
 ]
 
 
-# ----------------------------------------------------------------------------- inputs
-
-
-@dataclasses.dataclass(frozen=True)
-class Cosine:
-    """Time shape ``amplitude * cos(2 pi frequency t + phase)`` (frequency in Hz)."""
-
-    frequency: float
-    amplitude: float = 1.0
-    phase: float = 0.0
-
-    def __call__(self, t):
-        return self.amplitude * jnp.cos(2.0 * jnp.pi * self.frequency * t + self.phase)
-
-
-_response.register(Cosine, ["frequency", "amplitude", "phase"])
-
-
-@dataclasses.dataclass(frozen=True)
-class Load:
-    """Time-dependent load added to the constant F: ``g(t) * direction``.
-
-    direction: (n,) load vector (N, N m); shape: a callable pytree of time (s) returning
-    the scalar g(t), e.g. :class:`Cosine`.
-    """
-
-    direction: jax.Array
-    shape: Callable
-
-
-_response.register(Load, ["direction", "shape"])
-
-
-
-
-
 class NonFiniteError(FloatingPointError):
     """The integration produced a non-finite value (unstable system or too large a step)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class CheckpointAdjoint:
-    """Reverse mode through checkpointed chunks with hand-written reverse passes (default).
-
-    Memory about ``n_steps / chunk_steps + chunk_steps`` states (and 3 floats a channel a
-    chunk); no forward mode (a ``jax.jvp`` raises). Runs with a time-dependent
-    :class:`Load` or a contact law are differentiated by autodiff of the same checkpointed
-    scan.
-    """
-
-    folds = True   # a chunk that keeps no history may take its channels back by hand (_fold)
-
-    def steps(self, unroll, op, z0, xs):
-        """(z_k, Z) of a sequence of steps (:func:`steps`), reverse pass by hand where written."""
-        # The hand-written reverse pass is that of the linear step without a load.
-        if xs.g_now is None and isinstance(op, _step.StepOperator):
-            return _steps(unroll, op, z0, xs)
-        return _steps_forward(unroll, op, z0, xs)
-
-    def block_chain(self, *args):
-        """The chain of blocks of a chunk (:func:`_chain_forward`), reverse pass by hand."""
-        return _block_chain(*args)
-
-
-@dataclasses.dataclass(frozen=True)
-class DirectAdjoint:
-    """The plain checkpointed scan, differentiated by JAX (no hand-written rule on any path:
-    stepped, in blocks, with a contact law): supports ``jax.jvp``, ``jax.jacfwd``,
-    ``jax.hessian`` and reverse mode (which costs about three times
-    :class:`CheckpointAdjoint`'s)."""
-
-    folds = False
-
-    def steps(self, unroll, op, z0, xs):
-        """(z_k, Z) of a sequence of steps (:func:`steps`), as JAX differentiates the scan."""
-        return _steps_forward(unroll, op, z0, xs)
-
-    def block_chain(self, *args):
-        """The chain of blocks of a chunk, as JAX differentiates it."""
-        return _chain_forward(*args)
-
-
-ADJOINTS = (CheckpointAdjoint, DirectAdjoint)
 
 
 # ----------------------------------------------------------------------------- time step check
@@ -227,179 +126,6 @@ def check_time_step(system, dt, *, min_steps_per_period: float = 10.0, participa
 # ----------------------------------------------------------------------------- plan of a run
 
 
-@dataclasses.dataclass(frozen=True)
-class _Plan:
-    """Static shape of one run (hashable: the key of the compiled computation)."""
-
-    dt: float
-    gamma: float
-    beta: float
-    n_steps: int
-    chunk: int
-    dofs: tuple
-    history: bool
-    every: int
-    k_first: int      # first kept sample (step index)
-    k_last: int       # last kept sample
-    k_settle: int     # first step in the reductions
-    velocities: bool
-    accelerations: bool
-    has_load: bool
-    unroll: int
-    progress: bool
-    first_alone: bool = True  # the first kept sample is the window's first (no steps before it in its bin)
-    fit_chunk: bool = False   # the chunk length may move to divide a segment exactly
-    power: float | None = None
-    adjoint: CheckpointAdjoint | DirectAdjoint = CheckpointAdjoint()
-    envelope: bool = False
-    block: int = 0            # steps of a block where f is piecewise constant (0: steps only)
-
-    @property
-    def keep_v(self) -> bool:
-        return self.history and (self.velocities or self.accelerations)
-
-
-def _resolve_dofs(dofs, names, n):
-    if dofs is None:
-        return tuple(range(n))
-    if isinstance(dofs, (str, int, np.integer)):
-        dofs = (dofs,)
-    out = []
-    for d in dofs:
-        if isinstance(d, str):
-            if d not in names:
-                raise ValueError(f"save.dofs: unknown DOF {d!r}; known: {names}")
-            out.append(names.index(d))
-        elif isinstance(d, (int, np.integer)) and 0 <= int(d) < n:
-            out.append(int(d))
-        else:
-            raise ValueError(f"save.dofs: {d!r} is neither a DOF name nor an index in [0, {n})")
-    if len(set(out)) != len(out):
-        raise ValueError(f"save.dofs lists a DOF twice: {dofs}")
-    return tuple(out)
-
-
-def _step_index(t, dt, mode):
-    # Times given as multiples of dt land on that step despite round-off.
-    x = t / dt
-    return int(math.ceil(x - 1e-9)) if mode == "ceil" else int(math.floor(x + 1e-9))
-
-
-def step_count(t_end, dt) -> int:
-    """The steps of a run of ``t_end`` at ``dt`` (s): ceil(t_end / dt), at least 1."""
-    return max(1, _step_index(float(t_end), float(dt), "ceil"))
-
-
-def _check_save(save, n, n_steps, dt, start=0, n_total=None):
-    """The static indices of what the steps start + 1 .. start + n_steps of a run of
-    n_total steps keep, relative to ``start`` (times are those of the whole run, t = k dt)."""
-    if not isinstance(save, Save):
-        raise TypeError(f"save must be a wormjax._integrate.newmark.Save, got {type(save).__name__}")
-    if not _checks.is_integer(save.every) or save.every < 1:
-        raise ValueError(f"save.every must be an integer >= 1, got {save.every!r}")
-    n_total = start + n_steps if n_total is None else n_total
-    stop = start + n_steps
-    settle = _checks.number("save.settle_time", save.settle_time, positive=False)
-    if settle < 0.0 or settle > n_total * dt:
-        raise ValueError(f"save.settle_time must be in [0, t_end], got {settle!r} (t_end = {n_total * dt!r})")
-    t_start = _checks.number("save.t_start", save.t_start, positive=False)
-    t_stop = n_total * dt if save.t_stop is None else _checks.number("save.t_stop", save.t_stop, positive=False)
-    if not 0.0 <= t_start <= t_stop:
-        raise ValueError(f"save needs 0 <= t_start <= t_stop, got t_start = {t_start!r}, t_stop = {t_stop!r}")
-    every = int(save.every)
-    k_window = every * -(-max(0, _step_index(t_start, dt, "ceil")) // every)   # the whole run's first sample
-    # A continuation's initial state is the previous segment's last sample: not kept again.
-    k_first = k_window if start == 0 else max(k_window, every * (start // every + 1))
-    k_last = every * (min(stop, _step_index(t_stop, dt, "floor")) // every)
-    if save.history and k_first > k_last:
-        raise ValueError(
-            f"the history window [{t_start!r}, {t_stop!r}] s holds no sample every {every} steps of dt = {dt!r}"
-            + (f" from step {start}" if start else ""))
-    first_alone = k_first == k_window
-    if save.history and not first_alone and start % every:
-        raise ValueError(f"start_step must be a multiple of save.every = {every} to continue a history, "
-                         f"got {start}")
-    # Clamped so that every segment before (or after) the settling time has the same plan;
-    # a continuation's initial state is never reduced again (hence at least 1).
-    k_settle = min(max(_step_index(settle, dt, "ceil") - start, 1 if start else 0), n_steps + 1)
-    if save.observables is not None:
-        obs = save.observables
-        if not isinstance(obs, Observables):
-            raise TypeError(f"save.observables must be Observables, got {type(obs).__name__}")
-        if jnp.shape(obs.matrix) != (obs.size, n) or jnp.shape(obs.ref) != (obs.size,):
-            raise ValueError(
-                f"save.observables: matrix must be ({obs.size}, {n}) and ref ({obs.size},), got "
-                f"{jnp.shape(obs.matrix)} and {jnp.shape(obs.ref)}")
-    power = None if save.power is None else _checks.number("save.power", save.power)
-    return dict(every=every, k_first=k_first - start, k_last=k_last - start, k_settle=k_settle,
-                first_alone=first_alone, power=power, envelope=bool(save.envelope) and bool(save.history))
-
-
-def _make_plan(system, *, t_end, dt, gamma, beta, save, load, progress, chunk_steps, unroll,
-               adjoint, tracing, start_step=0, stop_step=None, block_steps=None) -> _Plan:
-    """Every argument check of :func:`integrate`, in Python, before any work."""
-    n = _checks.system(system)
-    t_end = _checks.number("t_end", t_end)
-    dt = _checks.number("dt", dt)
-    gamma, beta = _checks.scheme(gamma, beta)
-    if dt > t_end:
-        raise ValueError(f"dt must not exceed t_end, got dt = {dt!r} > t_end = {t_end!r}")
-    if beta < (gamma + 0.5) ** 2 / 4.0 - 1e-12:
-        warnings.warn(
-            f"Newmark (gamma={gamma:g}, beta={beta:g}) is only conditionally stable "
-            f"(beta < (gamma + 1/2)^2 / 4); keep dt well below the shortest period / pi",
-            stacklevel=3)
-    if load is not None and not isinstance(load, Load):
-        raise TypeError(f"load must be a wormjax._integrate.newmark.Load, got {type(load).__name__}")
-    n_total = step_count(t_end, dt)
-    stop_step = n_total if stop_step is None else stop_step
-    for name, value in (("start_step", start_step), ("stop_step", stop_step)):
-        if not _checks.is_integer(value) or value < 0:
-            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-    start_step, stop_step = int(start_step), int(stop_step)
-    if not start_step < stop_step <= n_total:
-        raise ValueError(f"need start_step < stop_step <= the run's {n_total} steps (t_end = {t_end!r}, "
-                         f"dt = {dt!r}), got start_step = {start_step}, stop_step = {stop_step}")
-    n_steps = stop_step - start_step
-    kept = _check_save(save, n, n_steps, dt, start_step, n_total)
-    dofs = _resolve_dofs(save.dofs, tuple(system.dof_names) or tuple(f"q{i}" for i in range(n)), n)
-    if chunk_steps is None:
-        chunk = default_chunk(n_steps)
-    else:
-        if not _checks.is_integer(chunk_steps) or chunk_steps < 1:
-            raise ValueError(f"chunk_steps must be an integer >= 1, got {chunk_steps!r}")
-        chunk = int(chunk_steps)
-    if progress is not None and not callable(progress):
-        raise TypeError(f"progress must be callable(fraction, steps_done, total_steps), got {progress!r}")
-    unroll = default_unroll(getattr(system, "contact", None) is not None) if unroll is None else unroll
-    if not _checks.is_integer(unroll) or unroll < 1:
-        raise ValueError(f"unroll must be an integer >= 1, got {unroll!r}")
-    if not isinstance(adjoint, ADJOINTS):
-        raise TypeError(f"adjoint must be wormjax._integrate.newmark.CheckpointAdjoint() or DirectAdjoint(), got {adjoint!r}")
-    channels = len(dofs) + (0 if save.observables is None else save.observables.size)
-    block = _block_steps(system, dt, n_steps, load, block_steps, channels, 2 * n)
-    return _Plan(
-        dt=dt, gamma=gamma, beta=beta, n_steps=n_steps, chunk=min(chunk, n_steps), dofs=dofs,
-        history=bool(save.history), velocities=bool(save.velocities),
-        accelerations=bool(save.accelerations), has_load=load is not None, unroll=int(unroll),
-        progress=progress is not None and not tracing, fit_chunk=chunk_steps is None,
-        adjoint=adjoint, block=block, **kept,
-    )
-
-
-def _block_steps(system, dt, n_steps, load, block_steps, channels, state_size) -> int:
-    """The plan's block: 0 (steps only) with a contact law or a time-dependent load, else
-    ``block_steps`` or :func:`wormjax._integrate.blocks.block_length`."""
-    if block_steps is not None and not (
-            _checks.is_integer(block_steps) and (block_steps == 0 or (block_steps >= 2 and not block_steps & (block_steps - 1)))):
-        raise ValueError(f"block_steps must be 0 (no blocks) or a power of 2 >= 2, got {block_steps!r}")
-    if load is not None or getattr(system, "contact", None) is not None or block_steps == 0:
-        return 0
-    if block_steps is None:
-        return _blocks.block_length(system, dt, n_steps, channels, state_size)
-    return int(block_steps) if _fluctuation.has_two_levels(system.fluctuation) and 2 * block_steps <= n_steps else 0
-
-
 # ----------------------------------------------------------------------------- integrate
 
 
@@ -413,7 +139,7 @@ def integrate(
     q0=None,
     v0=None,
     save: Save | None = None,
-    load: Load | None = None,
+    load: _plan.Load | None = None,
     progress: Callable | None = None,
     chunk_steps: int | None = None,
     unroll: int | None = None,
@@ -483,12 +209,12 @@ def integrate(
     save = Save() if save is None else save
     # Under jit/vmap/grad the run happens later, when no progress function is current.
     tracing = isinstance(jnp.asarray(0.0) * 1.0, jax.core.Tracer) or _checks.is_traced(system, q0, v0)
-    plan = _make_plan(system, t_end=t_end, dt=dt, gamma=gamma, beta=beta, save=save, load=load,
+    plan = _plan.make_plan(system, t_end=t_end, dt=dt, gamma=gamma, beta=beta, save=save, load=load,
                       progress=progress, chunk_steps=chunk_steps, unroll=unroll, adjoint=adjoint,
                       tracing=tracing, start_step=start_step, stop_step=stop_step, block_steps=block_steps)
     n = system.M.shape[0]
     if load is not None:
-        load = Load(direction=_checks.vector("load.direction", load.direction, n), shape=load.shape)
+        load = _plan.Load(direction=_checks.vector("load.direction", load.direction, n), shape=load.shape)
     if q0 is None and start_step:
         raise ValueError("start_step needs the state it continues from: give q0 and v0")
     if q0 is None:
@@ -534,8 +260,8 @@ class _Run(NamedTuple):
     system: object
     op: _step.StepOperator
     obs: Observables | None
-    load: Load | None
-    plan: _Plan
+    load: _plan.Load | None
+    plan: _plan.Plan
     k0: jax.Array = 0   # step index of the initial state in the whole run (the clock of f and g)
     tables: _blocks.Tables | None = None   # where plan.block > 0
 
@@ -543,9 +269,6 @@ class _Run(NamedTuple):
 _progress_sink: list = []   # progress callables of the runs in flight (innermost last)
 
 
-def _kept_index(dofs: tuple, n: int):
-    # All DOFs kept: plain slicing, no gather.
-    return slice(None) if dofs == tuple(range(n)) else np.asarray(dofs, dtype=int)
 
 
 def _has_contact(run: _Run) -> bool:
@@ -557,33 +280,14 @@ def _channels(run: _Run, Z, f):
     f (k,); a mesh with a contact law needs the velocities too (its dampers)."""
     n = run.system.M.shape[0]
     loads = _step.mesh_loads(run.op, Z, f) if _has_contact(run) and run.obs is not None else None
-    return _channels_of(run.plan.dofs, run.obs, Z[..., :n], f, loads)
+    return _response.channels_of(run.plan.dofs, run.obs, Z[..., :n], f, loads)
 
 
-def _channels_of(dofs: tuple, obs: Observables | None, q, f, loads=None):
-    """The reduced channels of displacements q (k, n) at levels f (k,): those of a linear
-    mesh, or with a contact law's mesh loads (:meth:`Observables.values`)."""
-    parts = [q[..., _kept_index(dofs, q.shape[-1])]]
-    if obs is not None:
-        parts.append(obs.values(q, f, loads))
-    return jnp.concatenate(parts, axis=-1)
-
-
-def _channel_rows(dofs: tuple, obs: Observables | None, n: int):
-    """(matrix, ref, scaled) with the channels ``s (q @ matrix.T - ref)`` of
-    :func:`_channels_of`: rows of the identity for the kept DOFs, then the observables."""
-    eye = jnp.eye(n)[np.asarray(dofs, dtype=int)]
-    kept = np.zeros(len(dofs), dtype=bool)
-    if obs is None:
-        return eye, jnp.zeros(len(dofs)), kept
-    scaled = np.broadcast_to(np.asarray(obs.scaled, dtype=bool), (obs.size,))
-    return (jnp.concatenate([eye, obs.matrix]), jnp.concatenate([jnp.zeros(len(dofs)), obs.ref]),
-            np.concatenate([kept, scaled]))
 
 
 def _sample(run: _Run, q, v, f, g):
     """History record of a block of states (k, n)."""
-    dofs = _kept_index(run.plan.dofs, q.shape[-1])
+    dofs = _response.kept_index(run.plan.dofs, q.shape[-1])
     rec = {"q": q[..., dofs]}
     if run.plan.velocities:
         rec["v"] = v[..., dofs]
@@ -596,182 +300,12 @@ def _sample(run: _Run, q, v, f, g):
     return rec
 
 
-# A chunk's states and channels stay in the cache up to about this many steps: longer chunks
-# cost a long run's forward pass 1.6x and its gradient 1.7x (2e6 steps, bench_scaling's case).
-CACHED_CHUNK = 256
-# The most checkpoints (one chunk's starting carry each) before chunks grow past CACHED_CHUNK.
-MAX_CHECKPOINTS = 16384
-# Runs vmapped together on one device: their states of a chunk are kept to about this many
-# bytes (64 designs in chunks of 250 steps, 3.6 MB, ran at 0.6-0.75x the speed of chunks of 16).
-BATCH_CHUNK_BYTES = 256 * 1024
-# The shortest chunk of a batch (shorter chunks pay a chunk's fixed work too often).
-MIN_BATCH_CHUNK = 16
 # Progress reports per segment of a run, at most about (between chunks).
 PROGRESS_REPORTS = 100
-# The reverse pass's unrolling (see _steps_bwd; 4 ran slower than 2).
-BACKWARD_UNROLL = 2
-# Names of what a chunk of blocks keeps for its reverse pass (jax.checkpoint's policy).
-BLOCK_STARTS, BLOCK_SAMPLES = "wormjax_block_starts", "wormjax_block_samples"
-# Name of what a folded chunk (_fold) keeps for the reverse pass: the samples' extremes.
-CHUNK_REDUCTIONS = "wormjax_chunk_reductions"
 
 
-def default_chunk(n_steps: int, designs: int = 1, state_size: int = 28) -> int:
-    """Steps per checkpointed chunk of a run of n_steps.
-
-    Args:
-        n_steps: the run's steps.
-        designs: runs vmapped together on one device (a sweep's batch per device).
-        state_size: the length 2n of one run's state (q, v).
-
-    Returns:
-        ~sqrt(n_steps) (at least 64) up to :data:`CACHED_CHUNK`; for several designs at
-        most what keeps their chunk of states within :data:`BATCH_CHUNK_BYTES` (not below
-        :data:`MIN_BATCH_CHUNK`); longer only to keep at most :data:`MAX_CHECKPOINTS`
-        checkpoints.
-    """
-    chunk = min(max(64, math.ceil(math.sqrt(n_steps))), CACHED_CHUNK)
-    if designs > 1:
-        chunk = min(chunk, max(MIN_BATCH_CHUNK, BATCH_CHUNK_BYTES // (8 * state_size * designs)))
-    return max(chunk, math.ceil(n_steps / MAX_CHECKPOINTS))
 
 
-def default_unroll(contact_law: bool) -> int:
-    """The inner loop's unrolling: 2 for a linear mesh, 1 with a contact law (unrolled, XLA
-    recomputes the law's chain of the first state to store it: 2.5x the step's cost)."""
-    return 1 if contact_law else 2
-
-
-def _steps_forward(unroll, op, z0, xs):
-    def one(z, x):
-        z_next = _step.apply(op, z, x)
-        return z_next, z_next
-
-    return jax.lax.scan(one, z0, xs, unroll=unroll)
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _steps(unroll, op, z0, xs):
-    """States z_1..z_k of k steps from z0 (the final state and the stacked states)."""
-    return _steps_forward(unroll, op, z0, xs)
-
-
-def _steps_fwd(unroll, op, z0, xs):
-    z_end, Z = _steps_forward(unroll, op, z0, xs)
-    return (z_end, Z), (op, z0, xs, Z)
-
-
-def _steps_bwd(unroll, residuals, cotangents):
-    op, z0, xs, Z = residuals
-    ct_end, ct_Z = cotangents
-
-    rows = _step.transposed(op)                  # once for the whole chunk
-
-    # The carry is g_k, the cotangent of step k's result: step k passes S_k^T g_k plus the
-    # direct cotangent of z_k-1 (zero for z_0) to step k - 1. So the addition joins the
-    # transposed step's own output, one operation of XLA's loop fewer a step, and the loop
-    # pays for unrolling (carrying S^T g instead, unrolled by 2, it ran at half speed).
-    # The loop emits g alone (fewer writes per step); the rest follows vectorised.
-    ct_before = jnp.concatenate([jnp.zeros_like(ct_Z[:1]), ct_Z[:-1]])
-
-    def back(g, x):
-        ct_prev, x_k = x
-        return _step.transpose(op, g, x_k, rows) + ct_prev, g
-
-    g_last = ct_end + ct_Z[-1]
-    z0_bar, G = jax.lax.scan(back, g_last, (ct_before, xs), reverse=True, unroll=BACKWARD_UNROLL)
-    before = jnp.concatenate([z0[None], Z[:-1]])   # state entering each step
-    op_bar, xs_bar = _step.cotangents(op, before, G, xs)
-    return op_bar, z0_bar, xs_bar
-
-
-_steps.defvjp(_steps_fwd, _steps_bwd)
-
-
-@jax.custom_batching.custom_vmap
-def _anywhere(flag):
-    """``flag`` (a bool), and under ``jax.vmap`` whether it holds for any design, unbatched:
-    the condition of a reverse pass's ``lax.cond`` that skips work whose cotangents are zero.
-    A batched condition would turn the cond into a select that runs both branches for every
-    design; with this one the branch runs for all designs where any needs it (its
-    cotangents are zero for the others) and is skipped where none does."""
-    return flag
-
-
-@_anywhere.def_vmap
-def _anywhere_vmap(axis_size, in_batched, flag):
-    return (jnp.any(flag) if in_batched[0] else flag), False
-
-
-def _any_nonzero(*cotangents):
-    """Whether an entry of the cotangents is not zero (:func:`_anywhere` under vmap)."""
-    return _anywhere(jnp.any(jnp.stack([jnp.any(c != 0.0) for c in cotangents])))
-
-
-def _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
-    z_end, Z = _steps_forward(unroll, op, z0, xs)
-    q = Z[:, :op.size // 2]
-    y = _channels_of(dofs, obs, q, f_next)
-    # one evaluation of the extremes for both (the checkpoint keeps these very values)
-    extremes = _response.sample_extremes(y, mask)
-    red_out = _response.reduction_update(red, y, mask, extremes=extremes)
-    first_bad = _nonfinite(jnp.asarray(-1), q, -1)   # the chunk's own index, or -1
-    return (z_end, red_out, first_bad), extremes
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1))
-def _fold(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
-    """A chunk's steps from z0 and its channels folded into the reductions red (no power
-    mean): (the last state, the reductions, the first non-finite step of the chunk or -1)."""
-    return _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask)[0]
-
-
-def _fold_fwd(unroll, dofs, op, obs, z0, red, xs, f_next, mask):
-    out, extremes = _fold_forward(unroll, dofs, op, obs, z0, red, xs, f_next, mask)
-    # Named: the chunk's checkpoint keeps them (3 floats a channel), so the reverse pass
-    # runs the steps alone.
-    return out, (op, obs, z0, red, checkpoint_name(extremes, CHUNK_REDUCTIONS), xs, f_next, mask)
-
-
-def _fold_bwd(unroll, dofs, residuals, cotangents):
-    """The reverse pass of :func:`_fold`: the steps once more, the sums' cotangents as
-    matrix products of the states (:func:`wormjax._integrate.response.sums_cotangents`), the extremes'
-    only in a chunk that holds one of them, then :func:`_steps_bwd`."""
-    op, obs, z0, red, extremes, xs, f_next, mask = residuals
-    ct_end, ct_red, _ = cotangents
-    _, Z = _steps_forward(unroll, op, z0, xs)
-    n = op.size // 2
-    q = Z[:, :n]
-    matrix, ref, scaled = _channel_rows(dofs, obs, n)
-
-    def sums():
-        return _response.sums_cotangents(matrix, ref, scaled, q, f_next, mask, ct_red.sum_sq, ct_red.sum)
-
-    def no_sums():
-        return jnp.zeros_like(q), jnp.zeros_like(matrix), jnp.zeros_like(ref), jnp.zeros_like(f_next)
-
-    # The sums' cotangents are the run's own, the same in every chunk (often zero: a peak).
-    q_bar, matrix_bar, ref_bar, f_bar = jax.lax.cond(_any_nonzero(ct_red.sum_sq, ct_red.sum), sums, no_sums)
-    red_bar, extremes_bar = _response.extremes_cotangents(red, extremes, ct_red)
-
-    def extremes_pullback():
-        _, pull = jax.vjp(lambda o, qq, ff: _response.sample_extremes(_channels_of(dofs, o, qq, ff), mask),
-                          obs, q, f_next)
-        return pull(extremes_bar)
-
-    def no_extremes():
-        return jax.tree_util.tree_map(jnp.zeros_like, (obs, q, f_next))
-
-    obs_bar, q_bar_ext, f_bar_ext = jax.lax.cond(_any_nonzero(*extremes_bar), extremes_pullback, no_extremes)
-    if obs is not None:
-        k = len(dofs)
-        obs_bar = dataclasses.replace(obs_bar, matrix=obs_bar.matrix + matrix_bar[k:], ref=obs_bar.ref + ref_bar[k:])
-    Z_bar = jnp.concatenate([q_bar + q_bar_ext, jnp.zeros_like(q)], axis=1)
-    op_bar, z0_bar, xs_bar = _steps_bwd(unroll, (op, z0, xs, Z), (ct_end, Z_bar))
-    return op_bar, obs_bar, z0_bar, red_bar, xs_bar, f_bar + f_bar_ext, None
-
-
-_fold.defvjp(_fold_fwd, _fold_bwd)
 
 
 def steps(op: _step.StepOperator, z0, xs: _step.StepInputs, *, adjoint=CheckpointAdjoint(),
@@ -788,15 +322,10 @@ def steps(op: _step.StepOperator, z0, xs: _step.StepInputs, *, adjoint=Checkpoin
     Returns:
         (z_k, Z): the last state and the (k, 2n) states z_1 .. z_k.
     """
-    if not isinstance(adjoint, ADJOINTS):
-        raise TypeError(f"adjoint must be wormjax._integrate.newmark.CheckpointAdjoint() or DirectAdjoint(), got {adjoint!r}")
-    unroll = default_unroll(isinstance(op, _step.ContactOperator)) if unroll is None else unroll
+    if not isinstance(adjoint, _adjoints.ADJOINTS):
+        raise TypeError(f"adjoint must be wormjax.CheckpointAdjoint() or wormjax.DirectAdjoint(), got {adjoint!r}")
+    unroll = _plan.default_unroll(isinstance(op, _step.ContactOperator)) if unroll is None else unroll
     return adjoint.steps(unroll, op, z0, xs)
-
-
-def _nonfinite(bad, Z, start):
-    row_bad = ~jnp.all(jnp.isfinite(Z), axis=1)
-    return jnp.where((bad < 0) & jnp.any(row_bad), start + 1 + jnp.argmax(row_bad), bad)
 
 
 def _chunk(run: _Run, length: int, keep: bool):
@@ -805,7 +334,7 @@ def _chunk(run: _Run, length: int, keep: bool):
     # a needs all of q and v, and so do a contact law's loads (its dampers).
     keep_full = (plan.history and plan.accelerations) or _has_contact(run)
 
-    # The reverse pass of steps, channels and reductions in one (_fold), where it is written;
+    # The reverse pass of steps, channels and reductions in one (_adjoints.fold), where it is written;
     # not in a run in blocks, whose stepped stretches are short: folded, they slowed its
     # whole program (bench_sweep's one-channel gradient, 12 -> 16 ms).
     fold = (not plan.block and not keep and plan.adjoint.folds and plan.power is None
@@ -815,11 +344,11 @@ def _chunk(run: _Run, length: int, keep: bool):
         z, red, bad = carry
         f = _step.levels(run.system, plan.dt, run.k0 + start + jnp.arange(length + 1))
         mask = start + 1 + jnp.arange(length) >= plan.k_settle
-        z, red, first = _fold(plan.unroll, plan.dofs, op, run.obs, z, red, _step.inputs_at(op, f), f[1:], mask)
+        z, red, first = _adjoints.fold(plan.unroll, plan.dofs, op, run.obs, z, red, _step.inputs_at(op, f), f[1:], mask)
         return (z, red, jnp.where((bad < 0) & (first >= 0), start + 1 + first, bad)), None
 
     if fold:
-        keep_reductions = jax.checkpoint_policies.save_only_these_names(CHUNK_REDUCTIONS)
+        keep_reductions = jax.checkpoint_policies.save_only_these_names(_adjoints.CHUNK_REDUCTIONS)
         return jax.checkpoint(folded, prevent_cse=False, policy=keep_reductions)
 
     def chunk(carry, start):
@@ -835,7 +364,7 @@ def _chunk(run: _Run, length: int, keep: bool):
         mask = start + 1 + jnp.arange(length) >= plan.k_settle
         channels = _channels(run, Z, f_next)
         red = _response.reduction_update(red, channels, mask, plan.power)
-        bad = _nonfinite(bad, Z, start)
+        bad = _response.first_nonfinite(bad, Z, start)
         rec = None
         if keep:
             pick = slice(plan.every - 1, None, plan.every)
@@ -897,95 +426,6 @@ def _stepped_segment(run: _Run, carry, k0: int, k1: int, keep: bool):
     return carry, records
 
 
-def _chain_forward(unroll, op, powers, level_rows, high, z0, branch, windows):
-    """The blocks of a chunk one after another: (the state after the last, the first state
-    of each block (J, 2n), the samples of the stepped blocks (J, b, c), zero elsewhere)."""
-    b, c = windows.shape[-1] - 1, level_rows.shape[-2]
-
-    def stepped(z, f):
-        z_end, Z = _steps_forward(unroll, op, z, _step.inputs_at(op, f))
-        return z_end, _blocks.stepped_samples(level_rows, high, Z, f[1:])
-
-    def at_level(branch):
-        return lambda z, f: (_blocks.advance(powers, branch, z), jnp.zeros((b, c)))
-
-    def one(z, x):
-        branch, f = x
-        z_next, Y = jax.lax.switch(branch, [stepped, at_level(1), at_level(2)], z, f)
-        return z_next, (z, Y)
-
-    z_end, (starts, Y) = jax.lax.scan(one, z0, (branch, windows))
-    return z_end, starts, Y
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _block_chain(unroll, op, powers, level_rows, high, z0, branch, windows):
-    """:func:`_chain_forward` with a hand-written reverse pass (below)."""
-    return _chain_forward(unroll, op, powers, level_rows, high, z0, branch, windows)
-
-
-def _block_chain_fwd(unroll, op, powers, level_rows, high, z0, branch, windows):
-    z_end, starts, stepped = _chain_forward(unroll, op, powers, level_rows, high, z0, branch, windows)
-    # Named, in the output too (the reverse pass of the samples reads them): the chunk's checkpoint
-    # keeps the block starts instead of running the blocks again.
-    starts = checkpoint_name(starts, BLOCK_STARTS)
-    return (z_end, starts, stepped), (op, powers, level_rows, high, starts, branch, windows)
-
-
-def _block_chain_bwd(unroll, residuals, cotangents):
-    """Backwards through the blocks: a block at a level is one product with the transposed
-    G^b, a stepped block is stepped again and transposed as a chunk of steps is
-    (:func:`_steps_bwd`). The cotangents of the two G^b follow as matrix products of the
-    block starts and the cotangents after each block; those of op and the level rows from
-    the stepped blocks alone, in a second loop over just those blocks (carried through
-    every block's switch, they would be copied at every block)."""
-    op, powers, level_rows, high, starts, branch, windows = residuals
-    end_bar, starts_bar, Y_bar = cotangents
-    m = op.size
-
-    def stepped_block(lam, f, z, Yb):
-        """The block's (op, level rows, first state) cotangents from the one after it."""
-        xs = _step.inputs_at(op, f)
-        _, Z = _steps_forward(unroll, op, z, xs)
-        _, samples_vjp = jax.vjp(lambda Z, R: _blocks.stepped_samples(R, high, Z, f[1:]), Z, level_rows)
-        Z_bar, R_bar = samples_vjp(Yb)
-        op_steps, z_bar, xs_bar = _steps_bwd(unroll, (op, z, xs, Z), (lam, Z_bar))
-        # the steps' Sherman-Morrison weights read op.flexibility
-        (op_inputs,) = jax.vjp(lambda o: _step.inputs_at(o, f), op)[1](xs_bar)
-        return jax.tree_util.tree_map(jnp.add, op_steps, op_inputs), R_bar, z_bar
-
-    def at_level(branch):
-        return lambda lam, f, z, Yb: powers[branch - 1][:m, :m].T @ lam
-
-    def stepped_start(lam, f, z, Yb):
-        return stepped_block(lam, f, z, Yb)[2]   # the other cotangents: in the second loop
-
-    def one(lam, x):
-        branch, f, z, z_bar, Yb = x
-        lam_before = jax.lax.switch(branch, [stepped_start, at_level(1), at_level(2)], lam, f, z, Yb)
-        return lam_before + z_bar, lam
-
-    z0_bar, after = jax.lax.scan(one, end_bar, (branch, windows, starts, starts_bar, Y_bar), reverse=True)
-    x = _blocks.augment(starts)
-    pad = jnp.zeros((1, m + 1))
-    powers_bar = jnp.stack([jnp.concatenate([(after * (branch == k)[:, None]).T @ x, pad]) for k in (1, 2)])
-    # The stepped blocks again, from the cotangents after them: op's and the rows' parts.
-    count = jnp.sum(branch == _blocks.STEPPED)
-    (which,) = jnp.nonzero(branch == _blocks.STEPPED, size=branch.shape[0], fill_value=0)
-
-    def again(i, acc):
-        j = which[i]
-        op_j, rows_j, _ = stepped_block(after[j], windows[j], starts[j], Y_bar[j])
-        return jax.tree_util.tree_map(jnp.add, acc, (op_j, rows_j))
-
-    zero = (jax.tree_util.tree_map(jnp.zeros_like, op), jnp.zeros_like(level_rows))
-    op_bar, rows_bar = jax.lax.fori_loop(0, count, again, zero)
-    return op_bar, powers_bar, rows_bar, jnp.zeros_like(high), z0_bar, None, jnp.zeros_like(windows)
-
-
-_block_chain.defvjp(_block_chain_fwd, _block_chain_bwd)
-
-
 def _block_chunk(run: _Run, count: int):
     """The checkpointed body that advances ``count`` blocks (:mod:`wormjax.blocks`) from
     step ``start``; it also carries the first block whose samples or last state are not
@@ -1002,7 +442,7 @@ def _block_chunk(run: _Run, count: int):
         windows = f[offsets[:, None] + jnp.arange(b + 1)]
         z, starts, stepped = chain(plan.unroll, op, t.powers, t.level_rows, t.high, z, branch, windows)
         mask = (start + 1 + jnp.arange(count * b) >= plan.k_settle).reshape(count, b)
-        Y = checkpoint_name(_blocks.samples(t, branch, starts, stepped), BLOCK_SAMPLES)
+        Y = checkpoint_name(_blocks.samples(t, branch, starts, stepped), _adjoints.BLOCK_SAMPLES)
         # Summed block by block, as a run's chunks of steps are: one reduction over the whole
         # chunk summed in another order for another number of designs vmapped together (the
         # RMS of a sweep moved by 1 ulp between 4 designs on one device and 2 on each of two).
@@ -1017,7 +457,7 @@ def _block_chunk(run: _Run, count: int):
 
     # The block starts and samples are kept (about (2n / b + c) floats a step): the reverse
     # pass then recomputes only what is cheap, not the blocks themselves.
-    keep = jax.checkpoint_policies.save_only_these_names(BLOCK_STARTS, BLOCK_SAMPLES)
+    keep = jax.checkpoint_policies.save_only_these_names(_adjoints.BLOCK_STARTS, _adjoints.BLOCK_SAMPLES)
     return jax.checkpoint(chunk, prevent_cse=False, policy=keep)
 
 
@@ -1030,9 +470,9 @@ def _first_nonfinite_in_block(run: _Run, bad, start, state):
     plan = run.plan
     b = 2 * plan.block
     f = _step.levels(run.system, plan.dt, run.k0 + jnp.maximum(start, 0) + jnp.arange(b + 1))
-    _, Z = _steps_forward(plan.unroll, run.op, jax.lax.stop_gradient(state), _step.inputs_at(run.op, f))
+    _, Z = _adjoints.steps_forward(plan.unroll, run.op, jax.lax.stop_gradient(state), _step.inputs_at(run.op, f))
     # The displacements, as the steps' check of a run that keeps no velocities.
-    found = _nonfinite(jnp.asarray(-1), Z[:, : run.op.size // 2], start)
+    found = _response.first_nonfinite(jnp.asarray(-1), Z[:, : run.op.size // 2], start)
     return jnp.where((bad < 0) & (start >= 0), jnp.where(found >= 0, found, start + b), bad)
 
 
@@ -1065,8 +505,6 @@ def _report_steps(done, *, total):
         _progress_sink[-1](d / total, d, total)
 
 
-
-
 def _segment_chunk(length: int, target: int, unit: int, fit: bool) -> int:
     """Chunk length for a segment: a multiple of ``unit`` near ``target``; with ``fit``, one
     that divides the segment if there is one within a factor 2 (no remainder chunk to
@@ -1094,7 +532,7 @@ def _block_tables(run: _Run) -> _blocks.Tables:
     return _blocks.tables(run.op, rows, low, high, run.plan.block)
 
 
-def _run_impl(system, op, q0, v0, obs, load, k0, plan: _Plan) -> Response:
+def _run_impl(system, op, q0, v0, obs, load, k0, plan: _plan.Plan) -> Response:
     run = _Run(system=system, op=op, obs=obs, load=load, plan=plan, k0=k0)
     if plan.block:
         run = run._replace(tables=_block_tables(run))

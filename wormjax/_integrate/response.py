@@ -524,3 +524,34 @@ def combine_stats(parts) -> Stats:
                  rms=jnp.sqrt(sum(w * p.rms ** 2 for w, p in zip(weight, parts))),
                  mean=sum(w * p.mean for w, p in zip(weight, parts)),
                  names=names, smooth_peak=smooth, count=total, power=power)
+
+
+def kept_index(dofs: tuple, n: int):
+    # All DOFs kept: plain slicing, no gather.
+    return slice(None) if dofs == tuple(range(n)) else np.asarray(dofs, dtype=int)
+
+
+def channel_rows(dofs: tuple, obs: Observables | None, n: int):
+    """(matrix, ref, scaled) with the channels ``s (q @ matrix.T - ref)`` of
+    :func:`channels_of`: rows of the identity for the kept DOFs, then the observables."""
+    eye = jnp.eye(n)[np.asarray(dofs, dtype=int)]
+    kept = np.zeros(len(dofs), dtype=bool)
+    if obs is None:
+        return eye, jnp.zeros(len(dofs)), kept
+    scaled = np.broadcast_to(np.asarray(obs.scaled, dtype=bool), (obs.size,))
+    return (jnp.concatenate([eye, obs.matrix]), jnp.concatenate([jnp.zeros(len(dofs)), obs.ref]),
+            np.concatenate([kept, scaled]))
+
+
+def channels_of(dofs: tuple, obs: Observables | None, q, f, loads=None):
+    """The reduced channels of displacements q (k, n) at levels f (k,): those of a linear
+    mesh, or with a contact law's mesh loads (:meth:`Observables.values`)."""
+    parts = [q[..., kept_index(dofs, q.shape[-1])]]
+    if obs is not None:
+        parts.append(obs.values(q, f, loads))
+    return jnp.concatenate(parts, axis=-1)
+
+
+def first_nonfinite(bad, Z, start):
+    row_bad = ~jnp.all(jnp.isfinite(Z), axis=1)
+    return jnp.where((bad < 0) & jnp.any(row_bad), start + 1 + jnp.argmax(row_bad), bad)

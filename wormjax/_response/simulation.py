@@ -18,6 +18,7 @@ from wormjax._integrate import newmark as _newmark
 from wormjax._model import params as _params
 from wormjax._periodic import stability as _stability
 from wormjax._response import drive as _drive
+from wormjax._integrate import plan as _plan
 
 
 
@@ -46,8 +47,8 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
         linear mesh only: a contact law's drive is not a linear periodic system; its
         operating state and that state's stability are :func:`steady_state`'s).
     progress: callable(fraction, steps_done, total) called between chunks.
-    chunk_steps: steps per checkpointed chunk (None: :func:`wormjax._integrate.newmark.default_chunk`).
-    Under ``jax.vmap`` of B runs, ``newmark.default_chunk(n_steps, designs=B)`` keeps the B
+    chunk_steps: steps per checkpointed chunk (None: :func:`wormjax._integrate.plan.default_chunk`).
+    Under ``jax.vmap`` of B runs, ``plan.default_chunk(n_steps, designs=B)`` keeps the B
     runs' states of a chunk in the cache (``wormjax.sweep`` does so itself): a 64-point
     sweep of one peak ran 1.3-1.7x faster so; with every channel reduced, as here, the
     channels' work dominates and 64 runs gain about 3 %.
@@ -126,7 +127,7 @@ def _segments(assembly, static, save, *, t_end, dt, gamma, beta, q0, v0, progres
     if not _checks.is_integer(segment_steps) or segment_steps < 1 or segment_steps % save.every:
         raise ValueError(f"segment_steps must be a positive multiple of every = {save.every}, "
                          f"got {segment_steps!r}")
-    n_total = _newmark.step_count(t_end, dt)
+    n_total = _plan.step_count(t_end, dt)
     parts, k, out = [], 0, None
     while k < n_total:
         stop = min(k + int(segment_steps), n_total)

@@ -5,6 +5,7 @@ end to end in a results folder.
 Small sizes: 200 steps per mesh period for the operating state, 0.01 s runs from rest.
 """
 
+import hashlib
 import json
 import math
 import os
@@ -135,8 +136,11 @@ def _command(tmp_path, *argv):
     out = tmp_path / argv[0]
     assert cli.main([*argv, "--out", str(out)]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
-    for name, entry in manifest["files"].items():
-        assert os.path.getsize(out / name) == entry["size"], name
+    assert manifest["files"]
+    for entry in manifest["files"]:
+        path = out / entry["name"]
+        assert os.path.getsize(path) == entry["size"], entry["name"]
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == entry["sha256"], entry["name"]
     return out
 
 

@@ -35,6 +35,7 @@ def test_steady_jacfwd_equals_grad(paper):
     assert forward == pytest.approx(reverse, rel=1e-10)
 
 
+@pytest.mark.slow   # a long compilation; the default suite keeps one check per mode
 def test_transient_jacfwd_with_direct_adjoint_equals_grad(paper):
     def f(mu, adjoint):
         return wormjax.peak_amplitude(paper.replace(mu=mu), "theta_gy", response="transient", t_end=T_END,
@@ -53,6 +54,7 @@ def test_jacfwd_without_the_forward_adjoint_names_the_option(paper):
         jax.jacfwd(f)(0.06)
 
 
+@pytest.mark.slow   # a long compilation; the default suite keeps one check per mode
 def test_steady_hessian_against_central_differences_of_the_gradient(paper):
     # u = (mu, k_w / 1e8, k_g / 1e8): the three of one order; the smooth peak is smooth.
     def f(u):
@@ -69,6 +71,7 @@ def test_steady_hessian_against_central_differences_of_the_gradient(paper):
     np.testing.assert_allclose(H, H_fd, rtol=1e-4, atol=1e-6 * np.abs(H).max())
 
 
+@pytest.mark.slow   # a long compilation; the default suite keeps one check per mode
 def test_jvp_under_vmap_equals_a_loop(paper):
     mus = jnp.array([0.05, 0.055, 0.06])   # stable: the bronze drive loses its orbit near 0.069
     tangents = jnp.array([1.0, -0.5, 2.0])
@@ -81,6 +84,7 @@ def test_jvp_under_vmap_equals_a_loop(paper):
         assert float(batched[1][i]) == pytest.approx(float(tangent), rel=1e-10)
 
 
+@pytest.mark.slow   # a long compilation; the default suite keeps one check per mode
 def test_jit_over_traced_params_needs_no_extra_argument(paper):
     # The default steps per period are known with every leaf of Params traced; the gradient
     # equals that of a program where only mu is traced (the rest constants).

@@ -62,7 +62,8 @@ def test_print_config_round_trips(tmp_path, capsys):
     path = tmp_path / "c.toml"
     path.write_text(out)
     assert config_reader.load(path) == common.build_config(cli.build_parser().parse_args(["simulate", "--wheel", "cast_iron"]))
-    assert tomllib.loads(out)["params"]["k_g"] == 0.35e8
+    # the wheel's k_g is a comment: the file follows a later change of wheel
+    assert "k_g" not in tomllib.loads(out)["params"] and "# k_g = 35000000.0  # N/m" in out
     assert not (tmp_path / "results").exists()
 
 
@@ -72,8 +73,28 @@ def test_config_file_and_param_override(tmp_path, capsys):
                     'settle_time = 0.01\n')
     rc, _, err = run(["simulate", "--config", str(path), "--quiet", "--out", str(tmp_path / "r")], capsys)
     assert rc == 0, err
-    resolved = tomllib.loads((tmp_path / "r" / "config.toml").read_text())
-    assert resolved["params"]["mu"] == 0.06 and resolved["params"]["k_g"] == 0.35e8
+    written = config_reader.load(tmp_path / "r" / "config.toml")
+    assert float(written.params.mu) == 0.06 and float(written.params.k_g) == 0.35e8
+    assert written == config_reader.load(path)
+
+
+def test_an_edited_print_config_runs_the_drive_of_the_flags(tmp_path, capsys):
+    # the printed file with its wheel and one parameter changed: the Floquet radius of the
+    # run is the one of the same drive given by flags, not the bronze drive's
+    rc, text, _ = run(["simulate", "--print-config"], capsys)
+    assert rc == 0
+    path = tmp_path / "run.toml"
+    path.write_text(text.replace('wheel = "bronze"', 'wheel = "cast_iron"').replace("# mu = 0.05  # -", "mu = 0.07"))
+    short = ["--t-end", "0.01", "--dt", "1e-5", "--quiet", "--history", "off"]
+    radius = {}
+    for name, options in (("file", ["--config", str(path)]), ("flags", ["--wheel", "cast_iron", "--param", "mu=0.07"]),
+                          ("bronze", ["--param", "mu=0.07"])):
+        rc, out, err = run(["simulate", *options, *short, "--out", str(tmp_path / name)], capsys)
+        assert rc == 0, err
+        radius[name] = json.loads((tmp_path / name / "summary.json").read_text())["floquet"]["radius"]
+        assert ("cast_iron wheel" in out) == (name != "bronze")
+    assert radius["file"] == radius["flags"]
+    assert abs(radius["file"] - radius["bronze"]) > 1e-3
 
 
 def test_modes(tmp_path, capsys):

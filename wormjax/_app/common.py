@@ -173,6 +173,11 @@ def results_folder(args, default: str):
     return folder
 
 
+def announce(args, cfg) -> None:
+    """Say which drive runs (:func:`describe`) before the work starts."""
+    say(args, describe(cfg))
+
+
 def finish(args, folder, cfg, **extra):
     """Complete the results folder: manifest.json with the command line, the version and
     the resolved configuration, then the rename into place."""
@@ -356,5 +361,45 @@ def check_disk(args, cfg, est: dict, *, every: int = 1) -> None:
 
 
 def config_header(cfg) -> str:
-    return (f"wormjax configuration: preset {cfg.preset}, wheel {cfg.wheel}, formulation {cfg.formulation}, "
-            f"contact {cfg.contact} (from {cfg.source})")
+    """The first comment lines of a configuration file written by wormjax: what runs."""
+    return f"wormjax configuration (from {cfg.source})\n{describe(cfg)}"
+
+
+def describe(cfg) -> str:
+    """One line naming the drive that runs: the preset, the wheel, the mesh, the contact law
+    and, by the rule that a [params] value replaces the preset's and the wheel's, every
+    value set apart from them with the value it replaces."""
+    from wormjax._app import config as _config
+    from wormjax._model.params import field_info
+
+    units = {info["name"]: info["unit"] for info in field_info()}
+    text = (f"drive: {cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh, {cfg.contact} contact")
+    changed = _config.changes(cfg)
+    if changed:
+        parts = []
+        for name, (value, default) in changed.items():
+            unit = "" if units[name] == "-" else f" {units[name]}"
+            whose = f"the {cfg.wheel} wheel's" if name == "k_g" else "the preset's"
+            parts.append(f"{name} = {value:.6g}{unit} (replaces {whose} {default:.6g})")
+        text += "; set in [params]: " + ", ".join(parts)
+    return text
+
+
+def drive_label(cfg) -> str:
+    """The drive in a figure's title: ``"paper preset, bronze wheel, consistent mesh"``,
+    with the names of the parameters set apart from the preset."""
+    from wormjax._app import config as _config
+
+    changed = list(_config.changes(cfg))
+    shown = ", ".join(changed[:3]) + (f" and {len(changed) - 3} more" if len(changed) > 3 else "")
+    label = f"{cfg.preset} preset, {cfg.wheel} wheel"
+    if changed:
+        label += f" ({shown} set)"
+    return f"{label}, {cfg.formulation} mesh"
+
+
+def config_text(cfg) -> str:
+    """The configuration file of a run (``--print-config``, the results folder's config.toml)."""
+    from wormjax._app import config as _config
+
+    return _config.dumps_config(cfg, header=config_header(cfg))

@@ -73,7 +73,11 @@ parameters and of the shapes are those of :func:`wormjax._model.params.validate`
 
 :func:`resolve` gives the complete configuration (every parameter in SI, the shape,
 every default) as a plain dict; :func:`dumps_toml` writes it as TOML, and loading that
-back reproduces the same :class:`Config`.
+back reproduces the same :class:`Config`. :func:`dumps_config` writes the file a user edits
+(``--print-config``, a results folder's config.toml): [params] holds only the values that
+differ from the preset and wheel, every other value a comment with its unit. A value set in
+[params] replaces the preset's and the wheel's (the wheel sets only ``k_g``); :func:`changes`
+lists them, and the command line states them.
 
 Example:
     >>> from wormjax._app import config
@@ -316,3 +320,102 @@ def dumps_toml(resolved: Mapping, *, header: str | None = None) -> str:
     ``header``: text written first as ``#`` comment lines."""
     lines = [f"# {text}".rstrip() for text in header.splitlines()] if header else []
     return "\n".join(lines + [tomli_w.dumps(plain_values(resolved))]).rstrip("\n") + "\n"
+
+
+# --- the file a user edits ----------------------------------------------------------------
+
+
+def preset_params(config: Config) -> Params:
+    """The parameters of the configuration's preset and wheel, before any [params] value."""
+    return _presets.preset(config.preset, wheel=config.wheel)
+
+
+def changes(config: Config) -> dict:
+    """The parameters set apart from the preset and wheel.
+
+    Returns:
+        ``{field: (value, preset's value)}`` in SI, for every scalar field that differs
+        from :func:`preset_params`, in the order of ``SCALAR_FIELDS``.
+    """
+    base = preset_params(config)
+    out = {}
+    for name in SCALAR_FIELDS:
+        value, default = float(getattr(config.params, name)), float(getattr(base, name))
+        if value != default:
+            out[name] = (value, default)
+    return out
+
+
+def _unit_note(name: str, value: float) -> str:
+    """``"rad/s (1500 rpm)"``: a field's unit, with degrees or rpm beside rad and rad/s."""
+    from wormjax._model.params import DEGREE, RPM, field_info
+
+    unit = next(info["unit"] for info in field_info() if info["name"] == name)
+    if unit == "rad":
+        return f"rad ({value / DEGREE:.8g} deg)"
+    if unit == "rad/s":
+        return f"rad/s ({value / RPM:.8g} rpm)"
+    return unit
+
+
+def _line(key: str, value, comment: str = "") -> str:
+    value = plain_values(value)
+    if isinstance(value, list):   # on one line, as a user reads and edits it
+        text = f"{key} = [" + ", ".join(tomli_w.dumps({"v": v}).split("=", 1)[1].strip() for v in value) + "]"
+    else:
+        text = tomli_w.dumps({key: value}).strip()
+    return f"{text}  # {comment}" if comment else text
+
+
+def dumps_config(config: Config, *, header: str | None = None) -> str:
+    """The configuration as the TOML file a user edits: ``preset``, ``wheel``,
+    ``formulation`` and ``contact``, then in [params] only the values that differ from
+    that preset and wheel (each with its unit and the preset's value), every other
+    resolved value as a comment with its unit, and the remaining sections in full.
+
+    Changing the wheel or the preset in the file changes every value it does not set;
+    loading the text back gives the same :class:`Config`.
+
+    Args:
+        config: the checked configuration.
+        header: text written first as ``#`` comment lines.
+
+    Returns:
+        The TOML text.
+    """
+    lines = [f"# {text}".rstrip() for text in header.splitlines()] if header else []
+    lines += ["# [params] sets only what differs from the preset and wheel; the lines commented out are",
+              "# their values (SI), which follow a change of preset or wheel. A value set in [params]",
+              "# replaces the preset's and the wheel's (the wheel sets only k_g).",
+              _line("preset", config.preset, ", ".join(PRESETS)),
+              _line("wheel", config.wheel, ", ".join(WHEELS) + "; sets k_g"),
+              _line("formulation", config.formulation),
+              _line("contact", config.contact), "", "[params]"]
+    changed = changes(config)
+    base = preset_params(config)
+    for name in changed:
+        value, default = changed[name]
+        lines.append(_line(name, value, f"{_unit_note(name, value)}; the preset's: {default!r}"))
+    for name in SCALAR_FIELDS:
+        if name not in changed:
+            value = float(getattr(base, name))
+            lines.append("# " + _line(name, value, _unit_note(name, value)))
+    shape = _fluctuation.to_config(config.params.fluctuation)
+    preset_shape = _fluctuation.to_config(base.fluctuation)
+    lines.append("")
+    if shape != preset_shape:
+        lines += [tomli_w.dumps({"fluctuation": plain_values(shape)}).strip()]
+    else:
+        lines += ["# [fluctuation]  (the preset's shape f(t), pairs in contact)"]
+        lines += ["# " + _line(k, v) for k, v in plain_values(preset_shape).items()]
+    units = dict(t_end="s", dt="s", settle_time="s", every="steps per kept sample")
+    lines += ["", "[simulation]"]
+    lines += [_line(k, v, units.get(k, "")) for k, v in config.simulation.to_dict().items()]
+    rest = {}
+    if config.sweep is not None:
+        rest["sweep"] = config.sweep.to_dict()
+    if config.tune is not None:
+        rest["tune"] = config.tune.to_dict()
+    if rest:
+        lines += ["", tomli_w.dumps(plain_values(rest)).strip()]
+    return "\n".join(lines) + "\n"

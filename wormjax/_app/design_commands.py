@@ -73,6 +73,7 @@ def cmd_sweep(args) -> int:
     est = common.check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size,
                           response=cfg.sweep.response)
     folder = common.results_folder(args, "results/sweep")
+    common.announce(args, cfg)
     rows, metrics = run_sweep(cfg, progress=common.progress_bar(args, f"sweep ({cfg.sweep.size} runs)"))
     names = list(cfg.sweep.names)
     header = names + metrics
@@ -91,8 +92,8 @@ def cmd_sweep(args) -> int:
                  for label, g in groups.items()}
     fig = plots.sweep_curves(xs, {metric_label(m): c for m, c in curves.items()}, xlabel=param_label(x_name),
                              stability=stability,
-                             title=f"sweep of {', '.join(names)}: {cfg.preset} preset, {cfg.wheel} wheel, "
-                                   f"{cfg.formulation} mesh, {response_text(cfg, cfg.sweep.response)}")
+                             title=f"sweep of {', '.join(names)}: {common.drive_label(cfg)}, "
+                                   f"{response_text(cfg, cfg.sweep.response)}")
     folder.write_figure("sweep.png", fig)
     plots.close(fig)
     text = summary_table(rows, header, title=f"sweep ({cfg.sweep.mode}, {len(rows)} runs)")
@@ -168,6 +169,7 @@ def cmd_tune(args) -> int:
     check_response_flags(args, tc.response)
     est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
     folder = common.results_folder(args, "results/tune")
+    common.announce(args, cfg)
     progress = common.progress_bar(args, f"tune ({tc.iterations} iterations)")
     result = tune.tune(cfg.params, tc.parameters, channel=tc.channel, bounds=bounds, iterations=tc.iterations,
                        learning_rate=tc.learning_rate, formulation=cfg.formulation, contact=cfg.contact,
@@ -263,6 +265,7 @@ def cmd_response(args) -> int:
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
     est = common.check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
     folder = common.results_folder(args, "results/response")
+    common.announce(args, cfg)
     result = speed.speed_response(cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt,
                                   formulation=cfg.formulation,
                                   progress=common.progress_bar(args, f"speed response ({len(speeds)} speeds)"))
@@ -277,8 +280,8 @@ def cmd_response(args) -> int:
         unstable_speeds_rpm=unstable, resonances=result.resonances,
         dynamic_factor_max=float(np.nanmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor))
         else None))
-    fig = plots.speed_response(result, title=f"speed response: {cfg.preset} preset, {cfg.wheel} wheel, "
-                                             f"{cfg.formulation} mesh, operating state, dt <= "
+    fig = plots.speed_response(result, title=f"speed response: {common.drive_label(cfg)}, "
+                                             f"operating state, dt <= "
                                              f"{cfg.simulation.dt:g} s")
     folder.write_figure("speed_response.png", fig)
     plots.close(fig)
@@ -313,6 +316,7 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     est = common.check_resources(args, slowest, "response", history=False,
                           points=2 * len(speeds) * periods + CONTINUATION_PERIODS, response="steady")
     folder = common.results_folder(args, "results/response")
+    common.announce(args, cfg)
     # the branch options given on the command line; contact_speed_response's defaults for the rest
     branch = {name: value for name, value in (("max_points", args.max_points), ("periods", args.periods),
                                               ("accept_residual", args.accept_residual)) if value is not None}
@@ -334,7 +338,7 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     summary = result.summary()
     folder.write_json(common.SUMMARY_JSON, dict(summary, folds=result.folds, resonances=result.resonances))
     fig = plots.contact_speed_response(
-        result, title=f"speed response: {cfg.preset} preset, {cfg.wheel} wheel, {cfg.contact} contact, "
+        result, title=f"speed response: {common.drive_label(cfg)}, {cfg.contact} contact, "
                       f"{result.settings['steps_per_period']} steps per mesh period")
     folder.write_figure("speed_response.png", fig)
     plots.close(fig)

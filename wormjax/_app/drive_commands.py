@@ -71,22 +71,22 @@ def summary_text(summary: dict) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from wormjax._app import config as _config
     from wormjax._app import plots
 
     cfg = common.build_config(args)
     if args.print_config:
-        sys.stdout.write(_config.dumps_toml(_config.resolve(cfg), header=common.config_header(cfg)))
+        sys.stdout.write(common.config_text(cfg))
         return 0
     history = args.history != "off"
     every = common.history_every(cfg.simulation, args)
     est = common.check_resources(args, cfg, "simulate", every=every, history=history)
     folder = common.results_folder(args, "results/simulate")
+    common.announce(args, cfg)
     if est["streamed"]:
         return simulate_streamed(args, cfg, folder, est, every)
     response, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every, history=history)
     folder.write_json(common.SUMMARY_JSON, summary)
-    folder.write_text(common.CONFIG_TOML, _config.dumps_toml(_config.resolve(cfg), header=common.config_header(cfg)))
+    folder.write_text(common.CONFIG_TOML, common.config_text(cfg))
     text = summary_text(summary)
     if history:
         text += (f"\nhistory.npz: every {every} steps ({every * cfg.simulation.dt:g} s), with the min and max "
@@ -110,7 +110,7 @@ def cmd_simulate(args) -> int:
     series = {d: vib[:, names.index(d)] for d in shown}
     fig = plots.time_histories(t, series, settle_time=cfg.simulation.settle,
                                envelopes={d: envelope[d] for d in shown} if every > 1 else None,
-                               title=f"{cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh: "
+                               title=f"{common.drive_label(cfg)}: "
                                      "vibration about equilibrium")
     folder.write_figure("time_histories.png", fig)
     plots.close(fig)
@@ -140,7 +140,6 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
         args: the command line. cfg: the configuration. folder: the checked results folder.
         est: the :func:`wormjax._app.common.estimate` (streamed). every: steps per history sample.
     """
-    from wormjax._app import config as _config
     from wormjax._app import plots
     from wormjax._app.output import open_npz_member
 
@@ -165,7 +164,7 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
                                        memory_limit_bytes=est["memory_limit_bytes"])
     path = stream.close()
     folder.write_json(common.SUMMARY_JSON, summary)
-    folder.write_text(common.CONFIG_TOML, _config.dumps_toml(_config.resolve(cfg), header=common.config_header(cfg)))
+    folder.write_text(common.CONFIG_TOML, common.config_text(cfg))
     text = summary_text(summary) + (
         f"\nhistory.npz: every {every} steps ({every * cfg.simulation.dt:g} s), with the min and max over each "
         f"sample's {every} steps (vibration_min/max, F_n_min/max) reaching the peaks above; streamed to disk "
@@ -179,7 +178,7 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
     fig = plots.time_histories(t_plot, {d: series[:, j] for j, d in enumerate(shown)},
                                settle_time=cfg.simulation.settle,
                                envelopes={d: (low[:, j], high[:, j]) for j, d in enumerate(shown)},
-                               title=f"{cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh: "
+                               title=f"{common.drive_label(cfg)}: "
                                      f"vibration about equilibrium ({len(t_plot)} of {len(t)} samples drawn)")
     folder.write_figure("time_histories.png", fig)
     plots.close(fig)
@@ -264,6 +263,7 @@ def cmd_modes(args) -> int:
     if args.harmonics < 1:
         raise common.UsageError(f"--harmonics {args.harmonics}: must be >= 1")
     folder = common.results_folder(args, "results/modes")
+    common.announce(args, cfg)
     res = modes_result(cfg, harmonics=args.harmonics)
     m = res["modes"]
     rows = []
@@ -316,7 +316,7 @@ def check_text(cfg) -> tuple[str, dict]:
     from wormjax._app.output import summary_table
     from wormjax._model.params import field_info
 
-    lines = [f"Geometry check of preset {cfg.preset} ({cfg.wheel} wheel):"]
+    lines = [common.describe(cfg), "", f"Geometry check of preset {cfg.preset} ({cfg.wheel} wheel):"]
     found = geometry.check(cfg.params)
     lines += [f"  - {line}" for line in found] or ["  consistent"]
     rows = []

@@ -1,0 +1,91 @@
+"""The configuration a user edits: ``--print-config`` and the drive that runs from the file
+against the same drive given by flags (no computation: the checked configurations)."""
+
+import tomllib
+
+import pytest
+
+from wormjax._app import cli
+from wormjax._app import common
+from wormjax._app import config as C
+from wormjax._app import config_reader as R
+
+
+def from_flags(*argv):
+    """The configuration ``wormjax simulate ARGV`` runs."""
+    return common.build_config(cli.build_parser().parse_args(["simulate", *argv]))
+
+
+def printed(capsys, *argv) -> str:
+    assert cli.main(["simulate", "--print-config", *argv]) == 0
+    return capsys.readouterr().out
+
+
+def edited(tmp_path, text, *replacements):
+    """The file ``text`` with each (old, new) replaced once, as a user edits it; its configuration."""
+    for old, new in replacements:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    path = tmp_path / "run.toml"
+    path.write_text(text)
+    return from_flags("--config", str(path))
+
+
+WHEEL = ('wheel = "bronze"', 'wheel = "cast_iron"')
+PRESET = ('preset = "paper"', 'preset = "consistent"')
+MU = ("# mu = 0.05  # -", "mu = 0.07")
+
+
+@pytest.mark.parametrize("edits, flags", [
+    ((WHEEL,), ["--wheel", "cast_iron"]),
+    ((PRESET,), ["--preset", "consistent"]),
+    ((MU,), ["--param", "mu=0.07"]),
+    ((WHEEL, MU), ["--wheel", "cast_iron", "--param", "mu=0.07"]),
+    ((PRESET, WHEEL, MU), ["--preset", "consistent", "--wheel", "cast_iron", "--param", "mu=0.07"]),
+])
+def test_an_edited_print_config_runs_the_drive_the_flags_give(tmp_path, capsys, edits, flags):
+    cfg = edited(tmp_path, printed(capsys), *edits)
+    expected = from_flags(*flags)
+    assert cfg == expected
+    assert float(cfg.params.k_g) == float(expected.params.k_g)
+    assert cfg.params.to_dict() == expected.params.to_dict()
+
+
+def test_the_wheel_changes_k_g_in_a_printed_file(tmp_path, capsys):
+    cfg = edited(tmp_path, printed(capsys), WHEEL)
+    assert float(cfg.params.k_g) == 0.35e8 and cfg.wheel == "cast_iron"
+    # a file printed with changes keeps them and follows the new wheel for the rest
+    text = printed(capsys, "--param", "mu=0.07", "--param", "worm_speed_rpm=1200")
+    assert tomllib.loads(text)["params"].keys() == {"mu", "worm_speed"}
+    cfg = edited(tmp_path, text, WHEEL)
+    assert cfg == from_flags("--wheel", "cast_iron", "--param", "mu=0.07", "--param", "worm_speed_rpm=1200")
+
+
+@pytest.mark.parametrize("flags", [[], ["--wheel", "cast_iron"], ["--preset", "consistent", "--param", "k_g=4e7"],
+                                   ["--contact", "backlash", "--param", "backlash=2e-4", "--t-end", "0.5"]])
+def test_print_config_reads_back_the_same_configuration(tmp_path, capsys, flags):
+    text = printed(capsys, *flags)
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    assert R.load(path) == from_flags(*flags)
+
+
+def test_print_config_names_every_resolved_value_with_its_unit(capsys):
+    text = printed(capsys, "--param", "mu=0.07")
+    assert "mu = 0.07  # -; the preset's: 0.05" in text
+    assert "# k_g = 50000000.0  # N/m" in text
+    assert "# worm_speed = 157.07963267948966  # rad/s (1500 rpm)" in text
+    assert "t_end = 2.0  # s" in text
+    assert "drive: paper preset, bronze wheel" in text
+
+
+def test_a_value_set_beside_a_wheel_is_stated_where_it_replaces_the_wheels(tmp_path):
+    # a file that sets every value (as wormjax wrote them before): the wheel changed, k_g kept
+    full = C.resolve(R.from_dict({}))
+    full["wheel"] = "cast_iron"
+    cfg = R.from_dict(full)
+    assert float(cfg.params.k_g) == 0.5e8     # the rule: a [params] value replaces the wheel's
+    line = common.describe(cfg)
+    assert "k_g = 5e+07 N/m (replaces the cast_iron wheel's 3.5e+07)" in line
+    assert "k_g set" in common.drive_label(cfg)
+    assert "set in [params]" not in common.describe(R.from_dict({"wheel": "cast_iron"}))

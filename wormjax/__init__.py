@@ -58,6 +58,7 @@ from wormjax._design.speed import ContactSpeedResponse, SpeedResponse, contact_s
 from wormjax._design.sweep import SweepResult, sweep, sweep_gradients  # noqa: E402
 from wormjax._design.tune import TuneResult, tune  # noqa: E402
 from wormjax._design.devices import use_cpu_devices  # noqa: E402
+from wormjax._cache import use_compilation_cache  # noqa: E402
 from wormjax._files import open_npz_member  # noqa: E402
 
 __all__ = [
@@ -77,5 +78,5 @@ __all__ = [
     "sweep", "sweep_gradients", "SweepResult", "tune", "TuneResult",
     "speed_response", "SpeedResponse", "contact_speed_response", "ContactSpeedResponse",
     # machines and files
-    "use_cpu_devices", "open_npz_member",
+    "use_cpu_devices", "use_compilation_cache", "open_npz_member",
 ]

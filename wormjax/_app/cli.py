@@ -99,6 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"run even above the time limit ({common.TIME_LIMIT:g} s expected) or with a step that "
                             "resolves no mode (a history that would not fit the free disk is refused anyway)")
         p.add_argument("--devices", type=int, metavar="N", help="CPU devices to run on (default: one per core)")
+        p.add_argument("--cache-dir", metavar="DIR",
+                       help="folder of the compiled programs kept between calls (default $WORMJAX_CACHE_DIR, "
+                            "else ~/.cache/wormjax/jax; WORMJAX_CACHE_DIR empty or 'off' turns it off)")
+        p.add_argument("--no-cache", action="store_true", help="compile every program afresh, keep none")
 
     p = sub.add_parser("simulate", help="one run: time histories, peaks, spectra, Floquet radius")
     add_common(p, "results/simulate")
@@ -185,6 +189,19 @@ def _interrupted(args, command: str) -> int:
     return status
 
 
+def _cache_warning(command: str):
+    """A ``warnings.showwarning`` that says once per run that the compilation cache failed."""
+    said = []
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not said:
+            said.append(message)
+            first = str(message).splitlines()[0][:300]
+            print(f"wormjax {command}: warning: the compilation cache failed ({first}); the run goes on, "
+                  "compiling what it cannot load", file=sys.stderr)
+    return show
+
+
 _terminated: list = []   # the SIGTERM of the current run, once it has arrived
 
 
@@ -228,6 +245,10 @@ def _main(argv=None) -> int:
             raise common.UsageError(f"{'' if args.devices is None else '--devices: '}{err}") from None
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
+            # a cache entry that cannot be read or written: one line, then the run goes on
+            warnings.filterwarnings("always", message=".*persistent compilation cache")
+            warnings.showwarning = _cache_warning(command)
+            common.start_cache(args, command)
             return int(args.func(args) or 0)
     except (ConfigError, ResultsFolderError, common.UsageError) as err:
         folder = getattr(args, "results", None)

@@ -163,6 +163,36 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, t
     return _config_reader.from_dict(data, source=source)
 
 
+def start_cache(args, command: str) -> str | None:
+    """Turn JAX's persistent compilation cache on in the folder of ``--cache-dir``, else of
+    ``WORMJAX_CACHE_DIR``, else the user's cache folder; off with ``--no-cache`` or
+    WORMJAX_CACHE_DIR empty or ``off``. A folder that cannot be written is one warning on
+    stderr, and the run goes on without the cache.
+
+    Returns:
+        The folder in use, or None.
+    """
+    from wormjax import _cache
+
+    given = getattr(args, "cache_dir", None)
+    if getattr(args, "no_cache", False) and given is not None:
+        raise UsageError(f"--no-cache and --cache-dir {given}: give one of them")
+    if getattr(args, "no_cache", False):
+        path = None
+    elif given is not None:
+        path = None if given.strip().lower() in _cache.OFF_WORDS else given
+    else:
+        path = _cache.cache_dir_from_environment()
+    if path is None:
+        return _cache.use_compilation_cache(enable=False)
+    try:
+        return _cache.use_compilation_cache(path)
+    except OSError as err:
+        print(f"wormjax {command}: warning: compilation cache {path}: {err.strerror or err}; the run goes on "
+              "without it (give --cache-dir DIR or --no-cache)", file=sys.stderr)
+        return None
+
+
 def results_folder(args, default: str):
     """The checked results folder of a command (kept on ``args`` so that an interrupt or an
     error removes what it holds)."""

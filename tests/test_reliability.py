@@ -314,3 +314,79 @@ def test_interrupt_after_the_folder_is_complete_keeps_it(tmp_path, capsys, monke
     assert rc == common.EXIT_INTERRUPTED and "complete" in err
     manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
     assert {f["name"] for f in manifest["files"]} == set(os.listdir(tmp_path / "run")) - {"manifest.json"}
+
+
+_COMPILED: list = []   # the JAX compilation events while a refusal is watched (None: not watching)
+
+
+def _listener(event, duration, **kwargs):
+    if event.startswith("/jax/core/compile/") and _COMPILED and _COMPILED[0] is not None:
+        _COMPILED.append(event)
+
+
+@pytest.fixture
+def nothing_compiled(monkeypatch, no_work):
+    """Besides ``no_work``: assembling the drive fails the test, and every JAX trace,
+    lowering or compilation during the test is recorded (the list must stay empty)."""
+    import jax
+
+    from wormjax._model import assembly
+
+    def reached(*args, **kwargs):
+        raise AssertionError("the command assembled the drive before refusing")
+
+    monkeypatch.setattr(assembly, "assemble", reached)
+    if not hasattr(_listener, "registered"):
+        jax.monitoring.register_event_duration_secs_listener(_listener)
+        _listener.registered = True
+    _COMPILED[:] = ["watching"]
+    yield _COMPILED
+    _COMPILED[:] = [None]
+
+
+# (case, options): a refusal of each kind that must come before any work
+EARLY = [
+    ("non-empty --out", ["--out", "{tmp}/full"]),
+    ("--out under a file", ["--out", "{tmp}/a_file/run"]),
+    ("bad value", ["--param", "mu=-0.01", "--out", "{tmp}/o"]),
+    ("bad key, file", ["--config", "{tmp}/bad.toml", "--out", "{tmp}/o"]),
+    ("contradictory options", ["--no-cache", "--cache-dir", "{tmp}/c", "--out", "{tmp}/o"]),
+    ("above the time limit", ["--t-end", "1e5", "--dt", "1e-5", "--out", "{tmp}/o"]),
+]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+@pytest.mark.parametrize("case, options", EARLY, ids=[e[0] for e in EARLY])
+def test_refusals_come_before_the_drive_is_assembled_or_compiled(tmp_path, capsys, nothing_compiled, command,
+                                                                 case, options):
+    if case == "above the time limit" and command not in INTEGRATING:
+        pytest.skip("no horizon")
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("keep")
+    (tmp_path / "bad.toml").write_text("[params]\nk_gg = 1e8\n")
+    before = _snapshot(tmp_path)
+    rc = cli.main([command, *EXTRA.get(command, []), *(o.format(tmp=tmp_path) for o in options), "--quiet"])
+    out, err = capsys.readouterr()
+    assert rc == common.EXIT_USAGE and len(err.strip().splitlines()) == 1, err
+    assert out == ""
+    assert nothing_compiled == ["watching"], nothing_compiled[1:6]
+    assert _snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("options", [["simulate", "--out", "{tmp}/full"], ["sweep", "--set", "mu=0.05,0.06",
+                                     "--out", "{tmp}/full"], ["simulate", "--t_end", "1"]],
+                         ids=["non-empty --out", "sweep, non-empty --out", "unknown option"])
+def test_a_refusal_takes_at_most_a_few_seconds_of_wall_time(tmp_path, options):
+    # the process as a user starts it: Python, the import of JAX and wormjax, the refusal.
+    # The aim is 2.5 s on the project's 2 shared CPU cores (1.8-1.9 s measured there); the
+    # bound is twice that, for a loaded machine.
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("keep")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    start = time.monotonic()
+    done = subprocess.run([sys.executable, "-m", "wormjax", *(o.format(tmp=tmp_path) for o in options)],
+                          env=env, capture_output=True, text=True, timeout=60)
+    wall = time.monotonic() - start
+    assert done.returncode == common.EXIT_USAGE and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert wall < 5.0, wall

@@ -306,14 +306,15 @@ def check_resources(args, cfg, command: str, **kwargs) -> dict:
     force = getattr(args, "force", False)
     check_disk(args, cfg, est, every=kwargs.get("every", 1))   # not solved by --force
     if not force:
-        for warning in newmark.check_time_step(model.assemble(cfg.params, cfg.formulation).system, sim.dt):
-            raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
-                             "(or give --force to run anyway)")
         if est["expected_seconds"] > TIME_LIMIT:
             raise UsageError(
                 f"--t-end {sim.t_end:g}: {est['steps'] * est['points']:.3g} steps at --dt {sim.dt:g} are expected "
                 f"to take about {_duration(est['expected_seconds'])}, above the limit of {_duration(TIME_LIMIT)}: "
                 "shorten --t-end, raise --dt, or give --force")
+        # the one check that needs the drive's matrices, last
+        for warning in newmark.check_time_step(model.assemble(cfg.params, cfg.formulation).system, sim.dt):
+            raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
+                             "(or give --force to run anyway)")
     if not args.quiet:
         memory = (f", histories {format_bytes(est['history_memory_bytes'])} in memory and "
                   f"{format_bytes(est['history_file_bytes'])} on disk" if est["history_samples"] else "")

@@ -53,7 +53,6 @@ def response_text(cfg, response: str) -> str:
 
 
 def cmd_sweep(args) -> int:
-    from wormjax._app import plots
     from wormjax._app.output import summary_table
 
     sweep_table = {}
@@ -70,10 +69,11 @@ def cmd_sweep(args) -> int:
     if cfg.sweep is None:
         raise common.UsageError("nothing to sweep: give [sweep] in the configuration or --set NAME=V1,V2,...")
     check_response_flags(args, cfg.sweep.response)
+    folder = common.results_folder(args, "results/sweep")
     est = common.check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size,
                           response=cfg.sweep.response)
-    folder = common.results_folder(args, "results/sweep")
     common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     rows, metrics = run_sweep(cfg, progress=common.progress_bar(args, f"sweep ({cfg.sweep.size} runs)"))
     names = list(cfg.sweep.names)
     header = names + metrics
@@ -137,7 +137,6 @@ def metric_label(metric: str) -> str:
 
 
 def cmd_tune(args) -> int:
-    from wormjax._app import plots
     from wormjax._design import tune
     from wormjax._app.output import summary_table
     from wormjax._app import config as _config
@@ -167,9 +166,10 @@ def cmd_tune(args) -> int:
     if tc.iterations < 1:
         raise common.UsageError(f"--iterations {tc.iterations}: must be >= 1")
     check_response_flags(args, tc.response)
-    est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
     folder = common.results_folder(args, "results/tune")
+    est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
     common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     progress = common.progress_bar(args, f"tune ({tc.iterations} iterations)")
     result = tune.tune(cfg.params, tc.parameters, channel=tc.channel, bounds=bounds, iterations=tc.iterations,
                        learning_rate=tc.learning_rate, formulation=cfg.formulation, contact=cfg.contact,
@@ -224,7 +224,6 @@ def parse_speeds(text: str) -> list[float]:
 
 
 def cmd_response(args) -> int:
-    from wormjax._app import plots
     from wormjax._design import speed
     from wormjax._app.output import summary_table
     from wormjax._model.params import RPM
@@ -263,9 +262,10 @@ def cmd_response(args) -> int:
                              f"increasing or decreasing (the branch runs from the first to the last)")
         return _contact_response(args, cfg, speeds, channels, periods)
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
-    est = common.check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
     folder = common.results_folder(args, "results/response")
+    est = common.check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
     common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     result = speed.speed_response(cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt,
                                   formulation=cfg.formulation,
                                   progress=common.progress_bar(args, f"speed response ({len(speeds)} speeds)"))
@@ -306,17 +306,17 @@ CONTINUATION_PERIODS = 3000
 
 def _contact_response(args, cfg, speeds, channels, periods) -> int:
     """``wormjax response`` with a contact law: the continued branch and the up/down sweeps."""
-    from wormjax._app import plots
     from wormjax._design import speed
     from wormjax._model.params import RPM
 
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
     # mesh periods: those of the two sweeps, and the branch's (about 100 points of 3 Newton
     # steps, each a period with 2n + 1 = 29 tangents, counted as 10 periods)
+    folder = common.results_folder(args, "results/response")
     est = common.check_resources(args, slowest, "response", history=False,
                           points=2 * len(speeds) * periods + CONTINUATION_PERIODS, response="steady")
-    folder = common.results_folder(args, "results/response")
     common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     # the branch options given on the command line; contact_speed_response's defaults for the rest
     branch = {name: value for name, value in (("max_points", args.max_points), ("periods", args.periods),
                                               ("accept_residual", args.accept_residual)) if value is not None}

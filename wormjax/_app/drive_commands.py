@@ -71,7 +71,6 @@ def summary_text(summary: dict) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from wormjax._app import plots
 
     cfg = common.build_config(args)
     if args.print_config:
@@ -79,9 +78,10 @@ def cmd_simulate(args) -> int:
         return 0
     history = args.history != "off"
     every = common.history_every(cfg.simulation, args)
-    est = common.check_resources(args, cfg, "simulate", every=every, history=history)
     folder = common.results_folder(args, "results/simulate")
+    est = common.check_resources(args, cfg, "simulate", every=every, history=history)
     common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     if est["streamed"]:
         return simulate_streamed(args, cfg, folder, est, every)
     response, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every, history=history)
@@ -256,7 +256,6 @@ def mode_numbers(state) -> list[int]:
 
 
 def cmd_modes(args) -> int:
-    from wormjax._app import plots
     from wormjax._app.output import summary_table
 
     cfg = common.build_config(args)
@@ -264,6 +263,7 @@ def cmd_modes(args) -> int:
         raise common.UsageError(f"--harmonics {args.harmonics}: must be >= 1")
     folder = common.results_folder(args, "results/modes")
     common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     res = modes_result(cfg, harmonics=args.harmonics)
     m = res["modes"]
     rows = []

@@ -89,3 +89,33 @@ def test_a_value_set_beside_a_wheel_is_stated_where_it_replaces_the_wheels(tmp_p
     assert "k_g = 5e+07 N/m (replaces the cast_iron wheel's 3.5e+07)" in line
     assert "k_g set" in common.drive_label(cfg)
     assert "set in [params]" not in common.describe(R.from_dict({"wheel": "cast_iron"}))
+
+
+@pytest.mark.parametrize("argv, suggestion", [
+    (["simulate", "--t_end", "1"], "--t_end: unknown option; did you mean --t-end?"),
+    (["simulate", "--print_config"], "did you mean --print-config?"),
+    (["sweep", "--sett", "mu=0.05,0.06"], "did you mean --set?"),
+    (["response", "--speeds", "300:3000:5"], "did you mean --speed?"),
+    (["simulat"], "did you mean simulate?"),
+    (["simulate", "--wheel", "castiron"], "did you mean cast_iron?"),
+])
+def test_a_near_miss_is_one_line_naming_the_nearest_name(tmp_path, capsys, monkeypatch, argv, suggestion):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv) == common.EXIT_USAGE
+    out, err = capsys.readouterr()
+    assert suggestion in err and len(err.splitlines()) == 1 and out == ""
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_unknown_option_far_from_every_name_gets_no_guess(capsys):
+    assert cli.main(["simulate", "--colour", "red"]) == common.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "--colour: unknown option" in err and "did you mean" not in err
+
+
+def test_a_speed_is_said_in_rpm(capsys):
+    cfg = from_flags("--param", "worm_speed_rpm=1200")
+    assert "worm_speed = 125.664 rad/s (1200 rpm) (replaces the preset's 157.08)" in common.describe(cfg)
+    # the command line's help names the rpm form of a speed
+    help_text = cli.build_parser().commands["simulate"].format_help()
+    assert "worm_speed_rpm=1200" in help_text.replace("\n", " ").replace("  ", "")

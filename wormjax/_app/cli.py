@@ -29,6 +29,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
 import re
 import sys
@@ -43,11 +44,51 @@ from wormjax._app import design_commands
 # --- parser -------------------------------------------------------------------------------
 
 
+def _close(word: str, known) -> str | None:
+    """The known name nearest ``word`` (``--t_end`` -> ``--t-end``), or None."""
+    known = list(known)
+    if word.replace("_", "-") in known:
+        return word.replace("_", "-")
+    match = difflib.get_close_matches(word, known, n=1, cutoff=0.7)
+    return match[0] if match else None
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse, but a bad command line is a :class:`wormjax._app.common.UsageError` (one line, exit status 2)."""
+    """argparse, but a bad command line is a :class:`wormjax._app.common.UsageError` (one
+    line, exit status 2), with the nearest option or choice suggested for a near miss."""
+
+    commands: dict = {}   # the subcommands' parsers, by name (set by build_parser)
+
+    def __init__(self, *args, **kwargs):
+        self.option_names = []   # every option string added, for suggestions
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs):
+        self.option_names += [a for a in args if isinstance(a, str) and a.startswith("-")]
+        return super().add_argument(*args, **kwargs)
 
     def error(self, message):
+        match = re.match(r"argument (\S+): invalid choice: '(.*?)' \(choose from (.*)\)$", message)
+        if match:
+            choices = [c.strip(" '") for c in match.group(3).split(",")]
+            near = _close(match.group(2), choices)
+            if near:
+                message += f"; did you mean {near}?"
         raise common.UsageError(message)
+
+    def parse_args(self, args=None, namespace=None):
+        parsed, extra = self.parse_known_args(args, namespace)
+        if extra:
+            sub = self.commands.get(getattr(parsed, "command", None), self)
+            known = sub.option_names
+            unknown = [token for token in extra if token.startswith("-")]
+            if not unknown:
+                self.error(f"unrecognized arguments: {' '.join(extra)}")
+            option = unknown[0].split("=", 1)[0]
+            near = _close(option, known)
+            hint = f"; did you mean {near}?" if near else f" (see wormjax {parsed.command or ''} --help)"
+            raise common.UsageError(f"{option}: unknown option{hint}")
+        return parsed
 
 
 VALUE_OPTIONS = ("--t-end", "--dt", "--every", "--param", "--set", "--iterations", "--learning-rate", "--margin",
@@ -80,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="wormjax", description="Dynamics of a 14-DOF worm gear drive.")
     parser.add_argument("--version", action="version", version=f"wormjax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser.commands = sub.choices
 
     def add_common(p, default_out):
         p.add_argument("--config", metavar="FILE", help="TOML configuration (default: the paper preset)")
@@ -88,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--formulation", choices=FORMULATIONS, help="mesh formulation")
         p.add_argument("--contact", choices=CONTACT_LAWS,
                        help="contact law of the mesh: linear (the paper's), one_sided, backlash")
-        p.add_argument("--param", action="append", metavar="NAME=VALUE", help="override one [params] value (SI)")
+        p.add_argument("--param", action="append", metavar="NAME=VALUE", help="override one [params] value, in SI (angles in degrees as NAME_deg=, speeds in "
+                            "rpm as NAME_rpm=, e.g. worm_speed_rpm=1200)")
         p.add_argument("--out", metavar="DIR", help=f"results folder (default {default_out or 'none'})")
         p.add_argument("--overwrite", action="store_true",
                        help="replace the whole contents of an existing, non-empty results folder")

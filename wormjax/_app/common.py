@@ -401,15 +401,14 @@ def describe(cfg) -> str:
     and, by the rule that a [params] value replaces the preset's and the wheel's, every
     value set apart from them with the value it replaces."""
     from wormjax._app import config as _config
-    from wormjax._model.params import field_info
 
-    units = {info["name"]: info["unit"] for info in field_info()}
     text = (f"drive: {cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh, {cfg.contact} contact")
     changed = _config.changes(cfg)
     if changed:
         parts = []
         for name, (value, default) in changed.items():
-            unit = "" if units[name] == "-" else f" {units[name]}"
+            unit = _config.unit_note(name, value)
+            unit = "" if unit == "-" else f" {unit}"
             whose = f"the {cfg.wheel} wheel's" if name == "k_g" else "the preset's"
             parts.append(f"{name} = {value:.6g}{unit} (replaces {whose} {default:.6g})")
         text += "; set in [params]: " + ", ".join(parts)

@@ -346,7 +346,7 @@ def changes(config: Config) -> dict:
     return out
 
 
-def _unit_note(name: str, value: float) -> str:
+def unit_note(name: str, value: float) -> str:
     """``"rad/s (1500 rpm)"``: a field's unit, with degrees or rpm beside rad and rad/s."""
     from wormjax._model.params import DEGREE, RPM, field_info
 
@@ -395,11 +395,11 @@ def dumps_config(config: Config, *, header: str | None = None) -> str:
     base = preset_params(config)
     for name in changed:
         value, default = changed[name]
-        lines.append(_line(name, value, f"{_unit_note(name, value)}; the preset's: {default!r}"))
+        lines.append(_line(name, value, f"{unit_note(name, value)}; the preset's: {default!r}"))
     for name in SCALAR_FIELDS:
         if name not in changed:
             value = float(getattr(base, name))
-            lines.append("# " + _line(name, value, _unit_note(name, value)))
+            lines.append("# " + _line(name, value, unit_note(name, value)))
     shape = _fluctuation.to_config(config.params.fluctuation)
     preset_shape = _fluctuation.to_config(base.fluctuation)
     lines.append("")

@@ -86,6 +86,21 @@ def test_response_command_writes_the_curves(tmp_path, capsys):
     assert (out / "speed_response.png").exists() and (out / "manifest.json").exists()
 
 
+def test_response_command_names_its_unstable_speeds(paper, tmp_path, capsys):
+    # the principal parametric resonance (mesh frequency twice the first natural frequency)
+    # is unstable, 2000 rpm is not: the text names the one and not the other
+    resonant = 60.0 * 2.0 * _natural_frequencies(paper)[0]
+    out = tmp_path / "resp"
+    rc = cli.main(["response", "--speed", f"{resonant:.6f},2000", "--dt", "2e-5", "--channels", "theta_wy",
+                   "--quiet", "--out", str(out)])
+    printed, err = capsys.readouterr()
+    assert rc == 0, err
+    text = (out / "table.txt").read_text()
+    assert f"Floquet-unstable (no operating state) at {resonant:.6g} rpm: 1 of 2 speeds" in text
+    assert "2000" not in text.split("Floquet-unstable")[1].splitlines()[0]
+    assert text in printed
+
+
 @pytest.mark.parametrize("speeds", ["300:3000", "0:100:3", "fast", "-5,10"])
 def test_bad_speeds_are_refused_before_any_work(tmp_path, capsys, speeds):
     rc = cli.main(["response", "--speed", speeds, "--quiet", "--out", str(tmp_path / "r")])

@@ -277,7 +277,7 @@ def cmd_response(args) -> int:
     unstable = [float(x) for x in result.rpm[result.unstable]]
     folder.write_json(common.SUMMARY_JSON, dict(
         settings=result.settings, static_mesh_force=result.static_mesh_force, rows=rows,
-        unstable_speeds_rpm=unstable, resonances=result.resonances,
+        unstable_speeds_rpm=unstable, unstable_bands_rpm=result.unstable_bands(), resonances=result.resonances,
         dynamic_factor_max=float(np.nanmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor))
         else None))
     fig = plots.speed_response(result, title=f"speed response: {common.drive_label(cfg)}, "
@@ -291,7 +291,12 @@ def cmd_response(args) -> int:
     if worst is not None:
         lines.append(f"largest dynamic factor K_v = {result.dynamic_factor[worst]:.3g} at "
                      f"{result.rpm[worst]:.4g} rpm")
-    lines.append(f"{len(unstable)} of {len(speeds)} speeds are Floquet-unstable (no operating state)")
+    bands = result.unstable_bands()
+    if bands:
+        named = ", ".join(f"{a:.6g}" if a == b else f"{a:.6g} to {b:.6g}" for a, b in bands)
+        lines.append(f"Floquet-unstable (no operating state) at {named} rpm: {len(unstable)} of {len(speeds)} speeds")
+    else:
+        lines.append(f"no Floquet-unstable speed: an operating state at each of the {len(speeds)} speeds")
     near = [dict(mode=r["mode"], harmonic=r["harmonic"], rpm=r["resonant_rpm"], frequency_Hz=r["frequency"])
             for r in result.resonances]
     text = "\n".join(lines) + ("\n\n" + summary_table(near, title="Resonances in the range") if near else "")
@@ -342,15 +347,11 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
                       f"{result.settings['steps_per_period']} steps per mesh period")
     folder.write_figure("speed_response.png", fig)
     plots.close(fig)
-    folds = ", ".join(f"{f['rpm']:.6g}" for f in result.folds) or "none"
     orbits = "" if result.settings["periods"] == 1 else f" of {result.settings['periods']}-period orbits"
     lines = [f"branch{orbits} of {len(result.rpm)} points from {speeds[0]:g} to {speeds[-1]:g} rpm "
              f"({result.branch.message}); "
              f"{int(np.count_nonzero(result.unstable))} unstable; largest residual {summary['max_residual']:.2g}",
-             f"folds at {folds} rpm",
-             f"brute-force sweeps ({periods} mesh periods per speed, {len(speeds)} speeds): jump up at "
-             f"{summary['jump_up_rpm']:.6g} rpm, down at {summary['jump_down_rpm']:.6g} rpm; hysteresis band "
-             f"{summary['hysteresis_band_rpm'] or 'none on this grid'}"]
+             fold_text(result.folds), sweep_text(summary, periods, len(speeds))]
     beyond = summary["beyond_clearance"]
     if cfg.contact == "one_sided" and (beyond["branch_points"] or beyond["sweep_up_rpm"] or beyond["sweep_down_rpm"]):
         lines.append(f"warning: the flanks part by more than the backlash ({result.backlash:.4g} m) at "
@@ -362,3 +363,25 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     common.say(args, text)
     common.finish(args, folder, cfg, estimate=est)
     return 0
+
+
+def fold_text(folds) -> str:
+    """The folds of a continued branch, or that it has none."""
+    if not folds:
+        return "no fold on the branch"
+    speeds = ", ".join(f"{fold['rpm']:.6g}" for fold in folds)
+    return f"fold{'s' if len(folds) > 1 else ''} at {speeds} rpm"
+
+
+def sweep_text(summary: dict, periods: int, count: int) -> str:
+    """What the up and down sweeps show: their jumps and hysteresis band where they part by
+    more than their scatter, else that they agree."""
+    what = f"brute-force sweeps ({periods} mesh periods per speed, {count} speeds)"
+    scatter = summary.get("sweep_scatter") or 0.0
+    if summary["jump_up_rpm"] is None:
+        limit = max(0.1, 3.0 * scatter)
+        return (f"{what}: no jump (the up and down sweeps nowhere differ by more than {limit * 100:.3g} %, the larger "
+                f"of 10 % and three times their scatter of {scatter * 100:.2g} %)")
+    band = summary["hysteresis_band_rpm"]
+    return (f"{what}: jump up at {summary['jump_up_rpm']:.6g} rpm, down at {summary['jump_down_rpm']:.6g} rpm; "
+            f"hysteresis band {band[0]:.6g} to {band[-1]:.6g} rpm ({len(band)} speeds; scatter {scatter * 100:.2g} %)")

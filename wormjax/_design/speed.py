@@ -80,6 +80,24 @@ class SpeedResponse:
         """True at the speeds with no operating state (Floquet radius > 1)."""
         return self.floquet_radius > 1.0
 
+    def unstable_bands(self) -> list[tuple[float, float]]:
+        """The runs of neighbouring unstable speeds, in increasing speed.
+
+        Returns:
+            A list of (first, last) speeds (rpm) of each run; first == last for a lone speed.
+        """
+        order = np.argsort(self.rpm)
+        rpm, unstable = self.rpm[order], self.unstable[order]
+        bands, start = [], None
+        for i, flag in enumerate(unstable):
+            if flag and start is None:
+                start = i
+            if start is not None and (not flag or i == len(unstable) - 1):
+                last = i if flag else i - 1
+                bands.append((float(rpm[start]), float(rpm[last])))
+                start = None
+        return bands
+
     def rows(self) -> list[dict]:
         """One dict per speed, for a CSV."""
         out = []
@@ -179,7 +197,8 @@ class ContactSpeedResponse:
     back_reach):
     the last of ``sweep_periods`` periods of time stepping at each speed, from the previous
     speed's state. jumps: :func:`wormjax._periodic.continuation.jumps` of the first channel's peak
-    (up, down: the jump speeds; band: where the sweeps differ by more than 10 %).
+    (up, down: the jump speeds, None where the sweeps part nowhere; band: where they differ by
+    more than 10 % and by more than three times their scatter).
     static_mesh_force (N), resonances, settings as :class:`SpeedResponse`.
     """
 
@@ -245,7 +264,8 @@ class ContactSpeedResponse:
             jump_up_rpm=self.jumps.get("up"), jump_down_rpm=self.jumps.get("down"),
             jump_up_interval_rpm=self.jumps.get("up_interval"),
             jump_down_interval_rpm=self.jumps.get("down_interval"),
-            hysteresis_band_rpm=self.jumps.get("band"), static_mesh_force=self.static_mesh_force,
+            hysteresis_band_rpm=self.jumps.get("band"), sweep_scatter=self.jumps.get("scatter"),
+            static_mesh_force=self.static_mesh_force,
             dynamic_factor_max=float(np.nanmax(self.dynamic_factor)) if self.rpm.size else None,
             max_residual=float(np.max(self.residual)) if self.rpm.size else None,
             beyond_clearance=self.beyond_clearance(), settings=self.settings)

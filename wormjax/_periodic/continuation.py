@@ -540,28 +540,42 @@ def sweep_up_down(system, values, *, steps: int, periods: int, frequency_per_uni
                        down_final=out["down"][1], periods=int(periods))
 
 
-def jumps(values, up, down, *, band_tol: float = 0.1) -> dict:
+def jumps(values, up, down, *, band_tol: float = 0.1, scatter_factor: float = 3.0) -> dict:
     """Where the brute-force sweeps jump, and their hysteresis band.
+
+    Each sweep records the last period at each value, so where the two sweeps follow the
+    same branch they still differ a little (their scatter: the median of
+    |up - down| / max(|up|, |down|) where that is at most band_tol). They part where they differ by more
+    than band_tol and by more than scatter_factor times that scatter; a jump is reported
+    only where they part.
 
     Args:
         values: (k,) increasing lambdas. up, down: (k,) a response (e.g. a peak) of the
             sweep up and the sweep down at them.
-        band_tol: |up - down| / max(|up|, |down|) above which a lambda is in the band.
+        band_tol: the least relative difference |up - down| / max(|up|, |down|) of the band.
+        scatter_factor: how many times their scatter the sweeps must part by.
 
     Returns:
         dict: up, down: the midpoints of each sweep's largest change between neighbours
-        (its jump); up_interval, down_interval: those grid intervals; band: the lambdas
-        where the sweeps differ by more than band_tol (empty: no hysteresis on this grid).
+        (its jump), None where the sweeps part nowhere; up_interval, down_interval: those
+        grid intervals (or None); band: the lambdas where the sweeps part (empty: no
+        hysteresis on this grid); scatter: the relative scatter.
     """
     values, up, down = (np.asarray(a, dtype=np.float64) for a in (values, up, down))
-    result = {}
+    scale = np.maximum(np.abs(up), np.abs(down))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        relative = np.abs(up - down) / scale
+    # the scatter from the values where the sweeps agree within band_tol, so that a wide
+    # hysteresis band does not count as scatter
+    agree = relative[np.isfinite(relative) & (relative <= band_tol)]
+    scatter = float(np.median(agree)) if agree.size else 0.0
+    parted = relative > max(band_tol, scatter_factor * scatter)
+    result = {"band": [float(v) for v in values[parted]], "scatter": scatter}
     for name, r in (("up", up), ("down", down)):
-        if r.size < 2:
+        if r.size < 2 or not np.any(parted):
             result[name], result[name + "_interval"] = None, None
             continue
         i = int(np.nanargmax(np.abs(np.diff(r))))
         result[name] = float(0.5 * (values[i] + values[i + 1]))
         result[name + "_interval"] = (float(values[i]), float(values[i + 1]))
-    scale = np.maximum(np.abs(up), np.abs(down))
-    result["band"] = [float(v) for v in values[np.abs(up - down) > band_tol * scale]]
     return result

@@ -51,7 +51,9 @@ def test_progress_bar_on_stderr_and_quiet(tmp_path, capsys):
     rc, _, err = run(["simulate", "--t-end", "0.02", "--dt", "1e-5", "--out", str(tmp_path / "a")], capsys)
     assert rc == 0 and "100%" in err
     # stderr is not a terminal here: a few plain lines, no carriage-return redraws
-    assert "\r" not in err and len(err.splitlines()) <= common.PROGRESS_MARKS + 2, err
+    # (the estimate, the three stages and the bar's lines)
+    assert "\r" not in err and len(err.splitlines()) <= common.PROGRESS_MARKS + 5, err
+    assert "[1/3] compiling and integrating" in err and "[3/3] figures and files" in err
     rc, _, err = run(["simulate", *SHORT, "--out", str(tmp_path / "b")], capsys)
     assert rc == 0 and "%" not in err
 
@@ -520,3 +522,24 @@ def test_version_and_check_units(tmp_path, capsys):
     assert "unit" in load.splitlines()[1]
     assert next(line for line in load.splitlines() if line.startswith("motor_torque")).rstrip().endswith("N m")
     assert sorted(os.listdir(tmp_path / "c")) == ["manifest.json", "summary.json", "table.txt"]
+
+
+def test_the_estimate_of_the_default_simulate_holds_within_a_factor_of_2(tmp_path):
+    # the default run as a user starts it, compiled afresh into an empty cache, then with
+    # the cache holding its programs: the wall time of each against its estimate
+    import re
+    import time
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT), WORMJAX_CACHE_DIR=str(tmp_path / "cache"))
+    seen = []
+    for call in ("cold", "warm"):
+        start = time.monotonic()
+        done = subprocess.run([sys.executable, "-m", "wormjax", "simulate", "--out", str(tmp_path / "r"),
+                               "--overwrite"], env=env, capture_output=True, text=True, timeout=300)
+        wall = time.monotonic() - start
+        assert done.returncode == 0, done.stderr
+        expected = float(re.search(r"expected about (\d+) s", done.stderr).group(1))
+        seen.append((call, expected, round(wall, 1)))
+    print(seen)
+    for call, expected, wall in seen:
+        assert expected / 2 <= wall <= 2 * expected, seen

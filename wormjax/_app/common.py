@@ -35,6 +35,14 @@ STEP_COST = 1e-6  # s per step of one run
 SWEEP_STEP_COST = 2e-7  # s per step and parameter set of a sweep
 TUNE_EVALUATION_COST = 6.0  # one tuning iteration (forward, gradient, Floquet) in forward runs
 START_COST = 10.0  # s: compilation, Floquet radius, figures
+# simulate, measured stage by stage on those cores (wormjax simulate, t_end 2 s): starting
+# Python and JAX 1.8 s, the time-step check 2.8 s, compiling the run 4.4 s, the Floquet
+# radius 2.0 s, load report and natural frequencies 2.1 s, figures and files 1.0 s, all
+# compiled afresh: 14 s; with the programs in the compilation cache 6.5 s in all; a step
+# with histories kept 0.31 us (t_end 20 s, the run alone).
+SIMULATE_START_COST = 14.0  # s, compiled afresh
+SIMULATE_CACHED_START_COST = 6.5  # s, the programs loaded from the compilation cache
+SIMULATE_STEP_COST = 5e-7  # s per step, with a margin for a loaded machine
 HISTORY_COPIES = 2  # the integrator's arrays and their copies on the host while the files are written
 PROGRESS_MARKS = 4  # lines of progress written into a stream that is not a terminal
 
@@ -75,6 +83,22 @@ class TextProgress:
         if fraction >= 1.0:
             self.stream.write("\n")
         self.stream.flush()
+
+
+class Stages:
+    """The stages of a run, one line each on stderr as it starts (``[2/4] Floquet radius
+    (6.3 s)``, the time since the command started); nothing with ``--quiet``."""
+
+    def __init__(self, args, command: str, count: int):
+        self.on = not getattr(args, "quiet", False)
+        self.command, self.count, self.done = command, count, 0
+        self.start = time.monotonic()
+
+    def __call__(self, name: str) -> None:
+        self.done += 1
+        if self.on:
+            print(f"wormjax {self.command}: [{self.done}/{self.count}] {name} "
+                  f"({time.monotonic() - self.start:.1f} s)", file=sys.stderr, flush=True)
 
 
 class UsageError(Exception):
@@ -183,10 +207,14 @@ def start_cache(args, command: str) -> str | None:
         path = None if given.strip().lower() in _cache.OFF_WORDS else given
     else:
         path = _cache.cache_dir_from_environment()
+    args.cache_warm = False
     if path is None:
         return _cache.use_compilation_cache(enable=False)
     try:
-        return _cache.use_compilation_cache(path)
+        folder = _cache.use_compilation_cache(path)
+        # programs kept by an earlier call: the estimate counts them loaded, not compiled
+        args.cache_warm = any(os.scandir(folder))
+        return folder
     except OSError as err:
         print(f"wormjax {command}: warning: compilation cache {path}: {err.strerror or err}; the run goes on "
               "without it (give --cache-dir DIR or --no-cache)", file=sys.stderr)
@@ -248,10 +276,13 @@ def _duration(s: float) -> str:
 
 
 def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points: int = 1,
-             iterations: int = 0, response: str = "transient", memory_limit: float = MEMORY_LIMIT) -> dict:
+             iterations: int = 0, response: str = "transient", memory_limit: float = MEMORY_LIMIT,
+             cached: bool = False) -> dict:
     """Steps, bytes of the histories held in memory and written, and expected run time (s)
     of a command, from the stated costs ``STEP_COST``, ``SWEEP_STEP_COST`` and ``START_COST``
-    (a steady state costs about one mesh period of steps).
+    (a steady state costs about one mesh period of steps); simulate's from its own measured
+    stages, ``SIMULATE_START_COST`` (``SIMULATE_CACHED_START_COST`` where ``cached``: the
+    compilation cache holds programs) and ``SIMULATE_STEP_COST``.
 
     Histories that need more than ``memory_limit`` bytes are streamed: ``streamed`` is then
     True, ``segment_steps`` the steps of each segment (a multiple of ``every``),
@@ -279,17 +310,23 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
         segment_steps = per_segment * every
         segments = -(-steps // segment_steps)
         memory = HISTORY_COPIES * per_segment * per_sample
+    start, step_cost = START_COST, STEP_COST
     if command in ("sweep", "response"):
-        run_time = steps * points * SWEEP_STEP_COST
+        step_cost = SWEEP_STEP_COST
+        run_time = steps * points * step_cost
     elif command == "tune":
-        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * STEP_COST
+        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * step_cost
+    elif command == "simulate":
+        start = SIMULATE_CACHED_START_COST if cached else SIMULATE_START_COST
+        step_cost = SIMULATE_STEP_COST
+        run_time = steps * step_cost
     else:
-        run_time = steps * STEP_COST
+        run_time = steps * step_cost
     return dict(steps=steps, points=points, history_samples=samples, history_memory_bytes=memory,
                 history_file_bytes=file_bytes, history_disk_bytes=file_bytes * (2 if streamed else 1),
                 streamed=streamed, segment_steps=segment_steps, segments=segments,
-                expected_seconds=START_COST + run_time,
-                step_cost_s=SWEEP_STEP_COST if command in ("sweep", "response") else STEP_COST,
+                expected_seconds=start + run_time, start_seconds=start, cached=cached,
+                step_cost_s=step_cost,
                 memory_limit_bytes=memory_limit, time_limit_s=TIME_LIMIT)
 
 
@@ -301,7 +338,7 @@ def check_resources(args, cfg, command: str, **kwargs) -> dict:
     from wormjax._integrate import newmark
 
     limit = memory_limit(args)
-    est = estimate(cfg, command, memory_limit=limit, **kwargs)
+    est = estimate(cfg, command, memory_limit=limit, cached=getattr(args, "cache_warm", False), **kwargs)
     sim = cfg.simulation
     force = getattr(args, "force", False)
     check_disk(args, cfg, est, every=kwargs.get("every", 1))   # not solved by --force
@@ -319,8 +356,10 @@ def check_resources(args, cfg, command: str, **kwargs) -> dict:
         memory = (f", histories {format_bytes(est['history_memory_bytes'])} in memory and "
                   f"{format_bytes(est['history_file_bytes'])} on disk" if est["history_samples"] else "")
         runs = f" x {est['points']} points" if est["points"] > 1 else ""
+        start = (f" ({_duration(est['start_seconds'])} of it starting, compiling{' from the cache' if est['cached'] else ''}"
+                 " and the reports)" if command == "simulate" else "")
         print(f"wormjax {command}: {est['steps']} steps{runs}{memory}, expected about "
-              f"{_duration(est['expected_seconds'])}", file=sys.stderr)
+              f"{_duration(est['expected_seconds'])}{start}", file=sys.stderr)
         if est["streamed"]:
             print(f"wormjax {command}: the histories ({est['history_samples']} samples) do not fit the memory "
                   f"limit of {format_bytes(limit)} (--memory-limit): streamed to {HISTORY_NPZ} in {est['segments']} "

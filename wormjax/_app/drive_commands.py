@@ -21,19 +21,23 @@ def _natural_frequencies(params, formulation):
 
 
 def run_simulation(cfg, *, progress=None, every: int | None = None, history: bool = True,
-                   segment_steps: int | None = None, on_segment=None):
+                   segment_steps: int | None = None, on_segment=None, stages=None):
     """(response, summary dict) of the run a configuration describes (in segments of
-    ``segment_steps`` steps, each passed to ``on_segment``, where given: wormjax.simulate)."""
+    ``segment_steps`` steps, each passed to ``on_segment``, where given: wormjax.simulate);
+    ``stages``: a :class:`wormjax._app.common.Stages` told as each stage starts."""
     from wormjax._model import assembly as model
     from wormjax._response import simulation
 
     sim = cfg.simulation
+    stage = stages or (lambda name: None)
+    stage(f"compiling and integrating {sim.n_steps} steps, then the Floquet radius")
     response = simulation.simulate(
         cfg.params, t_end=sim.t_end, dt=sim.dt, formulation=cfg.formulation, contact=cfg.contact,
         settle_time=sim.settle,
         dofs=sim.dofs, every=common.history_every(sim) if every is None else every, gamma=sim.gamma, beta=sim.beta,
         progress=progress, history=history, envelope=history, segment_steps=segment_steps, on_segment=on_segment)
     summary = response.summary()
+    stage("load report and natural frequencies")
     summary["load"] = model.load_report(cfg.params, cfg.formulation)
     summary["mesh_frequency"] = float(model.mesh_frequency(cfg.params))
     summary["natural_frequencies_mean_f"] = _natural_frequencies(cfg.params, cfg.formulation)
@@ -84,7 +88,10 @@ def cmd_simulate(args) -> int:
     from wormjax._app import plots  # matplotlib, imported after every refusal
     if est["streamed"]:
         return simulate_streamed(args, cfg, folder, est, every)
-    response, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every, history=history)
+    stages = common.Stages(args, "simulate", 3)
+    response, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every,
+                                       history=history, stages=stages)
+    stages("figures and files")
     folder.write_json(common.SUMMARY_JSON, summary)
     folder.write_text(common.CONFIG_TOML, common.config_text(cfg))
     text = summary_text(summary)
@@ -158,8 +165,10 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
                       F_n=segment.channel("F_n"), F_n_min=envelope["F_n"][0], F_n_max=envelope["F_n"][1],
                       transmission_error=segment.channel("transmission_error"))
 
+    stages = common.Stages(args, "simulate", 3)
     _, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every,
-                                segment_steps=est["segment_steps"], on_segment=append)
+                                segment_steps=est["segment_steps"], on_segment=append, stages=stages)
+    stages("figures and files")
     summary["history_streamed"] = dict(segments=est["segments"], segment_steps=est["segment_steps"],
                                        memory_limit_bytes=est["memory_limit_bytes"])
     path = stream.close()

@@ -379,8 +379,8 @@ def test_refusals_come_before_the_drive_is_assembled_or_compiled(tmp_path, capsy
                          ids=["non-empty --out", "sweep, non-empty --out", "unknown option"])
 def test_a_refusal_takes_at_most_a_few_seconds_of_wall_time(tmp_path, options):
     # the process as a user starts it: Python, the import of JAX and wormjax, the refusal.
-    # The aim is 2.5 s on the project's 2 shared CPU cores (1.8-1.9 s measured there); the
-    # bound is twice that, for a loaded machine.
+    # The aim is 2.5 s on the project's 2 shared CPU cores; the bound is twice that, for a
+    # loaded machine.
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "keep.txt").write_text("keep")
     env = dict(os.environ, PYTHONPATH=str(ROOT))

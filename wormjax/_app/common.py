@@ -35,11 +35,10 @@ STEP_COST = 1e-6  # s per step of one run
 SWEEP_STEP_COST = 2e-7  # s per step and parameter set of a sweep
 TUNE_EVALUATION_COST = 6.0  # one tuning iteration (forward, gradient, Floquet) in forward runs
 START_COST = 10.0  # s: compilation, Floquet radius, figures
-# simulate, measured stage by stage on those cores (wormjax simulate, t_end 2 s): starting
-# Python and JAX 1.8 s, the time-step check 2.8 s, compiling the run 4.4 s, the Floquet
-# radius 2.0 s, load report and natural frequencies 2.1 s, figures and files 1.0 s, all
-# compiled afresh: 14 s; with the programs in the compilation cache 6.5 s in all; a step
-# with histories kept 0.31 us (t_end 20 s, the run alone).
+# simulate, from its stages timed one by one on those cores (the default run): starting
+# Python and JAX, the time-step check, compiling the run, the Floquet radius, the load report
+# and natural frequencies, figures and files; afresh, or with the programs loaded from the
+# compilation cache; and a step with histories kept (a long run alone).
 SIMULATE_START_COST = 14.0  # s, compiled afresh
 SIMULATE_CACHED_START_COST = 6.5  # s, the programs loaded from the compilation cache
 SIMULATE_STEP_COST = 5e-7  # s per step, with a margin for a loaded machine

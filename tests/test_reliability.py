@@ -261,7 +261,7 @@ def test_signal_at_any_point_leaves_nothing(tmp_path, capsys, monkeypatch, point
 
 def _start(tmp_path, *options):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.Popen([sys.executable, "-m", "wormjax.cli", "simulate", *options, "--out",
+    return subprocess.Popen([sys.executable, "-m", "wormjax", "simulate", *options, "--out",
                              str(tmp_path / "run")], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
@@ -308,7 +308,7 @@ def test_interrupt_after_the_folder_is_complete_keeps_it(tmp_path, capsys, monke
         if text.startswith("\nwrote"):
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "_say", say)
+    monkeypatch.setattr(common, "say", say)
     rc = cli.main(["simulate", *SHORT, "--out", str(tmp_path / "run"), "--quiet"])
     _, err = capsys.readouterr()
     assert rc == common.EXIT_INTERRUPTED and "complete" in err

@@ -119,3 +119,10 @@ def test_a_speed_is_said_in_rpm(capsys):
     # the command line's help names the rpm form of a speed
     help_text = cli.build_parser().commands["simulate"].format_help()
     assert "worm_speed_rpm=1200" in help_text.replace("\n", " ").replace("  ", "")
+
+
+def test_check_gives_speeds_in_rpm_and_angles_in_degrees(capsys):
+    assert cli.main(["check", "--param", "worm_speed_rpm=1200"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("drive: paper preset, bronze wheel")
+    assert "rad/s (1200 rpm)" in out and "rad (3.9666667 deg)" in out

@@ -328,14 +328,18 @@ def check_text(cfg) -> tuple[str, dict]:
     lines = [common.describe(cfg), "", f"Geometry check of preset {cfg.preset} ({cfg.wheel} wheel):"]
     found = geometry.check(cfg.params)
     lines += [f"  - {line}" for line in found] or ["  consistent"]
+    from wormjax._app.config import unit_note
+
     rows = []
     for info in field_info():
         value = getattr(cfg.params, info["name"])
+        unit = info["unit"]
         if info["check"] == "shape":
             value = type(value).__name__
         else:
             value = float(value)
-        rows.append({"parameter": info["name"], "value": value, "unit": info["unit"], "meaning": info["doc"]})
+            unit = unit_note(info["name"], value)   # an angle also in degrees, a speed in rpm
+        rows.append({"parameter": info["name"], "value": value, "unit": unit, "meaning": info["doc"]})
     lines += ["", summary_table(rows, title="Parameters (SI)")]
     load = model.load_report(cfg.params, cfg.formulation)
     lines += ["", summary_table([{"quantity": k, "value": v, "unit": LOAD_UNITS.get(k, "-")}

@@ -126,3 +126,18 @@ def test_check_gives_speeds_in_rpm_and_angles_in_degrees(capsys):
     out = capsys.readouterr().out
     assert out.startswith("drive: paper preset, bronze wheel")
     assert "rad/s (1200 rpm)" in out and "rad (3.9666667 deg)" in out
+
+
+@pytest.mark.parametrize("data", [
+    {"preset": "consistent", "params": {"k_g": 3.3e7, "m2": 1.1, "lead_angle_deg": 4.0},
+     "fluctuation": {"kind": "table", "values": [1.0, 2.0, 2.0, 1.5]},
+     "tune": {"channel": "theta_gy", "parameters": ["k_w", "mu"], "iterations": 3, "bounds": {"k_w": [5e7, 2e8]}},
+     "sweep": {"values": {"k_g": [3e7, 5e7]}, "metrics": ["rms:x1", "efficiency"]}},
+    {"wheel": "cast_iron", "fluctuation": {"kind": "smoothed", "width": 0.05},
+     "simulation": {"t_end": 0.5, "settle_time": 0.1, "dofs": ["x1", "theta_gx"], "every": 3}},
+    {"params": {"motor_power": 500.0, "worm_speed_rpm": 1000.0}},
+])
+def test_the_file_of_any_configuration_reads_back_the_same(data):
+    cfg = R.from_dict(data)
+    text = C.dumps_config(cfg)
+    assert R.from_dict(tomllib.loads(text)) == cfg

@@ -149,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="one run: time histories, peaks, spectra, Floquet radius")
     add_common(p, "results/simulate")
-    p.add_argument("--print-config", action="store_true", help="write the full resolved TOML to stdout and exit")
+    p.add_argument("--print-config", action="store_true", help="write the configuration to stdout as a TOML file to edit and exit: the values "
+                        "set apart from the preset and wheel, every other resolved value a comment with its unit")
     p.add_argument("--every", type=int, metavar="N",
                    help=f"keep every N-th step in the histories (default: one sample per {common.HISTORY_SAMPLE:g} s)")
     p.add_argument("--history", choices=("on", "off"), default="on",

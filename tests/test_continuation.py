@@ -198,7 +198,7 @@ def test_the_drive_branch_agrees_with_steady_state():
     from wormjax._model.params import RPM
 
     params = wormjax.preset("paper")
-    result = speed.speed_response(params, [650.0, 750.0], contact="one_sided", dt=8.57e-5, sweep_periods=1)
+    result = speed.contact_speed_response(params, [650.0, 750.0], contact="one_sided", dt=8.57e-5, sweep_periods=1)
     branch = result.branch
     assert branch.complete and branch.values[0] == 650.0 and branch.values[-1] == 750.0
     assert np.all(branch.residual < 1e-8) and branch.folds == [] and np.all(np.diff(branch.values) > 0)

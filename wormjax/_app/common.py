@@ -35,6 +35,13 @@ STEP_COST = 1e-6  # s per step of one run
 SWEEP_STEP_COST = 2e-7  # s per step and parameter set of a sweep
 TUNE_EVALUATION_COST = 6.0  # one tuning iteration (forward, gradient, Floquet) in forward runs
 START_COST = 10.0  # s: compilation, Floquet radius, figures
+# simulate, from its stages timed one by one on those cores (the default run): starting
+# Python and JAX, the time-step check, compiling the run, the Floquet radius, the load report
+# and natural frequencies, figures and files; afresh, or with the programs loaded from the
+# compilation cache; and a step with histories kept (a long run alone).
+SIMULATE_START_COST = 14.0  # s, compiled afresh
+SIMULATE_CACHED_START_COST = 6.5  # s, the programs loaded from the compilation cache
+SIMULATE_STEP_COST = 5e-7  # s per step, with a margin for a loaded machine
 HISTORY_COPIES = 2  # the integrator's arrays and their copies on the host while the files are written
 PROGRESS_MARKS = 4  # lines of progress written into a stream that is not a terminal
 
@@ -75,6 +82,22 @@ class TextProgress:
         if fraction >= 1.0:
             self.stream.write("\n")
         self.stream.flush()
+
+
+class Stages:
+    """The stages of a run, one line each on stderr as it starts (``[2/4] Floquet radius
+    (6.3 s)``, the time since the command started); nothing with ``--quiet``."""
+
+    def __init__(self, args, command: str, count: int):
+        self.on = not getattr(args, "quiet", False)
+        self.command, self.count, self.done = command, count, 0
+        self.start = time.monotonic()
+
+    def __call__(self, name: str) -> None:
+        self.done += 1
+        if self.on:
+            print(f"wormjax {self.command}: [{self.done}/{self.count}] {name} "
+                  f"({time.monotonic() - self.start:.1f} s)", file=sys.stderr, flush=True)
 
 
 class UsageError(Exception):
@@ -163,6 +186,40 @@ def build_config(args, *, sweep: dict | None = None, tune: dict | None = None, t
     return _config_reader.from_dict(data, source=source)
 
 
+def start_cache(args, command: str) -> str | None:
+    """Turn JAX's persistent compilation cache on in the folder of ``--cache-dir``, else of
+    ``WORMJAX_CACHE_DIR``, else the user's cache folder; off with ``--no-cache`` or
+    WORMJAX_CACHE_DIR empty or ``off``. A folder that cannot be written is one warning on
+    stderr, and the run goes on without the cache.
+
+    Returns:
+        The folder in use, or None.
+    """
+    from wormjax import _cache
+
+    given = getattr(args, "cache_dir", None)
+    if getattr(args, "no_cache", False) and given is not None:
+        raise UsageError(f"--no-cache and --cache-dir {given}: give one of them")
+    if getattr(args, "no_cache", False):
+        path = None
+    elif given is not None:
+        path = None if given.strip().lower() in _cache.OFF_WORDS else given
+    else:
+        path = _cache.cache_dir_from_environment()
+    args.cache_warm = False
+    if path is None:
+        return _cache.use_compilation_cache(enable=False)
+    try:
+        folder = _cache.use_compilation_cache(path)
+        # programs kept by an earlier call: the estimate counts them loaded, not compiled
+        args.cache_warm = any(os.scandir(folder))
+        return folder
+    except OSError as err:
+        print(f"wormjax {command}: warning: compilation cache {path}: {err.strerror or err}; the run goes on "
+              "without it (give --cache-dir DIR or --no-cache)", file=sys.stderr)
+        return None
+
+
 def results_folder(args, default: str):
     """The checked results folder of a command (kept on ``args`` so that an interrupt or an
     error removes what it holds)."""
@@ -171,6 +228,11 @@ def results_folder(args, default: str):
     folder = prepare_results_folder(args.out or default, overwrite=args.overwrite, option="--out")
     args.results = folder
     return folder
+
+
+def announce(args, cfg) -> None:
+    """Say which drive runs (:func:`describe`) before the work starts."""
+    say(args, describe(cfg))
 
 
 def finish(args, folder, cfg, **extra):
@@ -213,10 +275,13 @@ def _duration(s: float) -> str:
 
 
 def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points: int = 1,
-             iterations: int = 0, response: str = "transient", memory_limit: float = MEMORY_LIMIT) -> dict:
+             iterations: int = 0, response: str = "transient", memory_limit: float = MEMORY_LIMIT,
+             cached: bool = False) -> dict:
     """Steps, bytes of the histories held in memory and written, and expected run time (s)
     of a command, from the stated costs ``STEP_COST``, ``SWEEP_STEP_COST`` and ``START_COST``
-    (a steady state costs about one mesh period of steps).
+    (a steady state costs about one mesh period of steps); simulate's from its own measured
+    stages, ``SIMULATE_START_COST`` (``SIMULATE_CACHED_START_COST`` where ``cached``: the
+    compilation cache holds programs) and ``SIMULATE_STEP_COST``.
 
     Histories that need more than ``memory_limit`` bytes are streamed: ``streamed`` is then
     True, ``segment_steps`` the steps of each segment (a multiple of ``every``),
@@ -244,17 +309,23 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
         segment_steps = per_segment * every
         segments = -(-steps // segment_steps)
         memory = HISTORY_COPIES * per_segment * per_sample
+    start, step_cost = START_COST, STEP_COST
     if command in ("sweep", "response"):
-        run_time = steps * points * SWEEP_STEP_COST
+        step_cost = SWEEP_STEP_COST
+        run_time = steps * points * step_cost
     elif command == "tune":
-        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * STEP_COST
+        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * step_cost
+    elif command == "simulate":
+        start = SIMULATE_CACHED_START_COST if cached else SIMULATE_START_COST
+        step_cost = SIMULATE_STEP_COST
+        run_time = steps * step_cost
     else:
-        run_time = steps * STEP_COST
+        run_time = steps * step_cost
     return dict(steps=steps, points=points, history_samples=samples, history_memory_bytes=memory,
                 history_file_bytes=file_bytes, history_disk_bytes=file_bytes * (2 if streamed else 1),
                 streamed=streamed, segment_steps=segment_steps, segments=segments,
-                expected_seconds=START_COST + run_time,
-                step_cost_s=SWEEP_STEP_COST if command in ("sweep", "response") else STEP_COST,
+                expected_seconds=start + run_time, start_seconds=start, cached=cached,
+                step_cost_s=step_cost,
                 memory_limit_bytes=memory_limit, time_limit_s=TIME_LIMIT)
 
 
@@ -266,25 +337,28 @@ def check_resources(args, cfg, command: str, **kwargs) -> dict:
     from wormjax._integrate import newmark
 
     limit = memory_limit(args)
-    est = estimate(cfg, command, memory_limit=limit, **kwargs)
+    est = estimate(cfg, command, memory_limit=limit, cached=getattr(args, "cache_warm", False), **kwargs)
     sim = cfg.simulation
     force = getattr(args, "force", False)
     check_disk(args, cfg, est, every=kwargs.get("every", 1))   # not solved by --force
     if not force:
-        for warning in newmark.check_time_step(model.assemble(cfg.params, formulation=cfg.formulation).system, sim.dt):
-            raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
-                             "(or give --force to run anyway)")
         if est["expected_seconds"] > TIME_LIMIT:
             raise UsageError(
                 f"--t-end {sim.t_end:g}: {est['steps'] * est['points']:.3g} steps at --dt {sim.dt:g} are expected "
                 f"to take about {_duration(est['expected_seconds'])}, above the limit of {_duration(TIME_LIMIT)}: "
                 "shorten --t-end, raise --dt, or give --force")
+        # the one check that needs the drive's matrices, last
+        for warning in newmark.check_time_step(model.assemble(cfg.params, formulation=cfg.formulation).system, sim.dt):
+            raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
+                             "(or give --force to run anyway)")
     if not args.quiet:
         memory = (f", histories {format_bytes(est['history_memory_bytes'])} in memory and "
                   f"{format_bytes(est['history_file_bytes'])} on disk" if est["history_samples"] else "")
         runs = f" x {est['points']} points" if est["points"] > 1 else ""
+        start = (f" ({_duration(est['start_seconds'])} of it starting, compiling{' from the cache' if est['cached'] else ''}"
+                 " and the reports)" if command == "simulate" else "")
         print(f"wormjax {command}: {est['steps']} steps{runs}{memory}, expected about "
-              f"{_duration(est['expected_seconds'])}", file=sys.stderr)
+              f"{_duration(est['expected_seconds'])}{start}", file=sys.stderr)
         if est["streamed"]:
             print(f"wormjax {command}: the histories ({est['history_samples']} samples) do not fit the memory "
                   f"limit of {format_bytes(limit)} (--memory-limit): streamed to {HISTORY_NPZ} in {est['segments']} "
@@ -356,5 +430,44 @@ def check_disk(args, cfg, est: dict, *, every: int = 1) -> None:
 
 
 def config_header(cfg) -> str:
-    return (f"wormjax configuration: preset {cfg.preset}, wheel {cfg.wheel}, formulation {cfg.formulation}, "
-            f"contact {cfg.contact} (from {cfg.source})")
+    """The first comment lines of a configuration file written by wormjax: what runs."""
+    return f"wormjax configuration (from {cfg.source})\n{describe(cfg)}"
+
+
+def describe(cfg) -> str:
+    """One line naming the drive that runs: the preset, the wheel, the mesh, the contact law
+    and, by the rule that a [params] value replaces the preset's and the wheel's, every
+    value set apart from them with the value it replaces."""
+    from wormjax._app import config as _config
+
+    text = (f"drive: {cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh, {cfg.contact} contact")
+    changed = _config.changes(cfg)
+    if changed:
+        parts = []
+        for name, (value, default) in changed.items():
+            unit = _config.unit_note(name, value)
+            unit = "" if unit == "-" else f" {unit}"
+            whose = f"the {cfg.wheel} wheel's" if name == "k_g" else "the preset's"
+            parts.append(f"{name} = {value:.6g}{unit} (replaces {whose} {default:.6g})")
+        text += "; set in [params]: " + ", ".join(parts)
+    return text
+
+
+def drive_label(cfg) -> str:
+    """The drive in a figure's title: ``"paper preset, bronze wheel, consistent mesh"``,
+    with the names of the parameters set apart from the preset."""
+    from wormjax._app import config as _config
+
+    changed = list(_config.changes(cfg))
+    shown = ", ".join(changed[:3]) + (f" and {len(changed) - 3} more" if len(changed) > 3 else "")
+    label = f"{cfg.preset} preset, {cfg.wheel} wheel"
+    if changed:
+        label += f" ({shown} set)"
+    return f"{label}, {cfg.formulation} mesh"
+
+
+def config_text(cfg) -> str:
+    """The configuration file of a run (``--print-config``, the results folder's config.toml)."""
+    from wormjax._app import config as _config
+
+    return _config.dumps_config(cfg, header=config_header(cfg))

@@ -53,7 +53,6 @@ def response_text(cfg, response: str) -> str:
 
 
 def cmd_sweep(args) -> int:
-    from wormjax._app import plots
     from wormjax._app.output import summary_table
 
     sweep_table = {}
@@ -70,9 +69,11 @@ def cmd_sweep(args) -> int:
     if cfg.sweep is None:
         raise common.UsageError("nothing to sweep: give [sweep] in the configuration or --set NAME=V1,V2,...")
     check_response_flags(args, cfg.sweep.response)
+    folder = common.results_folder(args, "results/sweep")
     est = common.check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size,
                           response=cfg.sweep.response)
-    folder = common.results_folder(args, "results/sweep")
+    common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     rows, metrics = run_sweep(cfg, progress=common.progress_bar(args, f"sweep ({cfg.sweep.size} runs)"))
     names = list(cfg.sweep.names)
     header = names + metrics
@@ -91,8 +92,8 @@ def cmd_sweep(args) -> int:
                  for label, g in groups.items()}
     fig = plots.sweep_curves(xs, {metric_label(m): c for m, c in curves.items()}, xlabel=param_label(x_name),
                              stability=stability,
-                             title=f"sweep of {', '.join(names)}: {cfg.preset} preset, {cfg.wheel} wheel, "
-                                   f"{cfg.formulation} mesh, {response_text(cfg, cfg.sweep.response)}")
+                             title=f"sweep of {', '.join(names)}: {common.drive_label(cfg)}, "
+                                   f"{response_text(cfg, cfg.sweep.response)}")
     folder.write_figure("sweep.png", fig)
     plots.close(fig)
     text = summary_table(rows, header, title=f"sweep ({cfg.sweep.mode}, {len(rows)} runs)")
@@ -136,7 +137,6 @@ def metric_label(metric: str) -> str:
 
 
 def cmd_tune(args) -> int:
-    from wormjax._app import plots
     from wormjax._design import tune
     from wormjax._app.output import summary_table
     from wormjax._app import config as _config
@@ -166,8 +166,10 @@ def cmd_tune(args) -> int:
     if tc.iterations < 1:
         raise common.UsageError(f"--iterations {tc.iterations}: must be >= 1")
     check_response_flags(args, tc.response)
-    est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
     folder = common.results_folder(args, "results/tune")
+    est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
+    common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     progress = common.progress_bar(args, f"tune ({tc.iterations} iterations)")
     result = tune.tune(cfg.params, tc.parameters, channel=tc.channel, bounds=bounds, iterations=tc.iterations,
                        learning_rate=tc.learning_rate, formulation=cfg.formulation, contact=cfg.contact,
@@ -222,7 +224,6 @@ def parse_speeds(text: str) -> list[float]:
 
 
 def cmd_response(args) -> int:
-    from wormjax._app import plots
     from wormjax._design import speed
     from wormjax._app.output import summary_table
     from wormjax._model.params import RPM
@@ -261,8 +262,10 @@ def cmd_response(args) -> int:
                              f"increasing or decreasing (the branch runs from the first to the last)")
         return _contact_response(args, cfg, speeds, channels, periods)
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
-    est = common.check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
     folder = common.results_folder(args, "results/response")
+    est = common.check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
+    common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     result = speed.speed_response(cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt,
                                   formulation=cfg.formulation,
                                   progress=common.progress_bar(args, f"speed response ({len(speeds)} speeds)"))
@@ -274,11 +277,11 @@ def cmd_response(args) -> int:
     unstable = [float(x) for x in result.rpm[result.unstable]]
     folder.write_json(common.SUMMARY_JSON, dict(
         settings=result.settings, static_mesh_force=result.static_mesh_force, rows=rows,
-        unstable_speeds_rpm=unstable, resonances=result.resonances,
+        unstable_speeds_rpm=unstable, unstable_bands_rpm=result.unstable_bands(), resonances=result.resonances,
         dynamic_factor_max=float(np.nanmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor))
         else None))
-    fig = plots.speed_response(result, title=f"speed response: {cfg.preset} preset, {cfg.wheel} wheel, "
-                                             f"{cfg.formulation} mesh, operating state, dt <= "
+    fig = plots.speed_response(result, title=f"speed response: {common.drive_label(cfg)}, "
+                                             f"operating state, dt <= "
                                              f"{cfg.simulation.dt:g} s")
     folder.write_figure("speed_response.png", fig)
     plots.close(fig)
@@ -288,7 +291,12 @@ def cmd_response(args) -> int:
     if worst is not None:
         lines.append(f"largest dynamic factor K_v = {result.dynamic_factor[worst]:.3g} at "
                      f"{result.rpm[worst]:.4g} rpm")
-    lines.append(f"{len(unstable)} of {len(speeds)} speeds are Floquet-unstable (no operating state)")
+    bands = result.unstable_bands()
+    if bands:
+        named = ", ".join(f"{a:.6g}" if a == b else f"{a:.6g} to {b:.6g}" for a, b in bands)
+        lines.append(f"Floquet-unstable (no operating state) at {named} rpm: {len(unstable)} of {len(speeds)} speeds")
+    else:
+        lines.append(f"no Floquet-unstable speed: an operating state at each of the {len(speeds)} speeds")
     near = [dict(mode=r["mode"], harmonic=r["harmonic"], rpm=r["resonant_rpm"], frequency_Hz=r["frequency"])
             for r in result.resonances]
     text = "\n".join(lines) + ("\n\n" + summary_table(near, title="Resonances in the range") if near else "")
@@ -303,16 +311,17 @@ CONTINUATION_PERIODS = 3000
 
 def _contact_response(args, cfg, speeds, channels, periods) -> int:
     """``wormjax response`` with a contact law: the continued branch and the up/down sweeps."""
-    from wormjax._app import plots
     from wormjax._design import speed
     from wormjax._model.params import RPM
 
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
     # mesh periods: those of the two sweeps, and the branch's (about 100 points of 3 Newton
     # steps, each a period with 2n + 1 = 29 tangents, counted as 10 periods)
+    folder = common.results_folder(args, "results/response")
     est = common.check_resources(args, slowest, "response", history=False,
                           points=2 * len(speeds) * periods + CONTINUATION_PERIODS, response="steady")
-    folder = common.results_folder(args, "results/response")
+    common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     # the branch options given on the command line; contact_speed_response's defaults for the rest
     branch = {name: value for name, value in (("max_points", args.max_points), ("periods", args.periods),
                                               ("accept_residual", args.accept_residual)) if value is not None}
@@ -334,19 +343,15 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     summary = result.summary()
     folder.write_json(common.SUMMARY_JSON, dict(summary, folds=result.folds, resonances=result.resonances))
     fig = plots.contact_speed_response(
-        result, title=f"speed response: {cfg.preset} preset, {cfg.wheel} wheel, {cfg.contact} contact, "
+        result, title=f"speed response: {common.drive_label(cfg)}, {cfg.contact} contact, "
                       f"{result.settings['steps_per_period']} steps per mesh period")
     folder.write_figure("speed_response.png", fig)
     plots.close(fig)
-    folds = ", ".join(f"{f['rpm']:.6g}" for f in result.folds) or "none"
     orbits = "" if result.settings["periods"] == 1 else f" of {result.settings['periods']}-period orbits"
     lines = [f"branch{orbits} of {len(result.rpm)} points from {speeds[0]:g} to {speeds[-1]:g} rpm "
              f"({result.branch.message}); "
              f"{int(np.count_nonzero(result.unstable))} unstable; largest residual {summary['max_residual']:.2g}",
-             f"folds at {folds} rpm",
-             f"brute-force sweeps ({periods} mesh periods per speed, {len(speeds)} speeds): jump up at "
-             f"{summary['jump_up_rpm']:.6g} rpm, down at {summary['jump_down_rpm']:.6g} rpm; hysteresis band "
-             f"{summary['hysteresis_band_rpm'] or 'none on this grid'}"]
+             fold_text(result.folds), sweep_text(summary, periods, len(speeds))]
     beyond = summary["beyond_clearance"]
     if cfg.contact == "one_sided" and (beyond["branch_points"] or beyond["sweep_up_rpm"] or beyond["sweep_down_rpm"]):
         lines.append(f"warning: the flanks part by more than the backlash ({result.backlash:.4g} m) at "
@@ -358,3 +363,25 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     common.say(args, text)
     common.finish(args, folder, cfg, estimate=est)
     return 0
+
+
+def fold_text(folds) -> str:
+    """The folds of a continued branch, or that it has none."""
+    if not folds:
+        return "no fold on the branch"
+    speeds = ", ".join(f"{fold['rpm']:.6g}" for fold in folds)
+    return f"fold{'s' if len(folds) > 1 else ''} at {speeds} rpm"
+
+
+def sweep_text(summary: dict, periods: int, count: int) -> str:
+    """What the up and down sweeps show: their jumps and hysteresis band where they part by
+    more than their scatter, else that they agree."""
+    what = f"brute-force sweeps ({periods} mesh periods per speed, {count} speeds)"
+    scatter = summary.get("sweep_scatter") or 0.0
+    if summary["jump_up_rpm"] is None:
+        limit = max(0.1, 3.0 * scatter)
+        return (f"{what}: no jump (the up and down sweeps nowhere differ by more than {limit * 100:.3g} %, the larger "
+                f"of 10 % and three times their scatter of {scatter * 100:.2g} %)")
+    band = summary["hysteresis_band_rpm"]
+    return (f"{what}: jump up at {summary['jump_up_rpm']:.6g} rpm, down at {summary['jump_down_rpm']:.6g} rpm; "
+            f"hysteresis band {band[0]:.6g} to {band[-1]:.6g} rpm ({len(band)} speeds; scatter {scatter * 100:.2g} %)")

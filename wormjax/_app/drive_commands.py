@@ -21,19 +21,23 @@ def _natural_frequencies(params, formulation):
 
 
 def run_simulation(cfg, *, progress=None, every: int | None = None, history: bool = True,
-                   segment_steps: int | None = None, on_segment=None):
+                   segment_steps: int | None = None, on_segment=None, stages=None):
     """(response, summary dict) of the run a configuration describes (in segments of
-    ``segment_steps`` steps, each passed to ``on_segment``, where given: wormjax.simulate)."""
+    ``segment_steps`` steps, each passed to ``on_segment``, where given: wormjax.simulate);
+    ``stages``: a :class:`wormjax._app.common.Stages` told as each stage starts."""
     from wormjax._model import assembly as model
     from wormjax._response import simulation
 
     sim = cfg.simulation
+    stage = stages or (lambda name: None)
+    stage(f"compiling and integrating {sim.n_steps} steps, then the Floquet radius")
     response = simulation.simulate(
         cfg.params, t_end=sim.t_end, dt=sim.dt, formulation=cfg.formulation, contact=cfg.contact,
         settle_time=sim.settle,
         dofs=sim.dofs, every=common.history_every(sim) if every is None else every, gamma=sim.gamma, beta=sim.beta,
         progress=progress, history=history, envelope=history, segment_steps=segment_steps, on_segment=on_segment)
     summary = response.summary()
+    stage("load report and natural frequencies")
     summary["load"] = model.load_report(cfg.params, formulation=cfg.formulation)
     summary["mesh_frequency"] = float(model.mesh_frequency(cfg.params))
     summary["natural_frequencies_mean_f"] = _natural_frequencies(cfg.params, cfg.formulation)
@@ -71,22 +75,25 @@ def summary_text(summary: dict) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from wormjax._app import config as _config
-    from wormjax._app import plots
 
     cfg = common.build_config(args)
     if args.print_config:
-        sys.stdout.write(_config.dumps_toml(_config.resolve(cfg), header=common.config_header(cfg)))
+        sys.stdout.write(common.config_text(cfg))
         return 0
     history = args.history != "off"
     every = common.history_every(cfg.simulation, args)
-    est = common.check_resources(args, cfg, "simulate", every=every, history=history)
     folder = common.results_folder(args, "results/simulate")
+    est = common.check_resources(args, cfg, "simulate", every=every, history=history)
+    common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     if est["streamed"]:
         return simulate_streamed(args, cfg, folder, est, every)
-    response, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every, history=history)
+    stages = common.Stages(args, "simulate", 3)
+    response, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every,
+                                       history=history, stages=stages)
+    stages("figures and files")
     folder.write_json(common.SUMMARY_JSON, summary)
-    folder.write_text(common.CONFIG_TOML, _config.dumps_toml(_config.resolve(cfg), header=common.config_header(cfg)))
+    folder.write_text(common.CONFIG_TOML, common.config_text(cfg))
     text = summary_text(summary)
     if history:
         text += (f"\nhistory.npz: every {every} steps ({every * cfg.simulation.dt:g} s), with the min and max "
@@ -110,7 +117,7 @@ def cmd_simulate(args) -> int:
     series = {d: vib[:, names.index(d)] for d in shown}
     fig = plots.time_histories(t, series, settle_time=cfg.simulation.settle,
                                envelopes={d: envelope[d] for d in shown} if every > 1 else None,
-                               title=f"{cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh: "
+                               title=f"{common.drive_label(cfg)}: "
                                      "vibration about equilibrium")
     folder.write_figure("time_histories.png", fig)
     plots.close(fig)
@@ -140,7 +147,6 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
         args: the command line. cfg: the configuration. folder: the checked results folder.
         est: the :func:`wormjax._app.common.estimate` (streamed). every: steps per history sample.
     """
-    from wormjax._app import config as _config
     from wormjax._app import plots
     from wormjax._app.output import open_npz_member
 
@@ -159,13 +165,15 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
                       F_n=segment.channel("F_n"), F_n_min=envelope["F_n"][0], F_n_max=envelope["F_n"][1],
                       transmission_error=segment.channel("transmission_error"))
 
+    stages = common.Stages(args, "simulate", 3)
     _, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every,
-                                segment_steps=est["segment_steps"], on_segment=append)
+                                segment_steps=est["segment_steps"], on_segment=append, stages=stages)
+    stages("figures and files")
     summary["history_streamed"] = dict(segments=est["segments"], segment_steps=est["segment_steps"],
                                        memory_limit_bytes=est["memory_limit_bytes"])
     path = stream.close()
     folder.write_json(common.SUMMARY_JSON, summary)
-    folder.write_text(common.CONFIG_TOML, _config.dumps_toml(_config.resolve(cfg), header=common.config_header(cfg)))
+    folder.write_text(common.CONFIG_TOML, common.config_text(cfg))
     text = summary_text(summary) + (
         f"\nhistory.npz: every {every} steps ({every * cfg.simulation.dt:g} s), with the min and max over each "
         f"sample's {every} steps (vibration_min/max, F_n_min/max) reaching the peaks above; streamed to disk "
@@ -179,7 +187,7 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
     fig = plots.time_histories(t_plot, {d: series[:, j] for j, d in enumerate(shown)},
                                settle_time=cfg.simulation.settle,
                                envelopes={d: (low[:, j], high[:, j]) for j, d in enumerate(shown)},
-                               title=f"{cfg.preset} preset, {cfg.wheel} wheel, {cfg.formulation} mesh: "
+                               title=f"{common.drive_label(cfg)}: "
                                      f"vibration about equilibrium ({len(t_plot)} of {len(t)} samples drawn)")
     folder.write_figure("time_histories.png", fig)
     plots.close(fig)
@@ -257,13 +265,14 @@ def mode_numbers(state) -> list[int]:
 
 
 def cmd_modes(args) -> int:
-    from wormjax._app import plots
     from wormjax._app.output import summary_table
 
     cfg = common.build_config(args)
     if args.harmonics < 1:
         raise common.UsageError(f"--harmonics {args.harmonics}: must be >= 1")
     folder = common.results_folder(args, "results/modes")
+    common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
     res = modes_result(cfg, harmonics=args.harmonics)
     m = res["modes"]
     rows = []
@@ -316,17 +325,21 @@ def check_text(cfg) -> tuple[str, dict]:
     from wormjax._app.output import summary_table
     from wormjax._model.params import field_info
 
-    lines = [f"Geometry check of preset {cfg.preset} ({cfg.wheel} wheel):"]
+    lines = [common.describe(cfg), "", f"Geometry check of preset {cfg.preset} ({cfg.wheel} wheel):"]
     found = geometry.check(cfg.params)
     lines += [f"  - {line}" for line in found] or ["  consistent"]
+    from wormjax._app.config import unit_note
+
     rows = []
     for info in field_info():
         value = getattr(cfg.params, info["name"])
+        unit = info["unit"]
         if info["check"] == "shape":
             value = type(value).__name__
         else:
             value = float(value)
-        rows.append({"parameter": info["name"], "value": value, "unit": info["unit"], "meaning": info["doc"]})
+            unit = unit_note(info["name"], value)   # an angle also in degrees, a speed in rpm
+        rows.append({"parameter": info["name"], "value": value, "unit": unit, "meaning": info["doc"]})
     lines += ["", summary_table(rows, title="Parameters (SI)")]
     load = model.load_report(cfg.params, formulation=cfg.formulation)
     lines += ["", summary_table([{"quantity": k, "value": v, "unit": LOAD_UNITS.get(k, "-")}

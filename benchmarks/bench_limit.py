@@ -1,7 +1,7 @@
 """How close wormjax is to what this machine can do: floating-point work per Newmark step
 against the measured peak of a batched 14 x 14 matrix product.
 
-Work per step, counted from ``_run_impl`` in :mod:`wormjax.newmark` with the shapes of the
+Work per step, counted from ``_run_impl`` in :mod:`wormjax._integrate.newmark` with the shapes of the
 paper preset (n = 14 DOFs, m = 30 observables, 44 channels):
 
 - the step itself (``step``): ``y = R @ z`` with R of shape (2n + 2, 2n) is
@@ -11,7 +11,7 @@ paper preset (n = 14 DOFs, m = 30 observables, 44 channels):
   scaling), the five running reductions over the 44 channels (about 7 flops each), and
   f and phi (a few flops).
 
-A run in blocks (:mod:`wormjax.blocks`, the 64-point sweep's two channels) does other work per
+A run in blocks (:mod:`wormjax._integrate.blocks`, the 64-point sweep's two channels) does other work per
 step (``block_flops_per_step``): the samples ``rows G^i x_0`` are 2 c (2n + 1) flops, the block's
 ``G^b x_0`` 2 (2n + 1)^2 / b, the reductions 7 c, and the blocks that hold a switch of f (two
 per mesh period of P steps) are stepped: a fraction 2 b / P of the steps at the step's cost.

@@ -1,4 +1,4 @@
-"""Runs in blocks (wormjax.blocks): the row tables against matrix powers, the branches of
+"""Runs in blocks (wormjax._integrate.blocks): the row tables against matrix powers, the branches of
 a hand-made f, and runs in blocks against a plain numpy Newmark loop, the same runs
 stepped, finite differences and the non-finite index of the steps."""
 

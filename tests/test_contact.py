@@ -1,4 +1,4 @@
-"""Contact laws of the mesh (wormjax.contact) against the independent references of
+"""Contact laws of the mesh (wormjax._model.contact) against the independent references of
 tests/contact_reference.py: a dense numpy Newmark loop of the same law and an
 event-located continuous-time solution."""
 

@@ -1,4 +1,4 @@
-"""Tests of wormjax.newmark: closed forms, convergence order, an independent ODE solver,
+"""Tests of wormjax._integrate.newmark: closed forms, convergence order, an independent ODE solver,
 energy, the dense-solve reference, gradients, vmap, memory, errors and warnings."""
 
 import dataclasses

@@ -1,4 +1,4 @@
-"""The periodic steady state (wormjax.steady, wormjax.steady_state, response="steady").
+"""The periodic steady state (wormjax._periodic.orbit, wormjax.steady_state, response="steady").
 
 References: a numpy Newmark loop (acceleration form) propagating the state columns over
 one period with the orbit found by an SVD least-squares solve of the constrained system;

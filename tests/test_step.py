@@ -1,4 +1,4 @@
-"""The one Newmark step (wormjax.step) and the two ways to differentiate a run.
+"""The one Newmark step (wormjax._integrate.step) and the two ways to differentiate a run.
 
 References: the textbook (q, v, a) Newmark step with a dense solve of (A + f Kt) q' = rhs
 in numpy, the composition of single steps, finite differences.

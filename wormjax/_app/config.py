@@ -6,7 +6,7 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
     preset = "paper"            # "paper" | "consistent"                 (DEFAULT_PRESET)
     wheel = "bronze"            # preset option: "bronze" | "cast_iron"  (DEFAULT_WHEEL)
     formulation = "consistent"  # "consistent" | "paper"                 (DEFAULT_FORMULATION)
-    contact = "linear"          # "linear" | "one_sided" | "backlash" (wormjax.contact); a
+    contact = "linear"          # "linear" | "one_sided" | "backlash" (wormjax._model.contact); a
                                 # [params] backlash other than the preset's needs "backlash"
 
     [params]                    # overrides of Params scalar fields, by name, in SI

@@ -134,7 +134,7 @@ def run_stats(params, *, channels=None, response: str = "steady", dt: float | No
         block_steps: transient only, as :func:`wormjax._integrate.newmark.integrate` (None: its rule;
             0: every step stepped).
         formulation, contact, gamma, beta: the drive's mesh formulation, its contact law
-            (:mod:`wormjax.contact`) and the Newmark parameters. With ``"one_sided"`` or
+            (:mod:`wormjax._model.contact`) and the Newmark parameters. With ``"one_sided"`` or
             ``"backlash"`` the steady state is the orbit Newton shooting finds from the
             linear orbit (:func:`wormjax._periodic.shooting.shoot`, one mesh period; NaN where it is
             unstable or Newton does not converge; :func:`wormjax.steady_state` searches

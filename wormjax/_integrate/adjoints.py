@@ -12,7 +12,7 @@
   (``jax.jvp``, ``jax.jacfwd``), reverse mode and higher derivatives (hessians).
 
 Where f is piecewise constant and a stretch of a run keeps no history, a linear mesh with
-few channels goes in blocks (:mod:`wormjax.blocks`): one state per block of b steps, the
+few channels goes in blocks (:mod:`wormjax._integrate.blocks`): one state per block of b steps, the
 samples from row tables; under :class:`CheckpointAdjoint` the chain of blocks has its own
 reverse pass (``_block_chain``: one transposed product a block), and JAX differentiates the
 samples.

@@ -15,7 +15,7 @@ floating point they differ by round-off (the products are grouped differently).
 Per step that is ``c (2n + 1) + (2n + 1)^2 / b`` multiply-adds (c channels) instead of the
 step's ``(2n + 2) 2n``: for the drive's 2 channels and b = 64, 71 instead of 840.
 
-This module holds the tables and the samples; :mod:`wormjax.newmark` runs the blocks.
+This module holds the tables and the samples; :mod:`wormjax._integrate.newmark` runs the blocks.
 
 Example:
     >>> import numpy as np, wormjax

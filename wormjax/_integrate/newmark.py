@@ -1,6 +1,6 @@
 """Newmark-beta time integration of ``M q'' + C q' + (Kc + f(t) Kt) q = F (+ g(t) F_dir)``.
 
-A run is a ``lax.scan`` of the one step of :mod:`wormjax.step` (the only definition of a
+A run is a ``lax.scan`` of the one step of :mod:`wormjax._integrate.step` (the only definition of a
 step): an outer scan over chunks and an inner scan over the steps of a chunk; each chunk
 is checkpointed, so reverse-mode gradients through two million steps need memory for about
 ``n_chunks + chunk_steps`` states. Only what :class:`~wormjax._integrate.response.Save` asks for is
@@ -174,7 +174,7 @@ def integrate(
         block_steps: where f is piecewise constant (:class:`~wormjax._model.fluctuation.Rectangular`,
             :class:`~wormjax._model.fluctuation.Constant`) and the mesh is linear without a
             time-dependent load, the stretches of the run that keep no history go in blocks
-            of this many steps (:mod:`wormjax.blocks`: one state per block, the samples from
+            of this many steps (:mod:`wormjax._integrate.blocks`: one state per block, the samples from
             row tables; the same reductions up to round-off, at a fraction of the cost).
             None: :func:`wormjax._integrate.blocks.block_length`; 0: every step stepped; else a power
             of 2 (ignored where the run is shorter than two blocks).
@@ -427,7 +427,7 @@ def _stepped_segment(run: _Run, carry, k0: int, k1: int, keep: bool):
 
 
 def _block_chunk(run: _Run, count: int):
-    """The checkpointed body that advances ``count`` blocks (:mod:`wormjax.blocks`) from
+    """The checkpointed body that advances ``count`` blocks (:mod:`wormjax._integrate.blocks`) from
     step ``start``; it also carries the first block whose samples or last state are not
     finite (its first step and state, or -1), for :func:`_first_nonfinite_in_block`."""
     plan, op, t = run.plan, run.op, run.tables

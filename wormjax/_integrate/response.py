@@ -9,7 +9,7 @@
   :func:`combine_stats` joins those of the segments of one run.
 - :class:`Stats`, :class:`State`, :class:`Response`: the results (pytrees).
 
-Nothing here steps a system: :mod:`wormjax.newmark` and :mod:`wormjax.steady` fill these.
+Nothing here steps a system: :mod:`wormjax._integrate.newmark` and :mod:`wormjax._periodic.orbit` fill these.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ class Observables:
     matrix: (m, n) array; ref: (m,) array (same unit as ``matrix @ q``); both are pytree
     leaves, so they can be traced, vmapped and differentiated.
     names: m channel names; scaled: m booleans (static). Build with :func:`observables`.
-    loads, apart: for a mesh with a contact law (:mod:`wormjax.contact`), (m, 2) and (m,):
+    loads, apart: for a mesh with a contact law (:mod:`wormjax._model.contact`), (m, 2) and (m,):
     a scaled channel is then ``loads @ (s, s_b) + apart * [both flanks unloaded]`` of the
     law's mesh loads instead of ``f (matrix @ q)``; None for a linear mesh.
 

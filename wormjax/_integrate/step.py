@@ -135,7 +135,7 @@ jax.tree_util.register_dataclass(
 
 @dataclasses.dataclass(frozen=True)
 class ContactOperator:
-    """The step of a system with a contact law (:mod:`wormjax.contact`), a pytree.
+    """The step of a system with a contact law (:mod:`wormjax._model.contact`), a pytree.
 
     The step is the linear mesh's (``base``: the :class:`StepOperator` of the system with the
     law's damper put back in C, :func:`linear_mesh`) plus the loads the law adds to it: the

@@ -12,7 +12,7 @@
   and the Rayleigh term of the mean mesh stiffness, so that C = alpha M + beta (Kc +
   mean(f) Kt) - c_m outer(b(mu), d) + C_modal), with C_modal the modal damping of every
   elastic mode of the mean-stiffness drive (:func:`modal_damping`).
-- With a contact law (``contact="one_sided"`` or ``"backlash"``, :mod:`wormjax.contact`)
+- With a contact law (``contact="one_sided"`` or ``"backlash"``, :mod:`wormjax._model.contact`)
   the mesh's damping acts only in contact: C keeps alpha M + beta Kc + C_modal and eta
   becomes the law's ``damping`` (the same number: where the flanks stay loaded the law is
   the linear mesh, its damping included). The back flank carries b_back(mu) and d_back of
@@ -138,7 +138,7 @@ def assemble(params, *, formulation: str = "consistent", contact: str = "linear"
     formulation: ``"consistent"`` (default; Lagrange-consistent mesh) or ``"paper"``
     (the literal route of (22)-(32)). See docs/model.md.
     contact: ``"linear"`` (default, the paper's mesh), ``"one_sided"`` or ``"backlash"``
-    (:mod:`wormjax.contact`; the system then carries the law).
+    (:mod:`wormjax._model.contact`; the system then carries the law).
 
     Example:
         >>> import wormjax

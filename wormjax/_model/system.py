@@ -35,7 +35,7 @@ class LinearSystem:
         to find the rigid-body mode by a differentiable bordered solve.
     contact: a :class:`wormjax._model.contact.Contact` law of the mesh, or None for the linear
         mesh. With a law, C holds no mesh damper (the law's ``damping`` acts in contact
-        only) and ``f Kt q`` becomes the law's load (see :mod:`wormjax.contact`).
+        only) and ``f Kt q`` becomes the law's load (see :mod:`wormjax._model.contact`).
     """
 
     M: jax.Array

@@ -5,7 +5,7 @@ The parameter lambda sets the mesh frequency, ``f_mesh = frequency_per_unit * la
 (for the 14-DOF drive lambda is the worm speed in rpm and ``frequency_per_unit`` =
 worm_starts / 60; for a generic :class:`wormjax._model.system.LinearSystem` lambda is the mesh
 frequency itself, factor 1). Every point takes the same N steps per mesh period, so the
-step is ``dt = 1 / (f_mesh N)`` and the period map of :mod:`wormjax.shooting` is a function
+step is ``dt = 1 / (f_mesh N)`` and the period map of :mod:`wormjax._periodic.shooting` is a function
 of lambda through dt and the phase of f(t). The unknowns are the orbit's start in the
 shooting coordinates (y, drift) and lambda, X = (y, drift, lambda), with
 

@@ -1,7 +1,7 @@
 """The period map of the discretised system: ``z_N = Phi z_0 + c`` over one mesh period of
 N Newmark steps, for the Floquet analysis and the periodic steady state.
 
-It is the product of the N steps of :mod:`wormjax.step` in order. Where f(t) is piecewise
+It is the product of the N steps of :mod:`wormjax._integrate.step` in order. Where f(t) is piecewise
 constant with one switch per period (:class:`~wormjax._model.fluctuation.Rectangular`,
 :class:`~wormjax._model.fluctuation.Constant`), most steps are the same affine map, so the
 product is a few matrix powers taken by repeated squaring: about ``4 log2 N`` matrix

@@ -1,8 +1,8 @@
 """Periodic orbits of a drive whose mesh has a contact law, by Newton shooting.
 
-With one-sided contact or backlash (:mod:`wormjax.contact`) the period map
+With one-sided contact or backlash (:mod:`wormjax._model.contact`) the period map
 ``z -> P(z)`` of the discretised drive is piecewise affine: one period of the step of
-:mod:`wormjax.step` from z. An orbit of k mesh periods solves, in the coordinates of the
+:mod:`wormjax._integrate.step` from z. An orbit of k mesh periods solves, in the coordinates of the
 linear orbit (:func:`wormjax._periodic.orbit.orbit_coordinates`: the scaled state (q, dt v), the
 basis Q of the states without rigid motion, the rigid motions U) about the static state
 z_s (so that Newton's relative tolerance is one of the vibration, not of the deflection),

@@ -8,7 +8,7 @@ the Floquet radius, is the growth per period of the worst free vibration.
 Two kinds of multipliers carry no information about the elastic vibration and are removed:
 
 - Newmark's acceleration satisfies the equation of motion after every step, so the
-  state is (q, v) (:mod:`wormjax.step`) and Phi is (2n, 2n): on the textbook (q, v, a)
+  state is (q, v) (:mod:`wormjax._integrate.step`) and Phi is (2n, 2n): on the textbook (q, v, a)
   state the same period map has these 2n multipliers and n zeros.
 - The free rotation of the drive (rigid-body mode r, ``K(t) r = 0``, ``C r = alpha M r``)
   spans the invariant subspace {(a r, b r)}. Its multipliers are 1 and exp(-alpha T); with

@@ -12,7 +12,7 @@ where kept, histories):
 - ``F_n``: the normal mesh load f(t) k_wg (d . q) (N), and its components ``F_x``,
   ``F_y``, ``F_z`` of (1)-(3). F_n < 0 would mean the flanks separate, which the linear
   model does not represent: ``F_n`` min tells whether it stays in contact.
-  With a contact law (``contact="one_sided"`` or ``"backlash"``, :mod:`wormjax.contact`)
+  With a contact law (``contact="one_sided"`` or ``"backlash"``, :mod:`wormjax._model.contact`)
   ``F_n`` is the drive flank's normal load as the law gives it (>= 0, dampers included),
   ``F_x``..``F_z`` the components of both flanks' loads, and three channels join:
   ``F_back``, the back flank's normal load (N), ``separated``, 1 while both flanks

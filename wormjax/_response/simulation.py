@@ -34,7 +34,7 @@ def simulate(params, *, t_end: float = _defaults.T_END, dt: float = _defaults.DT
     """Simulate the drive from rest in static equilibrium (or from q0, v0).
 
     t_end, dt: horizon and step (s). contact: the mesh's contact law, ``"linear"`` (the
-    paper's), ``"one_sided"`` or ``"backlash"`` (:mod:`wormjax.contact`).
+    paper's), ``"one_sided"`` or ``"backlash"`` (:mod:`wormjax._model.contact`).
     settle_time: peaks and RMS use t >= settle_time (s);
     None: ``min(0.5 s, t_end / 4)`` (:func:`wormjax._defaults.settle_time`).
     dofs: DOF names whose histories are kept (default all); every: keep every k-th step;

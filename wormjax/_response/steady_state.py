@@ -62,8 +62,8 @@ def steady_state(params, *, steps_per_period: int | None = None, dt: float | Non
         dt: instead of steps_per_period, a requested step (s): the period is then
             round(T / dt) steps of T / steps (the worm speed must not be traced).
         formulation: ``"consistent"`` or ``"paper"``. gamma, beta: Newmark parameters.
-        contact: the mesh's contact law (:mod:`wormjax.contact`). With ``"one_sided"`` or
-            ``"backlash"`` the orbit is found by Newton shooting (:mod:`wormjax.shooting`),
+        contact: the mesh's contact law (:mod:`wormjax._model.contact`). With ``"one_sided"`` or
+            ``"backlash"`` the orbit is found by Newton shooting (:mod:`wormjax._periodic.shooting`),
             first from the linear orbit; where that gives no stable orbit, from the state
             reached after ``warmup_periods`` mesh periods of time stepping started on the
             linear orbit nudged along its most unstable Floquet mode, trying orbits of

@@ -1,5 +1,11 @@
 """wormjax: a differentiable simulator of worm gear drive dynamics in JAX.
 
+This namespace is the public API (``wormjax.__all__``): parameters and presets, the drive's
+matrices, the run from rest (:func:`simulate`) and the operating state
+(:func:`steady_state`), their metrics, sweeps, tuning and speed responses. The
+subpackages behind it (``wormjax._model``, ``_integrate``, ``_periodic``, ``_response``,
+``_design``, ``_app``) are internal (docs/packages.md).
+
 Importing wormjax turns on JAX's float64 mode (``jax_enable_x64``): every array the
 package makes is float64, and the model's stiffness ratios (1e8 N/m beside 1e-3 kg m^2)
 need it. Arrays made in float32 before the import stay float32; wormjax converts what it

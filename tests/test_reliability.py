@@ -300,6 +300,30 @@ def test_signal_to_the_command_leaves_nothing(tmp_path, signum, status, word, wh
     assert os.listdir(tmp_path) == []   # no folder, no temporary sibling, no parts
 
 
+def test_a_sigterm_whose_interrupt_was_swallowed_still_stops_the_run(tmp_path, capsys, monkeypatch):
+    # The handler's KeyboardInterrupt can be raised where Python ignores exceptions (JAX's
+    # garbage-collection callback): the run goes on, and must still end as terminated.
+    from wormjax._app import drive_commands
+
+    original = drive_commands.run_simulation
+
+    def swallowed(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5.0)   # the handler raises before this ends
+        except KeyboardInterrupt:
+            pass
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(drive_commands, "run_simulation", swallowed)
+    out = tmp_path / "run"
+    rc = cli.main(["simulate", *SHORT, "--quiet", "--out", str(out)])
+    _, err = capsys.readouterr()
+    assert rc == common.EXIT_TERMINATED, err
+    assert err.strip().splitlines()[-1].startswith("wormjax simulate: terminated (SIGTERM); nothing was written"), err
+    assert os.listdir(tmp_path) == []
+
+
 def test_interrupt_after_the_folder_is_complete_keeps_it(tmp_path, capsys, monkeypatch):
     calls = []
 

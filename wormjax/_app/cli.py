@@ -278,6 +278,7 @@ def _main(argv=None) -> int:
         except SystemExit as done:  # --help, --version
             return int(done.code or 0)
         args.argv = argv
+        args.terminated = _terminated   # a SIGTERM that arrived, for the commands' last check
         if getattr(args, "func", None) is None:
             parser.print_help(sys.stderr)
             return common.EXIT_USAGE

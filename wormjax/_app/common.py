@@ -237,9 +237,14 @@ def announce(args, cfg) -> None:
 
 def finish(args, folder, cfg, **extra):
     """Complete the results folder: manifest.json with the command line, the version and
-    the resolved configuration, then the rename into place."""
+    the resolved configuration, then the rename into place. A SIGTERM that arrived but whose
+    interrupt was lost (raised where Python ignores exceptions, e.g. inside a garbage-collection
+    callback) still stops the command here, before anything is committed."""
     from wormjax import __version__
     from wormjax._app import config as _config
+
+    if getattr(args, "terminated", None):
+        raise KeyboardInterrupt
 
     folder.commit(command=["wormjax", *args.argv], wormjax_version=__version__,
                   configuration=_config.resolve(cfg), **extra)

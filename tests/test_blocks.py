@@ -20,6 +20,7 @@ from wormjax._response import drive as _drive
 from wormjax._integrate.newmark import NonFiniteError, Save
 
 import numpy_reference
+from random_systems import random_system
 from gradient_checks import assert_ties_split_as_autodiff_does, hand_and_autodiff_gradients
 
 
@@ -173,18 +174,8 @@ def test_the_gradient_through_blocks_is_the_stepped_runs():
 
 
 def _rectangular_system(seed=3, n=4):
-    """A random n-DOF system, modes 1..10 Hz, a rank-one mesh stiffness under a rectangular
-    f: 100 steps a mesh period at dt = 2e-3 s, stretches of 60 and 40 steps."""
-    rng = np.random.default_rng(seed)
-    masses = rng.uniform(0.5, 2.0, n)
-    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
-    root = np.diag(np.sqrt(masses))
-    Kc = root @ Q @ np.diag((2.0 * np.pi * np.linspace(1.0, 10.0, n)) ** 2) @ Q.T @ root
-    Kc = 0.5 * (Kc + Kc.T)
-    w = rng.standard_normal(n) / 3.0
-    M = np.diag(masses)
-    return wormjax._model.system.from_matrices(M, 0.2 * M + 1e-4 * Kc, Kc, 400.0 * np.outer(w, w), 10.0 * rng.standard_normal(n),
-                                        fluctuation.Rectangular(1.6), mesh_frequency=5.0)
+    """The random test system under a rectangular f (stretches of 60 and 40 steps)."""
+    return random_system(fluctuation.Rectangular(1.6), n=n, seed=seed)
 
 
 def _blocks_loss(weights, obs):

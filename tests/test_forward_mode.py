@@ -11,8 +11,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import wormjax
-from wormjax._model import contact
 from wormjax._model import fluctuation
 from wormjax._integrate import newmark
 from wormjax._integrate import step
@@ -20,27 +18,14 @@ from wormjax._integrate.newmark import DirectAdjoint, Save, integrate
 from wormjax._integrate.plan import Cosine, Load
 from wormjax._integrate import plan as run_plan
 
+from random_systems import random_system
 
-def _system(*, rectangular=False, law=None, n=4, seed=3):
-    """A random n-DOF system (modes 1..10 Hz, a rank-one mesh stiffness): under a harmonic f,
-    or a rectangular one (100 steps a mesh period at dt = 2e-3 s, stretches of 60 and 40
-    steps), or with a contact law."""
-    rng = np.random.default_rng(seed)
-    masses = rng.uniform(0.5, 2.0, n)
-    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
-    root = np.diag(np.sqrt(masses))
-    Kc = root @ Q @ np.diag((2.0 * np.pi * np.linspace(1.0, 10.0, n)) ** 2) @ Q.T @ root
-    Kc = 0.5 * (Kc + Kc.T)
-    w = rng.standard_normal(n) / 3.0
-    M = np.diag(masses)
-    f = (fluctuation.Rectangular(1.6) if rectangular
-         else fluctuation.Harmonic(1.0, jnp.array([0.3]), jnp.array([0.1])))
-    law_obj = None
-    if law is not None:
-        law_obj = contact.Contact(damping=jnp.asarray(0.01), back_force=-400.0 * jnp.asarray(w),
-                                  back_deflection=-jnp.asarray(w), clearance=jnp.asarray(0.02), law=law)
-    return wormjax._model.system.from_matrices(M, 0.2 * M + 1e-4 * Kc, Kc, 400.0 * np.outer(w, w),
-                                        10.0 * rng.standard_normal(n), f, mesh_frequency=5.0, contact=law_obj)
+
+def _system(*, rectangular=False, law=None):
+    """The random test system under a harmonic f, or a rectangular one, or with a contact law."""
+    shape = (fluctuation.Rectangular(1.6) if rectangular
+             else fluctuation.Harmonic(1.0, jnp.array([0.3]), jnp.array([0.1])))
+    return random_system(shape, law=law)
 
 
 def _observables(n=4):

@@ -35,6 +35,7 @@ self-locks where it is <= 0.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -149,7 +150,14 @@ def assemble(params, *, formulation: str = "consistent", contact: str = "linear"
     check_formulation(formulation)
     _contact.check_law(contact)
     _params.validate(params)
-    p = params
+    return _assemble(params, formulation, contact)
+
+
+# One compiled program per formulation and law: op by op, the first call outside jit would
+# compile each of its hundreds of operations on its own.
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _assemble(p, formulation, contact) -> Assembly:
+    """:func:`assemble` once its arguments are checked."""
     M = mass_matrix(p)
     Kc = constant_stiffness(p)
     b = _mesh.force_vector(p)
@@ -220,7 +228,7 @@ def _modal_shape(M, K, r, l, tol=None):
     return 2.0 * M @ root @ (jnp.eye(X.shape[0]) - R)
 
 
-@jax.custom_jvp
+@jax.jit   # compiled once per shape: a call outside jit would trace its cond anew each time
 def modal_damping(M, K, r, l, ratio):
     """``2 zeta M sqrt(M^-1 K)`` on the elastic modes (Caughey's modal damping): every elastic
     mode of ``M q'' + K q = 0`` gets the damping ratio ``zeta`` and the rigid rotation r none.
@@ -238,11 +246,16 @@ def modal_damping(M, K, r, l, ratio):
     Returns:
         The (n, n) damping matrix (N s/m, N m s/rad).
     """
+    return _caughey_damping(M, K, r, l, ratio)
+
+
+@jax.custom_jvp
+def _caughey_damping(M, K, r, l, ratio):
     return jax.lax.cond(ratio == 0.0, lambda: jnp.zeros_like(M),
                         lambda: ratio * _modal_shape(M, K, r, l, _ROOT_TOL))
 
 
-@modal_damping.defjvp
+@_caughey_damping.defjvp
 def _modal_damping_jvp(primals, tangents):
     M, K, r, l, ratio = primals
     dM, dK, dr, dl, dratio = tangents

@@ -41,9 +41,11 @@ p = 2 and converges to ``max|y|`` as p -> infinity. For a sinusoid sampled dense
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
 import difflib
+import functools
+
+import jax
+import jax.numpy as jnp
 
 from wormjax import _defaults
 from wormjax._model import mesh as _mesh
@@ -150,32 +152,45 @@ def run_stats(params, *, channels=None, response: str = "steady", dt: float | No
         observables.
     """
     dt = _options(response, dt, steps_per_period, t_end, settle_time, chunk_steps, block_steps)
+    if response == "steady":
+        # round(T / dt) needs a concrete T: resolved here, so the program takes the count.
+        steps_per_period, _ = _orbit.resolve_steps(_assembly.mesh_frequency(params), dt, steps_per_period)
+        dt = None
+    keys = None if channels is None else tuple(dict.fromkeys(channel_key(c) for c in channels))
+    with _drive.forward_mode_hint():
+        return _stats_program(params, keys, response, dt, steps_per_period, t_end, settle_time, formulation,
+                              contact, gamma, beta, power, chunk_steps, block_steps, adjoint)
+
+
+# One compiled program per option set, shared by every call (a call outside jit would otherwise
+# run op by op and trace its scans and conds anew each time).
+@functools.partial(jax.jit, static_argnums=tuple(range(1, 15)))
+def _stats_program(params, keys, response, dt, steps_per_period, t_end, settle_time, formulation, contact,
+                   gamma, beta, power, chunk_steps, block_steps, adjoint):
+    """:func:`run_stats` once its options are checked and the steady steps resolved."""
     assembly = _assembly.assemble(params, formulation=formulation, contact=contact)
     static = _assembly.static_equilibrium(assembly)
     obs = _drive.drive_observables(params, assembly, static)
-    if channels is not None:
-        keys = tuple(dict.fromkeys(channel_key(c) for c in channels))
+    if keys is not None:
         missing = [k for k in keys if k not in obs.names]
         if missing:
             raise ValueError(f"channel {missing[0]!r} needs a contact law (contact = one_sided or "
                              f"backlash), got contact = {contact!r}")
         obs = obs.select(keys)
-    with _drive.forward_mode_hint():
-        if response == "steady" and contact != "linear":
-            return _shot_stats(assembly.system, obs, dt, steps_per_period, gamma, beta, power)
-        if response == "steady":
-            orbit = _orbit.periodic_orbit(assembly.system, dt, gamma=gamma, beta=beta,
-                                           steps_per_period=steps_per_period)
-            # Stats of the channels alone: no states of the period are formed.
-            return _orbit.orbit_stats(assembly.system, orbit, obs, power=power, adjoint=adjoint)
-        t_end = _defaults.T_END if t_end is None else t_end
-        save = _newmark.Save(
-            dofs=(0,), observables=obs, history=False, power=power,
-            settle_time=_defaults.settle_time(t_end, settle_time),
-        )
-        out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta, save=save,
-                                 chunk_steps=chunk_steps, check_dt=False, block_steps=block_steps,
-                                 adjoint=adjoint)
+    if response == "steady" and contact != "linear":
+        return _shot_stats(assembly.system, obs, None, steps_per_period, gamma, beta, power)
+    if response == "steady":
+        orbit = _orbit.periodic_orbit(assembly.system, gamma=gamma, beta=beta, steps_per_period=steps_per_period)
+        # Stats of the channels alone: no states of the period are formed.
+        return _orbit.orbit_stats(assembly.system, orbit, obs, power=power, adjoint=adjoint)
+    t_end = _defaults.T_END if t_end is None else t_end
+    save = _newmark.Save(
+        dofs=(0,), observables=obs, history=False, power=power,
+        settle_time=_defaults.settle_time(t_end, settle_time),
+    )
+    out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta, save=save,
+                             chunk_steps=chunk_steps, check_dt=False, block_steps=block_steps,
+                             adjoint=adjoint)
     return out.stats
 
 

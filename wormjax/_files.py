@@ -308,7 +308,8 @@ def open_npz_member(path, name: str) -> np.memmap:
     write), memory-mapped read-only: a history larger than memory is read in pieces.
 
     Args:
-        path: the ``.npz`` file. name: the array's name (without ``.npy``).
+        path: the ``.npz`` file.
+        name: the array's name (without ``.npy``).
 
     Returns:
         A read-only :class:`numpy.memmap` of the array.

@@ -202,7 +202,8 @@ def peak_amplitude(params, channel: str, *, response: str = "steady", smooth=Non
     ``"F_n"``), a scalar differentiable in every leaf of params.
 
     Args:
-        params: a :class:`wormjax.Params`. channel: a DOF name (its vibration) or a channel
+        params: a :class:`wormjax.Params`.
+        channel: a DOF name (its vibration) or a channel
             name (``"F_n"``, ``"transmission_error"``, ...).
         response: ``"steady"`` (default, the operating state: one period of the periodic
             orbit, NaN for a Floquet-unstable drive) or ``"transient"`` (a run of t_end
@@ -210,8 +211,17 @@ def peak_amplitude(params, channel: str, *, response: str = "steady", smooth=Non
         smooth: None for the exact max (its gradient is that of the sample attaining it);
             ``"lse"`` for the power mean of order ``sharpness`` (see the module
             docstring), smooth and <= the exact peak, converging to it as sharpness grows.
-        dt, steps_per_period, t_end, settle_time, formulation, contact, gamma, beta,
-            chunk_steps, adjoint: see :func:`run_stats`.
+        sharpness: the order of that power mean.
+        dt: see :func:`run_stats`.
+        steps_per_period: see :func:`run_stats`.
+        t_end: see :func:`run_stats`.
+        settle_time: see :func:`run_stats`.
+        formulation: see :func:`run_stats`.
+        contact: see :func:`run_stats`.
+        gamma: see :func:`run_stats`.
+        beta: see :func:`run_stats`.
+        chunk_steps: see :func:`run_stats`.
+        adjoint: see :func:`run_stats`.
 
     Returns:
         The peak (unit of the channel).
@@ -239,7 +249,19 @@ def rms_amplitude(params, channel: str, *, response: str = "steady", dt: float |
     """RMS of a DOF's vibration about equilibrium (or of a channel).
 
     Args:
-        params, channel: as :func:`peak_amplitude`; the other arguments: :func:`run_stats`.
+        params: as :func:`peak_amplitude`.
+        channel: as :func:`peak_amplitude`.
+        response: see :func:`run_stats`.
+        dt: see :func:`run_stats`.
+        steps_per_period: see :func:`run_stats`.
+        t_end: see :func:`run_stats`.
+        settle_time: see :func:`run_stats`.
+        formulation: see :func:`run_stats`.
+        contact: see :func:`run_stats`.
+        gamma: see :func:`run_stats`.
+        beta: see :func:`run_stats`.
+        chunk_steps: see :func:`run_stats`.
+        adjoint: see :func:`run_stats`.
 
     Returns:
         The RMS over the period (steady) or after the settling time (transient).
@@ -300,8 +322,22 @@ def metrics(params, names, *, response: str = "steady", dt: float | None = None,
             ``"smooth_peak:<channel>"`` (power mean of order ``sharpness``),
             ``"min_mesh_force"``, ``"max_mesh_force"``, ``"efficiency"``,
             ``"back_driving_efficiency"``, ``"floquet_radius"``.
-        The other arguments: :func:`run_stats`. The Floquet radius takes the steady
-        state's steps per period (from dt or steps_per_period, as the steady state).
+        response: see :func:`run_stats`.
+        dt: see :func:`run_stats`.
+        steps_per_period: see :func:`run_stats`.
+        t_end: see :func:`run_stats`.
+        settle_time: see :func:`run_stats`.
+        formulation: see :func:`run_stats`.
+        contact: see :func:`run_stats`.
+        gamma: see :func:`run_stats`.
+        beta: see :func:`run_stats`.
+        sharpness: see :func:`run_stats`.
+        chunk_steps: see :func:`run_stats`.
+        block_steps: see :func:`run_stats`.
+        adjoint: see :func:`run_stats`.
+
+    The Floquet radius takes the steady state's steps per period (from dt or
+    steps_per_period, as the steady state).
 
     Returns:
         A tuple of scalars, in the order of ``names``.

@@ -151,9 +151,13 @@ def speed_response(params, rpm, *, channels=DEFAULT_CHANNELS, dt: float = _defau
         rpm: worm speeds (rpm), > 0.
         channels: DOF or channel names whose steady peaks are kept.
         dt: the step at the lowest speed (s); every speed takes the same steps per period.
-        formulation, gamma, beta: mesh formulation and Newmark parameters.
+        formulation: the mesh formulation.
+        gamma: Newmark parameter.
+        beta: Newmark parameter.
         harmonics: mesh-frequency harmonics of the resonances.
-        batch_size, shard, progress: as :func:`wormjax.sweep`.
+        batch_size: as :func:`wormjax.sweep`.
+        shard: as :func:`wormjax.sweep`.
+        progress: as :func:`wormjax.sweep`.
 
     Returns:
         A :class:`SpeedResponse` (NaN peaks at the Floquet-unstable speeds).
@@ -294,9 +298,16 @@ def contact_speed_response(params, rpm, *, contact: str = "one_sided", channels=
         rpm: at least two increasing or decreasing worm speeds (rpm): the branch runs from
             the first to the last, the brute-force sweeps over them in increasing order.
         contact: ``"one_sided"`` or ``"backlash"``.
-        channels, dt, formulation, harmonics: as :func:`speed_response`.
+        channels: as :func:`speed_response`.
+        dt: as :func:`speed_response`.
+        formulation: as :func:`speed_response`.
+        harmonics: as :func:`speed_response`.
         sweep_periods: mesh periods per speed of the brute-force sweeps.
-        max_points, ds_max, accept_residual: of the continuation
+        max_points: of the continuation
+            (:func:`wormjax._periodic.continuation.follow`).
+        ds_max: of the continuation
+            (:func:`wormjax._periodic.continuation.follow`).
+        accept_residual: of the continuation
             (:func:`wormjax._periodic.continuation.follow`).
         periods: k, the branch's orbits' length in mesh periods (k > 1 follows a
             subharmonic branch from the first speed, where :func:`wormjax.steady_state` must

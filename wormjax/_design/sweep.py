@@ -443,12 +443,20 @@ def sweep(params, values: dict, *, metrics=DEFAULT_METRICS, mode: str = "grid",
         mode: "grid" (outer product, first field slowest) or "zip" (i-th of every list).
         response: ``"steady"`` (default: the operating state, NaN where a point is
             Floquet-unstable) or ``"transient"`` (a run of t_end from rest).
-        dt, steps_per_period: as :func:`wormjax.metrics`. Every point takes the base
-            parameters' number of steps per mesh period, so worm speed and starts sweep too.
-        t_end, settle_time, formulation, contact, gamma, beta, sharpness, chunk_steps,
-            adjoint: as :func:`wormjax.metrics`.
-        batch_size: points per vmapped call (default min(P, 64)). shard: spread each batch
-            over ``jax.devices()`` (all processes' devices under ``jax.distributed``;
+        dt: as :func:`wormjax.metrics`. Every point takes the base parameters' number of
+            steps per mesh period, so worm speed and starts sweep too.
+        steps_per_period: as :func:`wormjax.metrics` (and as dt).
+        t_end: as :func:`wormjax.metrics`.
+        settle_time: as :func:`wormjax.metrics`.
+        formulation: as :func:`wormjax.metrics`.
+        contact: as :func:`wormjax.metrics`.
+        gamma: as :func:`wormjax.metrics`.
+        beta: as :func:`wormjax.metrics`.
+        sharpness: as :func:`wormjax.metrics`.
+        chunk_steps: as :func:`wormjax.metrics`.
+        adjoint: as :func:`wormjax.metrics`.
+        batch_size: points per vmapped call (default min(P, 64)).
+        shard: spread each batch over ``jax.devices()`` (all processes' devices under ``jax.distributed``;
             shard=False runs every point on this process's first device).
         progress: callable(fraction, points_done, total) after each batch.
 
@@ -479,9 +487,27 @@ def sweep_gradients(params, values: dict, metric: str, *, wrt=("mu", "k_w", "k_g
     """``jax.value_and_grad`` of one metric at every sweep point, vmapped (and sharded).
 
     Args:
-        params, values, mode, and the run options: as :func:`sweep`.
-        metric: one metric name. wrt: Params fields whose gradients are kept
+        params: as :func:`sweep`.
+        values: as :func:`sweep`.
+        metric: one metric name.
+        wrt: Params fields whose gradients are kept
             (``result.gradients[metric][field]``, (P,)); NaN where the metric is NaN.
+        mode: as :func:`sweep`.
+        response: as :func:`sweep`.
+        dt: as :func:`sweep`.
+        steps_per_period: as :func:`sweep`.
+        t_end: as :func:`sweep`.
+        settle_time: as :func:`sweep`.
+        formulation: as :func:`sweep`.
+        contact: as :func:`sweep`.
+        gamma: as :func:`sweep`.
+        beta: as :func:`sweep`.
+        sharpness: as :func:`sweep`.
+        chunk_steps: as :func:`sweep`.
+        adjoint: as :func:`sweep`.
+        batch_size: as :func:`sweep`.
+        shard: as :func:`sweep`.
+        progress: as :func:`sweep`.
 
     Returns:
         A :class:`SweepResult` with ``gradients``.

@@ -133,7 +133,8 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
 
     Args:
         params: the starting :class:`wormjax.Params`.
-        parameters: the fields tuned. channel: a DOF or channel name (its smooth peak).
+        parameters: the fields tuned.
+        channel: a DOF or channel name (its smooth peak).
         bounds: field -> (lo, hi) (SI); default :func:`default_bounds`.
         iterations: optimiser iterations (Adam steps); the path has ``iterations + 1``
             evaluations unless a non-finite loss or gradient stops it first (the result's
@@ -141,10 +142,19 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
         learning_rate: Adam's, on the reparametrised variables.
         response: ``"steady"`` (default: the operating state's smooth peak) or
             ``"transient"`` (a run of t_end from rest, peaks after settle_time).
-        dt, steps_per_period, t_end, settle_time, formulation, contact, gamma, beta,
-            sharpness, adjoint: as :func:`wormjax.peak_amplitude`. With a contact law the
+        dt: as :func:`wormjax.peak_amplitude`.
+        steps_per_period: as :func:`wormjax.peak_amplitude`.
+        t_end: as :func:`wormjax.peak_amplitude`.
+        settle_time: as :func:`wormjax.peak_amplitude`.
+        formulation: as :func:`wormjax.peak_amplitude`.
+        contact: as :func:`wormjax.peak_amplitude`.
+        gamma: as :func:`wormjax.peak_amplitude`.
+        beta: as :func:`wormjax.peak_amplitude`.
+        sharpness: as :func:`wormjax.peak_amplitude`.
+        adjoint: as :func:`wormjax.peak_amplitude`.
+        margin: of the stability constraint (module docstring). With a contact law the
             Floquet margin, where asked for, is the linear mesh's radius.
-        margin, penalty_weight: the stability constraint (module docstring).
+        penalty_weight: of the stability constraint (module docstring).
         progress: callable(iteration, iterations, record) after each evaluation.
 
     Returns:

@@ -61,7 +61,9 @@ def steady_state(params, *, steps_per_period: int | None = None, dt: float | Non
             :data:`wormjax._defaults.STEPS_PER_PERIOD`, 8000: T / 5e-6 s at the presets).
         dt: instead of steps_per_period, a requested step (s): the period is then
             round(T / dt) steps of T / steps (the worm speed must not be traced).
-        formulation: ``"consistent"`` or ``"paper"``. gamma, beta: Newmark parameters.
+        formulation: ``"consistent"`` or ``"paper"``.
+        gamma: Newmark parameter.
+        beta: Newmark parameter.
         contact: the mesh's contact law (:mod:`wormjax._model.contact`). With ``"one_sided"`` or
             ``"backlash"`` the orbit is found by Newton shooting (:mod:`wormjax._periodic.shooting`),
             first from the linear orbit; where that gives no stable orbit, from the state
@@ -70,7 +72,8 @@ def steady_state(params, *, steps_per_period: int | None = None, dt: float | Non
             1 .. ``max_periods`` mesh periods (subharmonics) in turn. Where none is stable
             the drive has no periodic operating state within that bound: NaN peaks and a
             warning (``orbit_periods`` 0). That search runs outside jit and vmap.
-        warmup_periods, max_periods: the bounds of that search (contact laws only).
+        warmup_periods: a bound of that search (contact laws only).
+        max_periods: a bound of that search (contact laws only).
         adjoint: how the period's steps are differentiated (as :func:`simulate`).
 
     Returns:
@@ -205,8 +208,11 @@ def floquet_radius(params, *, steps_per_period: int | None = None, dt: float | N
 
     Args:
         params: a :class:`wormjax.Params`.
-        steps_per_period, dt: the period's steps, as :func:`steady_state`.
-        formulation, gamma, beta: as :func:`steady_state`.
+        steps_per_period: the period's steps, as :func:`steady_state`.
+        dt: the period's steps, as :func:`steady_state`.
+        formulation: as :func:`steady_state`.
+        gamma: as :func:`steady_state`.
+        beta: as :func:`steady_state`.
 
     Returns:
         The largest modulus of the elastic Floquet multipliers (a scalar).

@@ -63,6 +63,7 @@ from wormjax._response.simulation import simulate  # noqa: E402
 from wormjax._design.speed import ContactSpeedResponse, SpeedResponse, contact_speed_response, speed_response  # noqa: E402
 from wormjax._design.sweep import SweepResult, sweep, sweep_gradients  # noqa: E402
 from wormjax._design.tune import TuneResult, tune  # noqa: E402
+from wormjax._design.sensitivity import SensitivityResult, global_sensitivity  # noqa: E402
 from wormjax._design.devices import use_cpu_devices  # noqa: E402
 from wormjax._cache import use_compilation_cache  # noqa: E402
 from wormjax._files import open_npz_member  # noqa: E402
@@ -82,6 +83,7 @@ __all__ = [
     "modes", "Modes", "floquet_radius", "peak_amplitude", "rms_amplitude", "metrics",
     # design
     "sweep", "sweep_gradients", "SweepResult", "tune", "TuneResult",
+    "global_sensitivity", "SensitivityResult",
     "speed_response", "SpeedResponse", "contact_speed_response", "ContactSpeedResponse",
     # machines and files
     "use_cpu_devices", "use_compilation_cache", "open_npz_member",

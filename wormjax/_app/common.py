@@ -33,6 +33,9 @@ TIME_LIMIT = 600.0  # s of expected run time
 # vmapped sweep step costs about 9 us per batch of 64 points (README, Performance).
 STEP_COST = 1e-6  # s per step of one run
 SWEEP_STEP_COST = 2e-7  # s per step and parameter set of a sweep
+# A sweep point's value and gradient (sweep_gradients) in forward points: about 5x
+# (benchmarks/bench_sensitivity.py, both measured side by side).
+SWEEP_GRADIENT_COST = 5.0
 TUNE_EVALUATION_COST = 6.0  # one tuning iteration (forward, gradient, Floquet) in forward runs
 START_COST = 10.0  # s: compilation, Floquet radius, figures
 # simulate, from its stages timed one by one on those cores (the default run): starting
@@ -107,7 +110,7 @@ class UsageError(Exception):
 # --- configuration ------------------------------------------------------------------------
 
 
-def _parse_number(text: str, what: str) -> float:
+def parse_number(text: str, what: str) -> float:
     try:
         return float(text)
     except ValueError:
@@ -122,7 +125,7 @@ def parse_set(items) -> dict:
         key = key.strip()
         if not sep or not key or not values.strip():
             raise UsageError(f"--set {item!r}: expected NAME=V1,V2,... e.g. mu=0.05,0.06,0.07")
-        out[key] = [_parse_number(v.strip(), f"--set {key}") for v in values.split(",")]
+        out[key] = [parse_number(v.strip(), f"--set {key}") for v in values.split(",")]
     return out
 
 
@@ -133,7 +136,7 @@ def _parse_param(items) -> dict:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise UsageError(f"--param {item!r}: expected NAME=VALUE, e.g. mu=0.06")
-        out[key.strip()] = _parse_number(value.strip(), f"--param {key.strip()}")
+        out[key.strip()] = parse_number(value.strip(), f"--param {key.strip()}")
     return out
 
 
@@ -281,7 +284,7 @@ def _duration(s: float) -> str:
 
 def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points: int = 1,
              iterations: int = 0, response: str = "transient", memory_limit: float = MEMORY_LIMIT,
-             cached: bool = False) -> dict:
+             cached: bool = False, gradients: bool = False) -> dict:
     """Steps, bytes of the histories held in memory and written, and expected run time (s)
     of a command, from the stated costs ``STEP_COST``, ``SWEEP_STEP_COST`` and ``START_COST``
     (a steady state costs about one mesh period of steps); simulate's from its own measured
@@ -315,8 +318,8 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
         segments = -(-steps // segment_steps)
         memory = HISTORY_COPIES * per_segment * per_sample
     start, step_cost = START_COST, STEP_COST
-    if command in ("sweep", "response"):
-        step_cost = SWEEP_STEP_COST
+    if command in ("sweep", "response", "sensitivity"):
+        step_cost = SWEEP_STEP_COST * (SWEEP_GRADIENT_COST if gradients else 1.0)
         run_time = steps * points * step_cost
     elif command == "tune":
         run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * step_cost

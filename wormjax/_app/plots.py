@@ -190,6 +190,32 @@ def sensitivity_bars(names, autodiff, finite_difference=None, *, title: str | No
     return fig
 
 
+def sensitivity_indices(names, measures: dict, *, title: str | None = None, unstable_note: str | None = None):
+    """Global sensitivity measures with their intervals: one panel per measure, one bar per
+    input. measures: label -> (values, intervals), values name -> float and intervals
+    name -> (low, high); unstable_note: a line under the panels (designs left out)."""
+    fig, axes = plt.subplots(1, len(measures), figsize=(3.2 * len(measures) + 1.5, 0.4 * len(names) + 1.8),
+                             squeeze=False)
+    y = np.arange(len(names))
+    for ax, (label, (values, intervals)) in zip(axes[0], measures.items()):
+        v = np.array([values[n] for n in names], dtype=float)
+        lo = np.array([intervals[n][0] for n in names], dtype=float)
+        hi = np.array([intervals[n][1] for n in names], dtype=float)
+        ax.barh(y, v, height=0.5, color="C0", xerr=np.abs(np.stack([v - lo, hi - v])), capsize=3,
+                error_kw=dict(lw=0.8))
+        ax.set_yticks(y)
+        ax.set_yticklabels(names, fontsize=8)
+        ax.axvline(0, color="k", lw=0.6)
+        ax.set_xlabel(label, fontsize=8)
+        ax.grid(alpha=0.3, axis="x")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    if unstable_note:
+        fig.text(0.01, 0.01, unstable_note, fontsize=7)
+    fig.tight_layout(rect=(0, 0.05 if unstable_note else 0, 1, 1))
+    return fig
+
+
 def tuning_path(path, names, *, peak_label: str = "smooth peak amplitude", units=None,
                 title: str | None = None):
     """Objective, Floquet radius and normalised parameters per iteration of a tuning run

@@ -62,7 +62,7 @@ from wormjax._response.steady_state import floquet_radius, steady_state
 from wormjax._response.simulation import simulate  # noqa: E402
 from wormjax._design.speed import ContactSpeedResponse, SpeedResponse, contact_speed_response, speed_response  # noqa: E402
 from wormjax._design.sweep import SweepResult, sweep, sweep_gradients  # noqa: E402
-from wormjax._design.tune import TuneResult, tune  # noqa: E402
+from wormjax._design.tune import RobustObjective, TuneResult, tune  # noqa: E402
 from wormjax._design.sensitivity import SensitivityResult, global_sensitivity  # noqa: E402
 from wormjax._design.devices import use_cpu_devices  # noqa: E402
 from wormjax._cache import use_compilation_cache  # noqa: E402
@@ -82,7 +82,7 @@ __all__ = [
     # analysis and metrics
     "modes", "Modes", "floquet_radius", "peak_amplitude", "rms_amplitude", "metrics",
     # design
-    "sweep", "sweep_gradients", "SweepResult", "tune", "TuneResult",
+    "sweep", "sweep_gradients", "SweepResult", "tune", "TuneResult", "RobustObjective",
     "global_sensitivity", "SensitivityResult",
     "speed_response", "SpeedResponse", "contact_speed_response", "ContactSpeedResponse",
     # machines and files

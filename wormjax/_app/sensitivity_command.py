@@ -103,7 +103,7 @@ def cmd_sensitivity(args) -> int:
     cfg = common.build_config(args)
     check_response_flags(args, "steady")
     folder = common.results_folder(args, "results/sensitivity")
-    evaluations = len(sensitivity.sample_plan(args.method, ranges, samples, args.seed))
+    evaluations = sensitivity.plan_size(args.method, len(ranges), samples)
     est = common.estimate(cfg, "sensitivity", history=False, points=evaluations, response="steady",
                           gradients=args.method == "dgsm")
     if est["expected_seconds"] > common.TIME_LIMIT and not args.force:

@@ -220,6 +220,11 @@ def _units(method, n_inputs) -> int:
     return {"sobol": n_inputs + 2, "morris": n_inputs + 1, "dgsm": 1}[method]
 
 
+def plan_size(method: str, n_inputs: int, samples: int) -> int:
+    """The evaluations of a plan: N (D + 2) (sobol), r (D + 1) (morris) or N (dgsm)."""
+    return samples * _units(method, n_inputs)
+
+
 def _interval(value, half):
     return (float(value - half), float(value + half))
 

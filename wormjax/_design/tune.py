@@ -16,6 +16,16 @@ with radius the Floquet radius of the discretised system (differentiable,
 never reported as the optimum. The path (every iterate's parameters, loss, smooth peak and
 radius) is kept so that the result can be checked and plotted.
 
+Robust tuning (``objective=RobustObjective(...)``): where some parameters are uncertain
+(friction anywhere in 0.05-0.08 over the drive's life), the peak minimised is a statistic of
+the smooth peaks over S fixed samples of them (a Latin hypercube, uniform on their ranges,
+drawn once from the seed so that the objective is deterministic and smooth): their mean,
+their mean + k standard deviations, or their q-quantile (linear interpolation); the samples
+run vmapped in one program. The stability constraint holds at every sample: the penalty
+is the sum of every sample's term above. A sample without an operating state makes the
+loss non-finite, so the start must have one at every sample (the iterations stop at such
+a point, as they do without samples).
+
 Default bounds (``MATERIAL_BOUNDS``): tooth stiffnesses k_w and k_g between the cast-iron
 tooth (0.35e8 N/m, the softest material of the presets) and 1.5e8 N/m (a steel tooth, 1e8
 N/m in the presets, with a 50 % wider face). Any other stiffness: a factor 3 either side of
@@ -34,6 +44,7 @@ import numpy as np
 import optax
 
 from wormjax._design import metrics as _metrics
+from wormjax._design import sensitivity as _sensitivity
 from wormjax._model import contact as _contact
 from wormjax import _defaults
 from wormjax._model import assembly as _assembly
@@ -93,13 +104,73 @@ def to_bounded(z, lo, hi):
     return jnp.exp(jnp.log(lo) + (jnp.log(hi) - jnp.log(lo)) * jax.nn.sigmoid(z))
 
 
+STATISTICS = ("mean", "mean_std", "quantile")
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustObjective:
+    """The statistic of the peak over uncertain parameters that :func:`tune` minimises.
+
+    uncertain: Params field -> (low, high) (SI), each uniform on its range. statistic:
+    ``"mean"``, ``"mean_std"`` (mean + k standard deviations, ddof 0) or ``"quantile"``
+    (the q-quantile). k, quantile: their parameters. samples: S, the fixed samples of the
+    uncertain parameters (a Latin hypercube from ``seed``).
+
+    Example:
+        >>> import wormjax
+        >>> obj = wormjax.RobustObjective({"mu": (0.05, 0.06)}, statistic="quantile", quantile=0.9, samples=4)
+        >>> obj.points().shape
+        (4, 1)
+    """
+
+    uncertain: dict
+    statistic: str = "mean"
+    k: float = 2.0
+    quantile: float = 0.9
+    samples: int = 16
+    seed: int = 0
+
+    def check(self) -> "RobustObjective":
+        """Raises ValueError naming the setting that is wrong; returns self."""
+        _sensitivity.check_ranges(self.uncertain)
+        if self.statistic not in STATISTICS:
+            raise ValueError(f"statistic must be one of {STATISTICS}, got statistic = {self.statistic!r}")
+        if not (math.isfinite(float(self.k)) and float(self.k) >= 0.0):
+            raise ValueError(f"k must be a finite number >= 0, got k = {self.k!r}")
+        if not 0.0 < float(self.quantile) < 1.0:
+            raise ValueError(f"quantile must be in (0, 1), got quantile = {self.quantile!r}")
+        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 2:
+            raise ValueError(f"samples must be an integer >= 2, got samples = {self.samples!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got seed = {self.seed!r}")
+        return self
+
+    def points(self) -> np.ndarray:
+        """(S, U) the samples of the uncertain parameters (SI), in the order of ``uncertain``."""
+        ranges = _sensitivity.check_ranges(self.uncertain)
+        return _sensitivity.sample_plan("dgsm", ranges, self.samples, self.seed)
+
+    def reduce(self, peaks):
+        """The statistic of (S,) peaks (differentiable)."""
+        if self.statistic == "mean":
+            return jnp.mean(peaks)
+        if self.statistic == "mean_std":
+            return jnp.mean(peaks) + self.k * jnp.std(peaks)
+        return jnp.quantile(peaks, self.quantile)
+
+    def to_dict(self) -> dict:
+        return dict(uncertain={k: list(v) for k, v in self.uncertain.items()}, statistic=self.statistic,
+                    k=self.k, quantile=self.quantile, samples=self.samples, seed=self.seed)
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneResult:
     """The tuning's path and optimum.
 
     parameters: the tuned fields. channel: the channel whose smooth peak is minimised.
     bounds: field -> (lo, hi) (SI). path: one dict per iterate (``loss``, ``peak``
-    (smooth), ``floquet_radius``, ``feasible`` and each parameter in SI). best: the
+    (smooth; with a :class:`RobustObjective` its statistic over the samples),
+    ``floquet_radius`` (the largest over the samples), ``feasible`` and each parameter in SI). best: the
     feasible iterate of lowest loss (the start if none is better). params: the parameter
     set at ``best``. stopped: why the iterations ended before ``iterations`` were done
     (a non-finite loss or gradient), else None. settings: the run and optimiser settings.
@@ -128,7 +199,7 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
          gamma: float = _defaults.GAMMA, beta: float = _defaults.BETA,
          margin: float | None = None, penalty_weight: float = DEFAULT_PENALTY_WEIGHT,
          sharpness: float = DEFAULT_SHARPNESS, adjoint=_newmark.CheckpointAdjoint(),
-         progress=None) -> TuneResult:
+         objective: RobustObjective | None = None, progress=None) -> TuneResult:
     """Minimise the smooth peak of ``channel`` over ``parameters`` within ``bounds``.
 
     Args:
@@ -145,6 +216,9 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
             sharpness, adjoint: as :func:`wormjax.peak_amplitude`. With a contact law the
             Floquet margin, where asked for, is the linear mesh's radius.
         margin, penalty_weight: the stability constraint (module docstring).
+        objective: None (the smooth peak of ``params``) or a :class:`RobustObjective`:
+            its statistic of the smooth peak over samples of uncertain parameters, stable
+            at every sample (module docstring).
         progress: callable(iteration, iterations, record) after each evaluation.
 
     Returns:
@@ -165,6 +239,11 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
     check_bounds(params, bounds)
     _metrics.channel_key(channel)
     _metrics.check_response(response, t_end=t_end, settle_time=settle_time)
+    if objective is not None:
+        objective.check()
+        both = [k for k in objective.uncertain if k in parameters]
+        if both:
+            raise ValueError(f"objective: {both[0]} is both tuned and uncertain")
     run = dict(response=response, formulation=formulation, contact=_contact.check_law(contact),
                gamma=gamma, beta=beta, adjoint=adjoint)
     # The period's steps are fixed before the loss is traced (the mesh frequency may be tuned).
@@ -179,18 +258,8 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
     lo = jnp.array([bounds[k][0] for k in parameters])
     hi = jnp.array([bounds[k][1] for k in parameters])
     r_max = 1.0 - margin
-
-    def unpack(z):
-        values = to_bounded(z, lo, hi)
-        return params.replace(**{k: values[i] for i, k in enumerate(parameters)}), values
-
-    def loss_fn(z):
-        p, _ = unpack(z)
-        peak = _metrics.peak_amplitude(p, channel, smooth="lse", sharpness=sharpness, **run)
-        radius = _steady_state.floquet_radius(p, steps_per_period=steps, formulation=formulation,
-                                            gamma=gamma, beta=beta)
-        excess = jax.nn.relu(radius - r_max) / margin
-        return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)
+    loss_fn = tuning_loss(params, parameters, lo, hi, channel=channel, objective=objective, run=run, steps=steps,
+                          margin=margin, penalty_weight=penalty_weight, sharpness=sharpness)
 
     value_and_grad = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))
     z = to_unbounded(jnp.array([float(getattr(params, k)) for k in parameters]), lo, hi)
@@ -199,7 +268,7 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
     path, stopped = [], None
     for i in range(iterations + 1):
         (loss, (peak, radius)), grad = value_and_grad(z)
-        _, values = unpack(z)
+        values = to_bounded(z, lo, hi)
         record = dict(loss=float(loss), peak=float(peak), floquet_radius=float(radius),
                       feasible=bool(float(radius) <= r_max),
                       **{k: float(values[j]) for j, k in enumerate(parameters)})
@@ -223,5 +292,50 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
                     penalty_weight=penalty_weight, sharpness=sharpness,
                     reparametrisation="p = exp(log lo + (log hi - log lo) sigmoid(z)), Adam on z")
     settings["adjoint"] = type(adjoint).__name__
+    if objective is not None:
+        settings["objective"] = objective.to_dict()
     return TuneResult(parameters=parameters, channel=channel, bounds=bounds, path=path, best=best,
                       params=best_params, settings=settings, stopped=stopped)
+
+
+def tuning_loss(params, parameters, lo, hi, *, channel, objective, run, steps, margin, penalty_weight,
+                sharpness):
+    """The loss :func:`tune` minimises, as a function of the unbounded variables z.
+
+    Args:
+        params: the base parameters. parameters: the tuned fields; lo, hi: their bounds
+            ((P,) arrays, SI). channel, sharpness: the smooth peak's. objective: None or a
+            :class:`RobustObjective`. run: the keyword arguments of the peak (response,
+            steps, ...). steps: the period's steps of the Floquet radius. margin,
+            penalty_weight: the stability constraint.
+
+    Returns:
+        loss_fn(z) -> (loss, (peak, radius)): peak the smooth peak (or the objective's
+        statistic over its samples), radius the Floquet radius (the largest over them).
+    """
+    formulation, gamma, beta = run["formulation"], run["gamma"], run["beta"]
+    r_max = 1.0 - margin
+    samples = None if objective is None else jnp.asarray(objective.points())
+
+    def peak_and_radius(p):
+        peak = _metrics.peak_amplitude(p, channel, smooth="lse", sharpness=sharpness, **run)
+        radius = _steady_state.floquet_radius(p, steps_per_period=steps, formulation=formulation,
+                                            gamma=gamma, beta=beta)
+        return peak, radius
+
+    def loss_fn(z):
+        values = to_bounded(z, lo, hi)
+        p = params.replace(**{k: values[i] for i, k in enumerate(parameters)})
+        if samples is None:
+            peak, radius = peak_and_radius(p)
+            excess = jax.nn.relu(radius - r_max) / margin
+            return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)
+        # every sample of the uncertain parameters, one vmapped program
+        names = tuple(objective.uncertain)
+        peaks, radii = jax.vmap(lambda x: peak_and_radius(dataclasses.replace(
+            p, **{n: x[j] for j, n in enumerate(names)})))(samples)
+        excess = jax.nn.relu(radii - r_max) / margin
+        return jnp.log(objective.reduce(peaks)) + penalty_weight * jnp.sum(excess**2), (
+            objective.reduce(peaks), jnp.max(radii))
+
+    return loss_fn

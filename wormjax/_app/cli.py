@@ -185,6 +185,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--margin", type=float, default=None, help="required Floquet margin: radius <= 1 - margin")
     p.add_argument("--response", choices=("steady", "transient"),
                    help="steady (default): minimise the operating state's peak; transient: of --t-end from rest")
+    p.add_argument("--uncertain", action="append", metavar="NAME=LOW:HIGH",
+                   help="robust tuning: an uncertain parameter, uniform on its range (SI), e.g. mu=0.05:0.08")
+    p.add_argument("--statistic", choices=("mean", "mean_std", "quantile"),
+                   help="robust tuning: the peak's mean (default), mean + k std, or quantile over the samples")
+    p.add_argument("--k", type=float, help="robust tuning: k of mean_std (default 2)")
+    p.add_argument("--quantile", type=float, help="robust tuning: the quantile (default 0.9)")
+    p.add_argument("--samples", type=int, help="robust tuning: samples of the uncertain parameters (default 16)")
+    p.add_argument("--seed", type=int, help="robust tuning: seed of the samples (default 0)")
     p.set_defaults(func=design_commands.cmd_tune)
 
     p = sub.add_parser("response", help="speed response: steady peaks, dynamic factor, Floquet radius "

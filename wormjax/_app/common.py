@@ -322,7 +322,7 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
         step_cost = SWEEP_STEP_COST * (SWEEP_GRADIENT_COST if gradients else 1.0)
         run_time = steps * points * step_cost
     elif command == "tune":
-        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * step_cost
+        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * step_cost * points   # points: robust samples
     elif command == "simulate":
         start = SIMULATE_CACHED_START_COST if cached else SIMULATE_START_COST
         step_cost = SIMULATE_STEP_COST

@@ -43,8 +43,15 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
     iterations = 10             # optimiser iterations, integer >= 1
     learning_rate = 0.2         # > 0
     response = "steady"         # "steady" | "transient": the peak minimised
+    statistic = "mean"          # with [tune.uncertain]: "mean" | "mean_std" | "quantile" of the
+    k = 2.0                     #   peak over the samples (mean + k std; the quantile-th quantile)
+    quantile = 0.9
+    samples = 16                # samples of the uncertain parameters (Latin hypercube), >= 2
+    seed = 0
     [tune.bounds]               # optional, [low, high] per tuned parameter (or _deg/_rpm)
     k_w = [5e7, 2e8]
+    [tune.uncertain]            # optional: robust tuning, [low, high] (uniform) per parameter
+    mu = [0.05, 0.08]
 
 Rules beyond the types:
 
@@ -136,7 +143,8 @@ TOP_LEVEL_KEYS = ("preset", "wheel", "formulation", "contact")
 SECTIONS = ("params", "fluctuation", "simulation", "sweep", "tune")
 SIMULATION_KEYS = ("t_end", "dt", "settle_time", "dofs", "every", "gamma", "beta")
 SWEEP_KEYS = ("mode", "metrics", "values", "response")
-TUNE_KEYS = ("channel", "parameters", "iterations", "learning_rate", "bounds", "response")
+TUNE_KEYS = ("channel", "parameters", "iterations", "learning_rate", "bounds", "response", "uncertain", "statistic",
+             "k", "quantile", "samples", "seed")
 
 # Fields of the shapes whose default is the preset's contact ratio.
 
@@ -235,6 +243,12 @@ class TuneConfig:
     learning_rate: float = DEFAULT_LEARNING_RATE
     bounds: tuple[tuple[str, tuple[float, float]], ...] = ()
     response: str = DEFAULT_RESPONSE
+    uncertain: tuple[tuple[str, tuple[float, float]], ...] = ()   # robust tuning where not empty
+    statistic: str = "mean"
+    k: float = 2.0
+    quantile: float = 0.9
+    samples: int = 16
+    seed: int = 0
 
     def bounds_dict(self) -> dict[str, tuple[float, float]]:
         return dict(self.bounds)
@@ -242,7 +256,9 @@ class TuneConfig:
     def to_dict(self) -> dict:
         return dict(channel=self.channel, parameters=list(self.parameters), iterations=self.iterations,
                     learning_rate=self.learning_rate, response=self.response,
-                    bounds={name: [lo, hi] for name, (lo, hi) in self.bounds})
+                    bounds={name: [lo, hi] for name, (lo, hi) in self.bounds},
+                    uncertain={name: [lo, hi] for name, (lo, hi) in self.uncertain}, statistic=self.statistic,
+                    k=self.k, quantile=self.quantile, samples=self.samples, seed=self.seed)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -456,8 +456,53 @@ def _read_tune(reader: _Reader, table, params: Params) -> _config.TuneConfig:
             bounds.append((field, (low, high)))
     response = reader.string(s, "response", table["response"], _metrics.RESPONSES, what="response") \
         if "response" in table else _config.DEFAULT_RESPONSE
+    robust = _read_robust(reader, table, params, parameters)
     return _config.TuneConfig(channel=channel, parameters=parameters, iterations=iterations, learning_rate=lr,
-                      bounds=tuple(bounds), response=response)
+                      bounds=tuple(bounds), response=response, **robust)
+
+
+def _read_robust(reader: _Reader, table, params: Params, parameters) -> dict:
+    """[tune.uncertain] and the statistic's keys of [tune] (robust tuning)."""
+    from wormjax._design import tune as _tune   # optax, only where a [tune] table is read
+
+    s = "tune"
+    out = {}
+    uncertain = []
+    if "uncertain" in table:
+        entries = _read_param_values(reader, "tune.uncertain", reader.table("tune.uncertain", table["uncertain"]),
+                                     params, arrays=True, allow_power=False)
+        for field, (key, raw, converted, _) in entries.items():
+            if field in parameters:
+                reader.fail("tune.uncertain", key, raw, f"{field} is tuned ([tune] parameters): it cannot be uncertain")
+            if len(converted) != 2 or not converted[0] < converted[1]:
+                reader.fail("tune.uncertain", key, raw, "must be [low, high] with low < high")
+            for i, x in enumerate(converted):
+                try:
+                    _params.validate(dataclasses.replace(params, **{field: x}))
+                except ValueError as err:
+                    reader.fail("tune.uncertain", key, raw, f"item {i} = {_show(raw[i])}: {_reword(str(err), field)}")
+            uncertain.append((field, (converted[0], converted[1])))
+        out["uncertain"] = tuple(uncertain)
+    if "statistic" in table:
+        out["statistic"] = reader.string(s, "statistic", table["statistic"], _tune.STATISTICS, what="statistic")
+    if "k" in table:
+        out["k"] = reader.finite(s, "k", table["k"])
+    if "quantile" in table:
+        out["quantile"] = reader.finite(s, "quantile", table["quantile"])
+    for key in ("samples", "seed"):
+        if key in table:
+            out[key] = reader.integer(s, key, table[key])
+    given = [k for k in ("statistic", "k", "quantile", "samples", "seed") if k in table]
+    if not uncertain:
+        if given:
+            reader.fail(s, given[0], table[given[0]], "applies to robust tuning: give [tune.uncertain] too")
+        return out
+    try:   # the objective's own checks, so that what passes here runs
+        _tune.RobustObjective(dict(uncertain), **{k: v for k, v in out.items() if k != "uncertain"}).check()
+    except ValueError as err:
+        key = str(err).split(" ", 1)[0]
+        reader.fail(s, key, table.get(key), str(err))
+    return out
 
 
 def from_dict(data: Mapping, source: str = "<dict>") -> _config.Config:

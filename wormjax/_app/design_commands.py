@@ -152,6 +152,13 @@ def cmd_tune(args) -> int:
         tune_table["learning_rate"] = args.learning_rate
     if args.response:
         tune_table["response"] = args.response
+    if args.uncertain:
+        from wormjax._app.sensitivity_command import parse_ranges
+
+        tune_table["uncertain"] = {k: list(v) for k, v in parse_ranges(args.uncertain, "--uncertain").items()}
+    for key in ("statistic", "k", "quantile", "samples", "seed"):
+        if getattr(args, key) is not None:
+            tune_table[key] = getattr(args, key)
     cfg = common.build_config(args, tune=tune_table, tune_defaults={
         "channel": tune.DEFAULT_CHANNEL, "parameters": list(tune.DEFAULT_PARAMETERS),
         "learning_rate": tune.DEFAULT_LEARNING_RATE, "iterations": tune.DEFAULT_ITERATIONS})
@@ -167,13 +174,16 @@ def cmd_tune(args) -> int:
         raise common.UsageError(f"--iterations {tc.iterations}: must be >= 1")
     check_response_flags(args, tc.response)
     folder = common.results_folder(args, "results/tune")
-    est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
+    objective = (tune.RobustObjective(dict(tc.uncertain), statistic=tc.statistic, k=tc.k, quantile=tc.quantile,
+                                      samples=tc.samples, seed=tc.seed) if tc.uncertain else None)
+    est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response,
+                                 points=tc.samples if objective else 1)
     common.announce(args, cfg)
     from wormjax._app import plots  # matplotlib, imported after every refusal
     progress = common.progress_bar(args, f"tune ({tc.iterations} iterations)")
     result = tune.tune(cfg.params, tc.parameters, channel=tc.channel, bounds=bounds, iterations=tc.iterations,
                        learning_rate=tc.learning_rate, formulation=cfg.formulation, contact=cfg.contact,
-                       margin=args.margin,
+                       margin=args.margin, objective=objective,
                        **response_options(cfg, tc.response),
                        progress=None if progress is None else (lambda i, n, rec: progress(i / n, i, n)))
     from wormjax._response.drive import CHANNEL_UNITS, VIBRATION_PREFIX
@@ -182,9 +192,11 @@ def cmd_tune(args) -> int:
     keys = ["loss", "peak", "floquet_radius", *tc.parameters]
     header = ["iteration", "loss", "smooth_peak", "floquet_radius", *tc.parameters]
     folder.write_csv("path.csv", header, [[i] + [rec[k] for k in keys] for i, rec in enumerate(result.path)])
+    over = "" if objective is None else (f"; robust: its {objective.statistic} over {objective.samples} samples of "
+                                         f"{', '.join(objective.uncertain)}, Floquet radius the largest of them")
     folder.write_json(common.SUMMARY_JSON, dict(result.to_dict(), peak_is="smooth peak (soft maximum of |vibration|) "
                                                                  f"of {tc.channel}, {unit}, in the "
-                                                                 f"{response_text(cfg, tc.response)}"))
+                                                                 f"{response_text(cfg, tc.response)}{over}"))
     fig = plots.tuning_path(result.path, tc.parameters, peak_label=f"smooth peak of {tc.channel} [{unit}]",
                             units={p: param_label(p) for p in tc.parameters},
                             title=f"tuning of {', '.join(tc.parameters)}: smooth peak of {tc.channel} "
@@ -196,7 +208,7 @@ def cmd_tune(args) -> int:
     rows = [{"": "start", **{k: result.path[0][v] for k, v in shown.items()}},
             {"": "best", **{k: result.best[v] for k, v in shown.items()}}]
     text = summary_table(rows, title=f"tuning: smooth peak (soft maximum) of {tc.channel} over "
-                                     f"{', '.join(tc.parameters)}")
+                                     f"{', '.join(tc.parameters)}{over}")
     folder.write_text(common.TABLE_TXT, text + "\n")
     common.say(args, text)
     common.finish(args, folder, cfg, estimate=est)

@@ -40,27 +40,27 @@ def add_parser(sub, add_common) -> None:
     p.set_defaults(func=cmd_sensitivity)
 
 
-def parse_ranges(items) -> dict:
+def parse_ranges(items, option: str = "--range") -> dict:
     """``["mu=0.05:0.08"]`` -> ``{"mu": (0.05, 0.08)}``, each checked; a :class:`UsageError`
-    naming the item otherwise."""
+    naming the option and the item otherwise."""
     from wormjax._design import sensitivity
 
     if not items:
-        raise common.UsageError("--range: give at least one, e.g. --range mu=0.05:0.08")
+        raise common.UsageError(f"{option}: give at least one, e.g. {option} mu=0.05:0.08")
     out = {}
     for item in items:
         key, sep, text = item.partition("=")
         bounds = text.split(":")
         if not sep or not key.strip() or len(bounds) != 2:
-            raise common.UsageError(f"--range {item}: expected NAME=LOW:HIGH, e.g. mu=0.05:0.08")
+            raise common.UsageError(f"{option} {item}: expected NAME=LOW:HIGH, e.g. mu=0.05:0.08")
         key = key.strip()
         if key in out:
-            raise common.UsageError(f"--range {item}: {key} is given twice")
-        out[key] = tuple(common.parse_number(b.strip(), f"--range {key}") for b in bounds)
+            raise common.UsageError(f"{option} {item}: {key} is given twice")
+        out[key] = tuple(common.parse_number(b.strip(), f"{option} {key}") for b in bounds)
         try:
             sensitivity.check_ranges({key: out[key]})
         except ValueError as err:
-            raise common.UsageError(f"--range {item}: {err}") from None
+            raise common.UsageError(f"{option} {item}: {err}") from None
     return out
 
 

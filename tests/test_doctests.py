@@ -24,6 +24,8 @@ SLOW = {
     "wormjax._design.sweep",
     "wormjax._design.metrics.metrics",
     "wormjax._design.tune.tune",
+    "wormjax._design.sensitivity",
+    "wormjax._design.sensitivity.global_sensitivity",
 }
 
 

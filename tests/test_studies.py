@@ -157,3 +157,14 @@ def test_study_refuses_existing_folder(tmp_path, monkeypatch):
     with pytest.raises(ResultsFolderError):
         run_study("sensitivity.py", ["--smoke", "--out", str(tmp_path / "x")], monkeypatch)
     assert os.listdir(tmp_path / "x") == ["keep"]
+
+
+def test_robust_tuning_smoke(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "robust"
+    assert run_study("robust_tuning.py", ["--smoke", "--out", str(out)], monkeypatch) == 0
+    data = json.loads((out / "robust_tuning.json").read_text())
+    assert set(data["designs"]) == {"start", "nominal optimum", "robust optimum"}
+    assert data["robust"]["settings"]["objective"]["statistic"] == "quantile"
+    for design in data["designs"].values():
+        assert len(design["peak"]) == len(data["mus"]) == 3 and max(design["radius"]) < 1.0
+    assert (out / "over_friction.png").exists() and "| robust optimum |" in (out / "report.md").read_text()

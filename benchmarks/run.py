@@ -13,7 +13,8 @@ sweeps over B parameter sets, gradient cost and the 64-point sweep against batch
 (bench_scaling, and bench_sweep where present); the same sweep on 1 and 2 CPU devices and in
 two processes with jax.distributed (bench_devices); the estimate of the limit (bench_limit);
 the other engineers' bench_trajectory; the contact laws' step cost against the linear
-mesh (bench_contact). Compile time is reported apart everywhere; every
+mesh (bench_contact); the values and gradients of a Saltelli plan's operating states
+(bench_sensitivity). Compile time is reported apart everywhere; every
 ratio is measured side by side in the same run (best of k).
 """
 
@@ -38,7 +39,7 @@ import wormjax  # noqa: E402,F401
 import wormjax._app.output  # noqa: E402
 from wormjax._design import devices  # noqa: E402
 from benchmarks import (bench_alternatives, bench_contact, bench_devices, bench_limit,  # noqa: E402
-                        bench_scaling, bench_steady)
+                        bench_scaling, bench_sensitivity, bench_steady)
 
 RESULTS = ROOT / "benchmarks" / "results"
 QUICK_RESULTS = ROOT / "benchmarks" / "results" / "quick"   # git-ignored scratch: --quick never touches latest.*
@@ -115,6 +116,9 @@ def targets(res: dict) -> list[dict]:
     for law in ("one_sided", "backlash"):
         add(f"{law} run / linear run per step (simulate, history off)",
             ((ct.get("simulate") or {}).get(law) or {}).get("ratio"), 1.5, "<=")
+    plain = ((res.get("sensitivity") or {}).get("cases") or {}).get("sweep_gradients (batch 64)") or {}
+    add("57,344 states with gradients (bench_sensitivity, scaled), wall s", plain.get("scaled_wall_s"), 60.0, "<=",
+        " s")
     mem = sw.get("gradient_memory") or {}
     if "peak_rss_MB" in mem:
         add(f"peak memory, {mem['steps']}-step gradient (bench_sweep)", mem["peak_rss_MB"] / 1024, 2.0, "<=", " GB")
@@ -204,6 +208,11 @@ def table(res: dict) -> str:
         lines.append("")
         lines.append("Operating state and the default call (bench_steady)")
         lines.extend("  " + line for line in bench_steady.report(st).splitlines())
+    sens = res.get("sensitivity")
+    if sens and "cases" in sens:
+        lines.append("")
+        lines.append("Global sensitivity workload (bench_sensitivity, fresh processes)")
+        lines.extend("  " + line for line in bench_sensitivity.report(sens).splitlines())
     lines.append("")
     lines.append("Targets")
     for t in res.get("targets", []):
@@ -293,6 +302,7 @@ def main(argv=None) -> int:
     res["devices"] = bench_devices.run(args.quick)
     res["steady"] = bench_steady.run(args.quick)
     res["contact"] = bench_contact.run(args.quick)
+    res["sensitivity"] = _optional("bench_sensitivity", args.quick)
     res["targets"] = targets(res)
     res["wall_s"] = time.perf_counter() - start
     text = table(res)

@@ -94,3 +94,18 @@ def test_robust_loss_gradient_against_finite_differences():
         e = jnp.zeros(2).at[i].set(h)
         fd = (float(value(z + e)) - float(value(z - e))) / (2 * h)
         assert grad[i] == pytest.approx(fd, rel=1e-4, abs=1e-8), i
+
+
+def test_tune_table_reads_the_robust_keys_and_refuses_bad_ones():
+    from wormjax._app import config, config_reader
+
+    table = {"channel": "theta_gy", "parameters": ["k_g"], "uncertain": {"mu": [0.05, 0.08]},
+             "statistic": "quantile", "quantile": 0.8, "samples": 8}
+    cfg = config_reader.from_dict({"tune": table})
+    assert cfg.tune.uncertain == (("mu", (0.05, 0.08)),) and cfg.tune.quantile == 0.8
+    assert config_reader.from_dict(config.resolve(cfg)) == cfg
+    for bad, message in (({"uncertain": {"k_g": [1e7, 2e7]}}, "[tune.uncertain] k_g = "),
+                         ({"samples": 4}, "[tune] samples = 4: applies to robust tuning"),
+                         ({"uncertain": {"mu": [0.05, 0.08]}, "quantile": 1.5}, "[tune] quantile = 1.5")):
+        with pytest.raises(config.ConfigError, match=re.escape(message)):
+            config_reader.from_dict({"tune": {"channel": "theta_gy", "parameters": ["k_g"], **bad}})

@@ -254,11 +254,13 @@ class TuneConfig:
         return dict(self.bounds)
 
     def to_dict(self) -> dict:
-        return dict(channel=self.channel, parameters=list(self.parameters), iterations=self.iterations,
-                    learning_rate=self.learning_rate, response=self.response,
-                    bounds={name: [lo, hi] for name, (lo, hi) in self.bounds},
-                    uncertain={name: [lo, hi] for name, (lo, hi) in self.uncertain}, statistic=self.statistic,
-                    k=self.k, quantile=self.quantile, samples=self.samples, seed=self.seed)
+        out = dict(channel=self.channel, parameters=list(self.parameters), iterations=self.iterations,
+                   learning_rate=self.learning_rate, response=self.response,
+                   bounds={name: [lo, hi] for name, (lo, hi) in self.bounds})
+        if self.uncertain:   # the statistic's keys belong to robust tuning only
+            out.update(uncertain={name: [lo, hi] for name, (lo, hi) in self.uncertain}, statistic=self.statistic,
+                       k=self.k, quantile=self.quantile, samples=self.samples, seed=self.seed)
+        return out
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -1,4 +1,4 @@
-"""The ``wormjax`` command: simulate, modes, sweep, tune, response, check.
+"""The ``wormjax`` command: simulate, modes, sweep, tune, response, sensitivity, check.
 
 Every subcommand reads an optional TOML configuration (``--config``; without one the
 built-in ``paper`` preset), applies the command-line overrides to it, and checks the whole
@@ -39,6 +39,7 @@ import warnings
 from wormjax._app import common
 from wormjax._app import drive_commands
 from wormjax._app import design_commands
+from wormjax._app import sensitivity_command
 
 
 # --- parser -------------------------------------------------------------------------------
@@ -184,6 +185,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--margin", type=float, default=None, help="required Floquet margin: radius <= 1 - margin")
     p.add_argument("--response", choices=("steady", "transient"),
                    help="steady (default): minimise the operating state's peak; transient: of --t-end from rest")
+    p.add_argument("--uncertain", action="append", metavar="NAME=LOW:HIGH",
+                   help="robust tuning: an uncertain parameter, uniform on its range (SI), e.g. mu=0.05:0.08")
+    p.add_argument("--statistic", choices=("mean", "mean_std", "quantile"),
+                   help="robust tuning: the peak's mean (default), mean + k std, or quantile over the samples")
+    p.add_argument("--k", type=float, help="robust tuning: k of mean_std (default 2)")
+    p.add_argument("--quantile", type=float, help="robust tuning: the quantile (default 0.9)")
+    p.add_argument("--samples", type=int, help="robust tuning: samples of the uncertain parameters (default 16)")
+    p.add_argument("--seed", type=int, help="robust tuning: seed of the samples (default 0)")
     p.set_defaults(func=design_commands.cmd_tune)
 
     p = sub.add_parser("response", help="speed response: steady peaks, dynamic factor, Floquet radius "
@@ -207,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "once Newton stops improving (default 1e-8; about 1e-6 follows branches of many impacts)")
     p.set_defaults(func=design_commands.cmd_response)
 
+    sensitivity_command.add_parser(sub, add_common)
+
     p = sub.add_parser("check", help="geometry check, parameter table with units, load report")
     add_common(p, None)
     p.set_defaults(func=drive_commands.cmd_check)
@@ -214,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _command_of(argv) -> str:
-    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "response", "check")), "")
+    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "response", "sensitivity", "check")), "")
 
 
 def _interrupted(args, command: str) -> int:

@@ -168,3 +168,20 @@ def test_robust_tuning_smoke(tmp_path, monkeypatch, capsys):
     for design in data["designs"].values():
         assert len(design["peak"]) == len(data["mus"]) == 3 and max(design["radius"]) < 1.0
     assert (out / "over_friction.png").exists() and "| robust optimum |" in (out / "report.md").read_text()
+
+
+def test_global_sensitivity_smoke(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "gsa"
+    assert run_study("global_sensitivity.py", ["--smoke", "--out", str(out)], monkeypatch) == 0
+    data = json.loads((out / "global_sensitivity.json").read_text())["results"]
+    assert set(data) == {"bronze", "cast_iron"}
+    for wheel, by_metric in data.items():
+        for metric, res in by_metric.items():
+            sobol, dgsm = res["sobol"], res["dgsm"]
+            assert sobol["evaluations"] == 4 * 5 and dgsm["evaluations"] == 4
+            assert sobol["kept"] + sobol["dropped"] == 4
+            assert set(sobol["total_order"]) == {"mu", "k_w", "k_g"}
+            assert (out / f"indices_{wheel}_{metric.replace(':', '_')}.png").exists()
+    # the Floquet radius is defined at every design: nothing is left out
+    assert data["bronze"]["floquet_radius"]["sobol"]["unstable"] == 0
+    assert "## bronze wheel: peak:theta_gy" in (out / "report.md").read_text()

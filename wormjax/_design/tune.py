@@ -64,14 +64,15 @@ def default_bounds(params, names) -> dict:
     return out
 
 
-def check_bounds(params, bounds: dict) -> None:
-    """Raise ValueError unless 0 < low < start < high for every tuned parameter."""
+def check_bounds(params, bounds: dict, *, where: str = "tune.bounds") -> None:
+    """Raise ValueError unless 0 < low < start < high for every bounded parameter; messages
+    start with ``[where]``."""
     for name, (lo, hi) in bounds.items():
         start = float(getattr(params, name))
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
-            raise ValueError(f"[tune.bounds] {name} = [{lo!r}, {hi!r}]: must be 0 < low < high")
+            raise ValueError(f"[{where}] {name} = [{lo!r}, {hi!r}]: must be 0 < low < high")
         if not lo < start < hi:
-            raise ValueError(f"[tune.bounds] {name} = [{lo!r}, {hi!r}]: the starting value "
+            raise ValueError(f"[{where}] {name} = [{lo!r}, {hi!r}]: the starting value "
                              f"{start!r} must lie strictly inside the bounds")
 
 

@@ -13,7 +13,8 @@ sweeps over B parameter sets, gradient cost and the 64-point sweep against batch
 (bench_scaling, and bench_sweep where present); the same sweep on 1 and 2 CPU devices and in
 two processes with jax.distributed (bench_devices); the estimate of the limit (bench_limit);
 the other engineers' bench_trajectory; the contact laws' step cost against the linear
-mesh (bench_contact). Compile time is reported apart everywhere; every
+mesh (bench_contact); a calibration of mu and k_g to a 0.3 s history from rest
+(bench_calibration). Compile time is reported apart everywhere; every
 ratio is measured side by side in the same run (best of k).
 """
 
@@ -37,8 +38,8 @@ import jax  # noqa: E402
 import wormjax  # noqa: E402,F401
 import wormjax._app.output  # noqa: E402
 from wormjax._design import devices  # noqa: E402
-from benchmarks import (bench_alternatives, bench_contact, bench_devices, bench_limit,  # noqa: E402
-                        bench_scaling, bench_steady)
+from benchmarks import (bench_alternatives, bench_calibration, bench_contact, bench_devices,  # noqa: E402
+                        bench_limit, bench_scaling, bench_steady)
 
 RESULTS = ROOT / "benchmarks" / "results"
 QUICK_RESULTS = ROOT / "benchmarks" / "results" / "quick"   # git-ignored scratch: --quick never touches latest.*
@@ -115,6 +116,9 @@ def targets(res: dict) -> list[dict]:
     for law in ("one_sided", "backlash"):
         add(f"{law} run / linear run per step (simulate, history off)",
             ((ct.get("simulate") or {}).get(law) or {}).get("ratio"), 1.5, "<=")
+    cal = res.get("calibration") or {}
+    if cal.get("record_s") == 0.3:
+        add("calibration of 2 parameters to a 0.3 s history from rest, wall s", cal.get("wall_s"), 60.0, "<=", " s")
     mem = sw.get("gradient_memory") or {}
     if "peak_rss_MB" in mem:
         add(f"peak memory, {mem['steps']}-step gradient (bench_sweep)", mem["peak_rss_MB"] / 1024, 2.0, "<=", " GB")
@@ -204,6 +208,11 @@ def table(res: dict) -> str:
         lines.append("")
         lines.append("Operating state and the default call (bench_steady)")
         lines.extend("  " + line for line in bench_steady.report(st).splitlines())
+    cal = res.get("calibration")
+    if cal:
+        lines.append("")
+        lines.append("Calibration (bench_calibration, a fresh process)")
+        lines.append("  " + bench_calibration.report(cal))
     lines.append("")
     lines.append("Targets")
     for t in res.get("targets", []):
@@ -293,6 +302,7 @@ def main(argv=None) -> int:
     res["devices"] = bench_devices.run(args.quick)
     res["steady"] = bench_steady.run(args.quick)
     res["contact"] = bench_contact.run(args.quick)
+    res["calibration"] = bench_calibration.run(args.quick)
     res["targets"] = targets(res)
     res["wall_s"] = time.perf_counter() - start
     text = table(res)

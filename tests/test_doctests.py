@@ -24,6 +24,7 @@ SLOW = {
     "wormjax._design.sweep",
     "wormjax._design.metrics.metrics",
     "wormjax._design.tune.tune",
+    "wormjax._design.calibrate.calibrate",
 }
 
 

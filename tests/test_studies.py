@@ -149,6 +149,23 @@ def test_contact_rattle_smoke(tmp_path, monkeypatch, capsys):
     assert (out / "report.md").read_text().count("| one_sided |") == len(runs["one_sided"])
 
 
+def test_calibration_smoke(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "calibration"
+    assert run_study("calibration.py", ["--smoke", "--out", str(out)], monkeypatch) == 0
+    data = json.loads((out / "calibration.json").read_text())
+    hidden = data["settings"]["hidden"]
+    cases = {c["case"]: c for c in data["cases"]}
+    reference, shorter = cases["reference"], cases["shorter record"]
+    for name, value in hidden.items():
+        lo, hi = reference[name]["ci95"]
+        assert lo < value < hi, (name, lo, hi)
+        # a shorter record of the same rig determines each parameter less well
+        assert shorter[name]["half_width_percent"] > reference[name]["half_width_percent"], name
+    assert shorter["n"] < reference["n"]
+    assert {"report.md", "calibration.json", "intervals.png", "fit.png"} <= set(os.listdir(out))
+    assert (out / "report.md").read_text().count("| reference |") == 1
+
+
 def test_study_refuses_existing_folder(tmp_path, monkeypatch):
     from wormjax._app.output import ResultsFolderError
 

@@ -2,7 +2,8 @@
 
 This namespace is the public API (``wormjax.__all__``): parameters and presets, the drive's
 matrices, the run from rest (:func:`simulate`) and the operating state
-(:func:`steady_state`), their metrics, sweeps, tuning and speed responses. The
+(:func:`steady_state`), their metrics, sweeps, tuning, speed responses and calibration to
+measurements. The
 subpackages behind it (``wormjax._model``, ``_integrate``, ``_periodic``, ``_response``,
 ``_design``, ``_app``) are internal (docs/packages.md).
 
@@ -63,6 +64,9 @@ from wormjax._response.simulation import simulate  # noqa: E402
 from wormjax._design.speed import ContactSpeedResponse, SpeedResponse, contact_speed_response, speed_response  # noqa: E402
 from wormjax._design.sweep import SweepResult, sweep, sweep_gradients  # noqa: E402
 from wormjax._design.tune import TuneResult, tune  # noqa: E402
+from wormjax._design.measurements import MeasuredFrequencies, MeasuredHistory, MeasuredSpeedPeaks  # noqa: E402
+from wormjax._design.calibrate import CalibrationResult, calibrate  # noqa: E402
+from wormjax._app.measurement_files import load_measurements  # noqa: E402
 from wormjax._design.devices import use_cpu_devices  # noqa: E402
 from wormjax._cache import use_compilation_cache  # noqa: E402
 from wormjax._files import open_npz_member  # noqa: E402
@@ -83,6 +87,9 @@ __all__ = [
     # design
     "sweep", "sweep_gradients", "SweepResult", "tune", "TuneResult",
     "speed_response", "SpeedResponse", "contact_speed_response", "ContactSpeedResponse",
+    # calibration to measurements
+    "calibrate", "CalibrationResult", "MeasuredHistory", "MeasuredFrequencies", "MeasuredSpeedPeaks",
+    "load_measurements",
     # machines and files
     "use_cpu_devices", "use_compilation_cache", "open_npz_member",
 ]

@@ -1,4 +1,4 @@
-"""The ``wormjax`` command: simulate, modes, sweep, tune, response, check.
+"""The ``wormjax`` command: simulate, modes, sweep, tune, response, calibrate, check.
 
 Every subcommand reads an optional TOML configuration (``--config``; without one the
 built-in ``paper`` preset), applies the command-line overrides to it, and checks the whole
@@ -39,6 +39,7 @@ import warnings
 from wormjax._app import common
 from wormjax._app import drive_commands
 from wormjax._app import design_commands
+from wormjax._app import calibrate_command
 
 
 # --- parser -------------------------------------------------------------------------------
@@ -207,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "once Newton stops improving (default 1e-8; about 1e-6 follows branches of many impacts)")
     p.set_defaults(func=design_commands.cmd_response)
 
+    calibrate_command.register(sub, add_common)
+
     p = sub.add_parser("check", help="geometry check, parameter table with units, load report")
     add_common(p, None)
     p.set_defaults(func=drive_commands.cmd_check)
@@ -214,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _command_of(argv) -> str:
-    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "response", "check")), "")
+    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "response", "calibrate", "check")), "")
 
 
 def _interrupted(args, command: str) -> int:

@@ -1,4 +1,4 @@
-"""Figures of runs, sweeps, modes and tuning (matplotlib, Agg backend).
+"""Figures of runs, sweeps, modes, tuning and calibration (matplotlib, Agg backend).
 
 Only the command line and the studies import this module; the core modules never do, so
 the simulator works without a display and without matplotlib being imported. Every
@@ -213,6 +213,58 @@ def tuning_path(path, names, *, peak_label: str = "smooth peak amplitude", units
     axes[2].set_xlabel("iteration")
     for ax in axes:
         ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def calibration_fit(blocks, *, title: str | None = None):
+    """Measured data against the fitted model (top of each pair of panels) and the residuals
+    data - model (below), one pair per block of a calibration (``blocks``: dicts with
+    ``channel``, ``x_name``, ``x``, ``data``, ``model``, ``residual``, ``source``)."""
+    fig, axes = plt.subplots(2 * len(blocks), 1, figsize=(8, 2.6 * len(blocks) + 0.6), squeeze=False)
+    for k, block in enumerate(blocks):
+        top, bottom = axes[2 * k, 0], axes[2 * k + 1, 0]
+        x = np.asarray(block["x"])
+        label = block["channel"]
+        unit = _unit(label.partition(":")[2] or label) or ("Hz" if label == "frequency_Hz" else "-")
+        many = len(x) > 50
+        top.plot(x, block["data"], "." if many else "o", ms=2 if many else 4, color="0.4", label="measured")
+        top.plot(x, block["model"], "-" if many else "x", lw=0.8, color="C3", label="fitted model")
+        top.set_ylabel(f"{label}\n[{unit}]", fontsize=8)
+        top.set_title(block["source"], fontsize=7, loc="left")
+        top.legend(fontsize=7, loc="upper right")
+        bottom.plot(x, block["residual"], "." if many else "o", ms=2 if many else 4, color="C0")
+        bottom.axhline(0.0, color="0.5", lw=0.6)
+        bottom.set_ylabel(f"residual\n[{unit}]", fontsize=8)
+        bottom.set_xlabel({"t": "t [s]", "mode": "mode", "rpm": "worm speed [rpm]"}.get(block["x_name"],
+                                                                                      block["x_name"]))
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def calibration_intervals(rows, truth: dict, *, title: str | None = None):
+    """Each case's estimates with their 95 % intervals, divided by the true values (``rows``:
+    dicts with ``case`` and, per parameter of ``truth``, ``estimate`` and ``ci95``)."""
+    names = list(truth)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.5 * len(names), 0.5 * len(rows) + 1.6), squeeze=False,
+                             sharey=True)
+    y = np.arange(len(rows))[::-1]
+    for ax, name in zip(axes[0], names):
+        est = np.array([r[name]["estimate"] for r in rows]) / truth[name]
+        lo = np.array([r[name]["ci95"][0] for r in rows]) / truth[name]
+        hi = np.array([r[name]["ci95"][1] for r in rows]) / truth[name]
+        ax.errorbar(est, y, xerr=[est - lo, hi - est], fmt="o", ms=4, capsize=3)
+        ax.axvline(1.0, color="C3", ls="--", lw=0.8, label="the true value")
+        ax.set_xlabel(f"{name} / true {name} [-]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0, 0].set_yticks(y, [r["case"] for r in rows], fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -218,6 +218,39 @@ def check_fit(params, fit) -> tuple:
     return fit
 
 
+def prepare(params, data, fit, *, bounds=None, starts=1, dt=None, formulation="consistent", contact="linear",
+            gamma=_defaults.GAMMA, beta=_defaults.BETA):
+    """Every check of :func:`calibrate`'s arguments, before any work (ValueError, TypeError or
+    :class:`wormjax._design.measurements.DataError` naming the value).
+
+    Returns:
+        (measurements as a list, the static problem, the bounds name -> (lo, hi)).
+    """
+    measured = [data] if isinstance(data, _measurements.MEASUREMENTS) else list(data)
+    if not measured:
+        raise ValueError("data holds no measurement")
+    for m in measured:
+        if not isinstance(m, _measurements.MEASUREMENTS):
+            raise TypeError(f"data: {type(m).__name__} is not a measurement (MeasuredHistory, "
+                            f"MeasuredFrequencies or MeasuredSpeedPeaks)")
+    fit = check_fit(params, fit)
+    bounds = dict(_tune.default_bounds(params, fit), **(bounds or {}))
+    bounds = {k: tuple(map(float, bounds[k])) for k in fit}
+    _tune.check_bounds(params, bounds, where="calibrate.bounds")
+    if not (isinstance(starts, int) and not isinstance(starts, bool) and starts >= 1):
+        raise ValueError(f"starts must be an integer >= 1, got {starts!r}")
+    run = _measurements.Run(dt=float(_defaults.DT if dt is None else dt), formulation=formulation,
+                            contact=_contact.check_law(contact), gamma=gamma, beta=beta)
+    if not (math.isfinite(run.dt) and run.dt > 0.0):
+        raise ValueError(f"dt must be a finite number > 0 (s), got {dt!r}")
+    problem = _Problem(fit, tuple(_measurements.spec(m, params, run) for m in measured), run)
+    n, total = sum(m.values.size for m in measured), len(fit) + problem.phases
+    if n <= total:
+        raise ValueError(f"the data hold {n} values for {total} fitted quantities ({len(fit)} parameters and "
+                         f"{problem.phases} phases): give more data or fit fewer parameters")
+    return measured, problem, bounds
+
+
 def _initial_sigma(values: np.ndarray) -> float:
     """A block's weight before its noise is estimated: the spread of its data."""
     scale = float(np.std(values)) or float(np.mean(np.abs(values)))
@@ -262,28 +295,11 @@ def calibrate(params, data, fit=("mu", "k_g"), *, bounds=None, starts: int = 1, 
         >>> round(r.estimate["k_g"] / 4e7, 6)
         1.0
     """
-    measured = [data] if isinstance(data, _measurements.MEASUREMENTS) else list(data)
-    if not measured:
-        raise ValueError("data holds no measurement")
-    for m in measured:
-        if not isinstance(m, _measurements.MEASUREMENTS):
-            raise TypeError(f"data: {type(m).__name__} is not a measurement (MeasuredHistory, "
-                            f"MeasuredFrequencies or MeasuredSpeedPeaks)")
-    fit = check_fit(params, fit)
-    bounds = dict(_tune.default_bounds(params, fit), **(bounds or {}))
-    bounds = {k: tuple(map(float, bounds[k])) for k in fit}
-    _tune.check_bounds(params, bounds, where="calibrate.bounds")
-    if not (isinstance(starts, int) and not isinstance(starts, bool) and starts >= 1):
-        raise ValueError(f"starts must be an integer >= 1, got {starts!r}")
-    run = _measurements.Run(dt=float(_defaults.DT if dt is None else dt), formulation=formulation,
-                            contact=_contact.check_law(contact), gamma=gamma, beta=beta)
-    problem = _Problem(fit, tuple(_measurements.spec(m, params, run) for m in measured), run)
+    measured, problem, bounds = prepare(params, data, fit, bounds=bounds, starts=starts, dt=dt,
+                                        formulation=formulation, contact=contact, gamma=gamma, beta=beta)
+    fit, run = problem.fit, problem.run
     q, total = len(fit), len(fit) + problem.phases
     n = sum(m.values.size for m in measured)
-    if n <= total:
-        raise ValueError(f"the data hold {n} values for {total} fitted quantities ({q} parameters and "
-                         f"{problem.phases} phases): give more data or fit fewer parameters")
-
     xs = tuple(jnp.asarray(m.x) for m in measured)
     ys = tuple(jnp.asarray(m.values) for m in measured)
     given = [np.array([m.noise.get(label, np.nan) for label in m.labels]) for m in measured]

@@ -70,9 +70,9 @@ def _finite(source, column, values, *, positive=False):
         _fail(source, column, None, f"must be one value per row, got an array of shape {values.shape}")
     for i, v in enumerate(values):
         if not math.isfinite(v):
-            _fail(source, column, i + 1, f"{v!r} (every value must be a finite number)")
+            _fail(source, column, i + 1, f"{float(v)!r} (every value must be a finite number)")
         if positive and not v > 0.0:
-            _fail(source, column, i + 1, f"{v!r} (must be > 0)")
+            _fail(source, column, i + 1, f"{float(v)!r} (must be > 0)")
     return values
 
 
@@ -80,7 +80,7 @@ def _increasing(source, column, values):
     for i in range(1, len(values)):
         if not values[i] > values[i - 1]:
             what = "repeats" if values[i] == values[i - 1] else "is before"
-            _fail(source, column, i + 1, f"{values[i]!r} {what} row {i}'s {values[i - 1]!r} "
+            _fail(source, column, i + 1, f"{float(values[i])!r} {what} row {i}'s {float(values[i - 1])!r} "
                                           f"(the values must increase)")
 
 
@@ -97,7 +97,7 @@ def _channels(source, channels, rows, *, nonnegative=False) -> tuple:
         if nonnegative:
             for i, v in enumerate(values):
                 if v < 0.0:
-                    _fail(source, name, i + 1, f"{v!r}: a peak is >= 0")
+                    _fail(source, name, i + 1, f"{float(v)!r}: a peak is >= 0")
         out[name] = values
     return tuple(out), np.stack([out[n] for n in out])
 
@@ -150,7 +150,7 @@ class MeasuredHistory:
             _fail(src, "t", None, f"{len(t)} rows: a history needs at least 2 samples")
         _increasing(src, "t", t)
         if self.response == "transient" and t[0] < 0.0:
-            _fail(src, "t", 1, f"{t[0]!r} s is before the run from rest starts (t = 0)")
+            _fail(src, "t", 1, f"{float(t[0])!r} s is before the run from rest starts (t = 0)")
         names, values = _channels(src, dict(self.channels), len(t))
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "channels", dict(zip(names, values)))
@@ -201,7 +201,7 @@ class MeasuredFrequencies:
         seen = set()
         for i, m in enumerate(mode):
             if m != int(m) or not 1 <= m <= ELASTIC_MODES:
-                _fail(src, "mode", i + 1, f"{m!r}: a mode number is an integer from 1 to {ELASTIC_MODES} "
+                _fail(src, "mode", i + 1, f"{float(m)!r}: a mode number is an integer from 1 to {ELASTIC_MODES} "
                                           f"(0 is the rigid rotation)")
             if m in seen:
                 _fail(src, "mode", i + 1, f"{int(m)} repeats an earlier row")
@@ -256,7 +256,7 @@ class MeasuredSpeedPeaks:
             _fail(src, "rpm", None, "no rows")
         for i in range(len(rpm)):
             if rpm[i] in rpm[:i]:
-                _fail(src, "rpm", i + 1, f"{rpm[i]!r} repeats an earlier row")
+                _fail(src, "rpm", i + 1, f"{float(rpm[i])!r} repeats an earlier row")
         names, values = _channels(src, dict(self.channels), len(rpm), nonnegative=True)
         object.__setattr__(self, "rpm", rpm)
         object.__setattr__(self, "channels", dict(zip(names, values)))

@@ -10,7 +10,9 @@ The rig: the paper preset with hidden mu and k_g (``HIDDEN``), run from rest at 
 channel's spread, one noise draw (``SEED``) for every case. Each case fits mu and k_g from
 the preset's values (noise estimated from the residuals) and reports the estimates, their
 95 % intervals (Gauss-Newton, in log-parameters), whether the intervals cover the hidden
-values, the correlation of the two estimates and the wall time. Writes report.md,
+values, the correlation of the two estimates and the wall time; the reference case is
+then fitted again to ``seeds`` other noise draws, and the report counts how often its
+intervals cover the hidden values. Writes report.md,
 calibration.json, intervals.png (every case's intervals against the hidden values) and
 fit.png (the reference case's data, fitted model and residuals).
 """
@@ -32,8 +34,8 @@ HIDDEN = dict(mu=0.055, k_g=4.2e7)
 NOISE = 0.02
 SEED = 0
 SAMPLE = 1e-4
-FULL = dict(dt=5e-6, record=0.3, short=0.1)
-SMOKE = dict(dt=1e-5, record=0.05, short=0.025)
+FULL = dict(dt=5e-6, record=0.3, short=0.1, seeds=20)
+SMOKE = dict(dt=1e-5, record=0.05, short=0.025, seeds=2)
 
 
 def cases(s) -> list[dict]:
@@ -45,14 +47,14 @@ def cases(s) -> list[dict]:
             dict(name="transmission_error alone", record=s["record"], channels=("transmission_error",))]
 
 
-def measured(base, s) -> dict:
+def measured(base, s, seed=SEED) -> dict:
     """The rig's record over the longest span: t and every channel with its noise."""
     every = int(round(SAMPLE / s["dt"]))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the start-up's flank separation: said in the report
         run = wormjax.simulate(base.replace(**HIDDEN), t_end=s["record"], dt=s["dt"], settle_time=0.0,
                                floquet=False, every=every)
-    rng = np.random.default_rng(SEED)
+    rng = np.random.default_rng(seed)
     names = ("theta_gy", "F_n", "transmission_error")
     out = {"t": np.asarray(run.t)}
     for c in names:
@@ -96,6 +98,9 @@ def _study(args, folder) -> int:
         rows.append(row)
         reference = reference or r
         print(f"{case['name']}: {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
+    # One noise draw gives one draw of each interval: the reference case again with other draws
+    draws = [fit_case(base, measured(base, s, seed), cases(s)[0], s)[0] for seed in range(SEED + 1, SEED + 1 + s["seeds"])]
+    coverage = {k: sum(d[k]["covers"] for d in draws) for k in HIDDEN}
     flag = " --smoke" if args.smoke else ""
     lines = ["# Calibration of a synthetic test rig", "",
              f"Command: `python studies/calibration.py{flag} --out {args.out}`. The paper preset with hidden "
@@ -120,6 +125,9 @@ def _study(args, folder) -> int:
         ratios = ", ".join(f"{k} {row[k]['half_width_percent'] / ref[k]['half_width_percent']:.3g}x"
                            for k in HIDDEN)
         lines.append(f"- {row['case']}: {ratios}")
+    lines += ["", f"The reference case again with {s['seeds']} other noise draws (seeds {SEED + 1} to "
+                  f"{SEED + s['seeds']}): the 95 % intervals cover the hidden values "
+                  + ", ".join(f"{k} {coverage[k]} times" for k in HIDDEN) + f" of {s['seeds']}.", ""]
     lines += ["", "Figures: `intervals.png` (each case's estimates and intervals over the hidden values), "
                   "`fit.png` (the reference case's data, fitted model and residuals).", ""]
     fig = plots.calibration_intervals(rows, HIDDEN, title="calibration of a synthetic rig: 95 % intervals")
@@ -129,7 +137,7 @@ def _study(args, folder) -> int:
     folder.write_figure("fit.png", fig)
     plots.close(fig)
     folder.write_json("calibration.json", dict(settings=dict(s, hidden=HIDDEN, noise=NOISE, seed=SEED, sample=SAMPLE),
-                                               cases=rows))
+                                               cases=rows, other_draws=draws, coverage=coverage))
     folder.write_text("report.md", "\n".join(lines))
     print("\n".join(lines))
     return 0

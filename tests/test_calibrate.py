@@ -249,7 +249,7 @@ def test_history_from_rest_recovers_parameters(paper):
 
 @pytest.mark.slow
 def test_speed_peaks_recover_the_hidden_stiffness(paper):
-    rpm = [900.0, 1200.0, 1500.0]
+    rpm = [600.0, 1200.0, 1500.0]   # 900 rpm is Floquet-unstable: no operating state there
     truth = wormjax.speed_response(paper.replace(k_g=HIDDEN_K_G), rpm, channels=("theta_gy",), dt=2e-4)
     peaks = np.asarray(truth.peaks["theta_gy"])
     sigma = 0.01 * peaks.mean()
@@ -272,3 +272,16 @@ def test_the_95_percent_interval_covers_the_truth_as_often_as_it_says(paper):
             covered += r.ci95[name][0] < value < r.ci95[name][1]
             total += 1
     assert 0.88 <= covered / total <= 0.99, covered
+
+
+@pytest.mark.slow
+def test_benchmark_case_runs_and_recovers_the_truth():
+    import pathlib
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+    from benchmarks import bench_calibration
+
+    res = bench_calibration.run(quick=True)
+    assert "error" not in res, res.get("error")
+    assert all(res["covers_truth"].values()) and res["wall_s"] >= res["run_s"] > 0

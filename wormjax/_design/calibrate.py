@@ -160,8 +160,9 @@ class CalibrationResult:
     singular_vectors: (P, P) the right singular vectors as columns; columns: the names of
     their rows. undetermined: the parameters the data cannot determine; at_bounds: those at a
     bound. noise: block label -> dict(sigma, estimated). phases: a steady record's source ->
-    its time shift (s). residuals: one dict per block (source, channel, x_name, x, data,
-    model, residual = data - model). params: the fitted Params. cost: sum r_i^2 / 2 at the
+    its time shift (s, in [0, T): its t = 0 lies that far into the model's period).
+    residuals: one dict per block (source, channel, x_name, x, data, model, residual =
+    data - model). params: the fitted Params. cost: sum r_i^2 / 2 at the
     optimum. n, dof: values fitted and n - P. starts: each start's values, cost and steps.
     bounds: name -> (lo, hi). settings: the run and solver settings.
     """
@@ -398,7 +399,7 @@ def _result(fit, theta, J, r, model, measured, sigma, estimated, problem, params
     j = q
     for m, spec, pred, sig, est_b in zip(measured, problem.specs, model, sigma, estimated):
         if spec.phases:
-            phases[m.source] = float(theta[j]) * _period(params.replace(**dict(zip(fit, est))))
+            phases[m.source] = float(theta[j]) % 1.0 * _period(params.replace(**dict(zip(fit, est))))
             j += 1
         x_name = {"frequencies": "mode", "speed": "rpm"}.get(spec.kind, "t")
         for b, label in enumerate(m.labels):

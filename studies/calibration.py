@@ -120,7 +120,7 @@ def _study(args, folder) -> int:
                      f"{mu['half_width_percent']:.3g}, {kg['half_width_percent']:.3g} | {row['correlation']:.3f} | "
                      f"{'yes' if mu['covers'] and kg['covers'] else 'no'} | {row['wall_s']:.0f} |")
     ref = rows[0]
-    lines += ["", "Half-widths relative to the reference case (the reference's / the case's):", ""]
+    lines += ["", "Half-widths relative to the reference case (the case's / the reference's):", ""]
     for row in rows[1:]:
         ratios = ", ".join(f"{k} {row[k]['half_width_percent'] / ref[k]['half_width_percent']:.3g}x"
                            for k in HIDDEN)

@@ -285,3 +285,9 @@ def test_benchmark_case_runs_and_recovers_the_truth():
     res = bench_calibration.run(quick=True)
     assert "error" not in res, res.get("error")
     assert all(res["covers_truth"].values()) and res["wall_s"] >= res["run_s"] > 0
+
+
+def test_command_help(capsys):
+    assert cli.main(["calibrate", "--help"]) == 0 and cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--fit NAMES" in out and "standard errors, 95 %" in out

@@ -32,7 +32,7 @@ def register(sub, add_common) -> None:
     from wormjax._app.measurement_files import KINDS
 
     p = sub.add_parser("calibrate", help="fit parameters to measurements (histories, modal frequencies, "
-                                         "speed-response peaks): estimates, standard errors, 95 % intervals")
+                                         "speed-response peaks): estimates, standard errors, 95 %% intervals")
     add_common(p, "results/calibrate")
     p.add_argument("--data", action="append", metavar="FILE",
                    help="a .csv or .npz measurement file; its first column says what it holds: "

@@ -35,7 +35,7 @@ NOISE = 0.02
 SEED = 0
 SAMPLE = 1e-4
 FULL = dict(dt=5e-6, record=0.3, short=0.1, seeds=20)
-SMOKE = dict(dt=1e-5, record=0.05, short=0.025, seeds=2)
+SMOKE = dict(dt=1e-5, record=0.06, short=0.04, seeds=2)
 
 
 def cases(s) -> list[dict]:

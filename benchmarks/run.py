@@ -14,7 +14,8 @@ sweeps over B parameter sets, gradient cost and the 64-point sweep against batch
 two processes with jax.distributed (bench_devices); the estimate of the limit (bench_limit);
 the other engineers' bench_trajectory; the contact laws' step cost against the linear
 mesh (bench_contact); the values and gradients of a Saltelli plan's operating states
-(bench_sensitivity). Compile time is reported apart everywhere; every
+(bench_sensitivity); a calibration of mu and k_g to a 0.3 s history from rest
+(bench_calibration). Compile time is reported apart everywhere; every
 ratio is measured side by side in the same run (best of k).
 """
 
@@ -38,8 +39,8 @@ import jax  # noqa: E402
 import wormjax  # noqa: E402,F401
 import wormjax._app.output  # noqa: E402
 from wormjax._design import devices  # noqa: E402
-from benchmarks import (bench_alternatives, bench_contact, bench_devices, bench_limit,  # noqa: E402
-                        bench_scaling, bench_sensitivity, bench_steady)
+from benchmarks import (bench_alternatives, bench_calibration, bench_contact, bench_devices,  # noqa: E402
+                        bench_limit, bench_scaling, bench_sensitivity, bench_steady)
 
 RESULTS = ROOT / "benchmarks" / "results"
 QUICK_RESULTS = ROOT / "benchmarks" / "results" / "quick"   # git-ignored scratch: --quick never touches latest.*
@@ -119,6 +120,9 @@ def targets(res: dict) -> list[dict]:
     plain = ((res.get("sensitivity") or {}).get("cases") or {}).get("sweep_gradients (batch 64)") or {}
     add("57,344 states with gradients (bench_sensitivity, scaled), wall s", plain.get("scaled_wall_s"), 60.0, "<=",
         " s")
+    cal = res.get("calibration") or {}
+    if cal.get("record_s") == 0.3:
+        add("calibration of 2 parameters to a 0.3 s history from rest, wall s", cal.get("wall_s"), 60.0, "<=", " s")
     mem = sw.get("gradient_memory") or {}
     if "peak_rss_MB" in mem:
         add(f"peak memory, {mem['steps']}-step gradient (bench_sweep)", mem["peak_rss_MB"] / 1024, 2.0, "<=", " GB")
@@ -213,6 +217,11 @@ def table(res: dict) -> str:
         lines.append("")
         lines.append("Global sensitivity workload (bench_sensitivity, fresh processes)")
         lines.extend("  " + line for line in bench_sensitivity.report(sens).splitlines())
+    cal = res.get("calibration")
+    if cal:
+        lines.append("")
+        lines.append("Calibration (bench_calibration, a fresh process)")
+        lines.append("  " + bench_calibration.report(cal))
     lines.append("")
     lines.append("Targets")
     for t in res.get("targets", []):
@@ -303,6 +312,7 @@ def main(argv=None) -> int:
     res["steady"] = bench_steady.run(args.quick)
     res["contact"] = bench_contact.run(args.quick)
     res["sensitivity"] = _optional("bench_sensitivity", args.quick)
+    res["calibration"] = bench_calibration.run(args.quick)
     res["targets"] = targets(res)
     res["wall_s"] = time.perf_counter() - start
     text = table(res)

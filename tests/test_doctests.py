@@ -26,6 +26,7 @@ SLOW = {
     "wormjax._design.tune.tune",
     "wormjax._design.sensitivity",
     "wormjax._design.sensitivity.global_sensitivity",
+    "wormjax._design.calibrate.calibrate",
 }
 
 

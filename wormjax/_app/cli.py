@@ -1,4 +1,4 @@
-"""The ``wormjax`` command: simulate, modes, sweep, tune, response, sensitivity, check.
+"""The ``wormjax`` command: simulate, modes, sweep, tune, response, calibrate, sensitivity, check.
 
 Every subcommand reads an optional TOML configuration (``--config``; without one the
 built-in ``paper`` preset), applies the command-line overrides to it, and checks the whole
@@ -40,6 +40,7 @@ from wormjax._app import common
 from wormjax._app import drive_commands
 from wormjax._app import design_commands
 from wormjax._app import sensitivity_command
+from wormjax._app import calibrate_command
 
 
 # --- parser -------------------------------------------------------------------------------
@@ -217,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=design_commands.cmd_response)
 
     sensitivity_command.add_parser(sub, add_common)
+    calibrate_command.register(sub, add_common)
 
     p = sub.add_parser("check", help="geometry check, parameter table with units, load report")
     add_common(p, None)
@@ -225,7 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _command_of(argv) -> str:
-    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "response", "sensitivity", "check")), "")
+    return next((a for a in argv if a in ("simulate", "modes", "sweep", "tune", "response", "calibrate",
+                                          "sensitivity", "check")), "")
 
 
 def _interrupted(args, command: str) -> int:

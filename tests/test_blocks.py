@@ -153,6 +153,7 @@ def _rms(mu, k_g, block_steps):
 _GRAD_RMS = jax.jit(jax.grad(_rms, argnums=(0, 1)), static_argnums=2)
 
 
+@pytest.mark.slow
 def test_the_gradient_through_blocks_matches_finite_differences():
     value = jax.jit(_rms, static_argnums=2)
     mu, k_g = 0.05, 3.5e7
@@ -198,6 +199,7 @@ def _random_observables():
             + newmark.observables(["a", "b"], rng.standard_normal((2, 4)), ref=np.array([0.01, -0.03])))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("weights", [(1.0, 0.5, -0.7, 2.0, 0.3),
                                      pytest.param((1.0, 0, 0, 0, 0), marks=pytest.mark.slow),
                                      pytest.param((0, 0, 0, 1.0, -2.0), marks=pytest.mark.slow)],
@@ -253,6 +255,7 @@ def test_forward_mode_through_blocks_matches_finite_differences():
     assert float(tangent) == pytest.approx((float(final(1.0 + 1e-6)) - float(final(1.0 - 1e-6))) / 2e-6, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_a_vmapped_run_in_blocks_equals_a_loop_to_the_bit():
     def stats(mu):
         p = wormjax.paper_preset().replace(mu=mu)
@@ -273,6 +276,7 @@ def test_a_vmapped_run_in_blocks_equals_a_loop_to_the_bit():
                 np.testing.assert_array_equal(np.asarray(a[i]).view(np.int64), np.asarray(b).view(np.int64))
 
 
+@pytest.mark.slow
 def test_the_first_nonfinite_step_is_the_one_of_the_steps():
     # exponential growth e^(1000 t): overflow near t = 0.7 s
     sysm = wormjax._model.system.from_matrices(np.eye(1), np.zeros((1, 1)), -1e6 * np.eye(1), np.zeros((1, 1)),

@@ -81,6 +81,7 @@ def test_step_with_a_load_equals_dense_reference(law):
     np.testing.assert_allclose(v, out["v"], rtol=0, atol=1e-9 * np.max(np.abs(out["v"])))
 
 
+@pytest.mark.slow
 def test_gear_pair_with_clearance_converges_to_event_located():
     """The Kahraman-Singh pair: wormjax's histories converge to the event-located solution
     as dt falls, at the order stated in docs/model.md (>= 1 across contact changes)."""
@@ -183,6 +184,7 @@ def test_drive_start_up_matches_dense_numpy_loop():
     assert np.array_equal(sep[1:] > 0, out["piece"][1:] == ref.FREE)
 
 
+@pytest.mark.slow
 def test_one_sided_warns_where_the_back_flank_would_strike():
     """A one-sided run warns exactly where its flanks part by more than the clearance: the
     same start under the backlash law (the same motion until the back flank first closes)
@@ -355,6 +357,7 @@ def test_sweep_with_contact_equals_each_point(tmp_path):
     assert summary["channels"]["separated"]["max"] == 1.0      # the start-up separates at t = 0.144 s
 
 
+@pytest.mark.slow
 def test_subharmonic_orbit_where_the_periodic_one_is_unstable():
     """A one-sided oscillator pumped at twice its natural frequency: the T-periodic orbit is
     parametrically unstable (the linear one, radius 1.21), the flanks separate, and the motion

@@ -25,7 +25,8 @@ def _mesh_damper_load(params, linear):
     return float(a.system.contact.damping) * float(a.pair_stiffness) * (np.asarray(linear.v) @ d)
 
 
-@pytest.mark.parametrize("law", ["one_sided", pytest.param("backlash", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("law", ["one_sided", "backlash"])
 def test_a_law_with_loaded_flanks_simulates_the_linear_mesh(law):
     """The paper preset from rest over 1.5 mesh periods (the first switch of f at 0.03 s, F_n
     >= 1300 N): the law's run equals the linear run state by state and channel by channel to
@@ -70,6 +71,7 @@ def _assert_same_operating_state(params, laws, dt):
                 (law, name)
 
 
+@pytest.mark.slow
 def test_a_law_with_loaded_flanks_has_the_linear_operating_state():
     """The paper preset's operating state keeps the flanks loaded (F_n >= 497 N): the one-sided
     orbit is the linear one on every DOF and every channel's peak."""

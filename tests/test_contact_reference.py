@@ -388,6 +388,7 @@ def separation_onset():
 KS_GRID = np.array([0.65, 0.75, 0.80, 0.85, 0.90, 0.95])
 
 
+@pytest.mark.slow
 def test_ks_sweep_hysteresis_and_jumps():
     """Coarse sweeps of the Kahraman-Singh case: the upward sweep stays on the
     always-in-contact branch up to 0.90 and jumps to the separating branch at 0.95, the

@@ -27,6 +27,13 @@ SLOW = {
     "wormjax._design.sensitivity",
     "wormjax._design.sensitivity.global_sensitivity",
     "wormjax._design.calibrate.calibrate",
+    "wormjax._periodic.continuation",
+    "wormjax._periodic.period",
+    "wormjax._periodic.orbit",
+    "wormjax._integrate.blocks",
+    "wormjax._model.assembly.assemble",
+    "wormjax._integrate.response.combine_stats",
+    "wormjax._integrate.step",
 }
 
 

@@ -72,6 +72,7 @@ def test_jvp_of_a_stepped_run_is_the_reverse_mode_gradient():
     _assert_jvp_is_the_gradient(_system(), save, t_end=0.6, dt=2e-3, chunk_steps=40)
 
 
+@pytest.mark.slow
 def test_jvp_of_a_run_in_blocks_is_the_reverse_mode_gradient():
     # 2000 steps in blocks of 8 (the stepped blocks hold the switches of f)
     save = Save(history=False, observables=_observables(), dofs=(0, 2), settle_time=0.5)
@@ -83,6 +84,7 @@ def test_jvp_of_a_run_in_blocks_is_the_reverse_mode_gradient():
     _assert_jvp_is_the_gradient(system, save, t_end=4.0, dt=2e-3, block_steps=8)
 
 
+@pytest.mark.slow
 def test_jvp_of_a_contact_run_is_the_reverse_mode_gradient():
     save = Save(history=False, observables=_observables(), dofs=(0, 2), settle_time=0.1)
     _assert_jvp_is_the_gradient(_system(law="backlash"), save, t_end=0.6, dt=2e-3, chunk_steps=40)

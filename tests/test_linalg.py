@@ -114,6 +114,7 @@ def test_sqrtm_to_a_tolerance_vmaps():
         np.testing.assert_allclose(Y, sqrtm(A), rtol=0, atol=1e-10 * float(jnp.linalg.norm(Y)))
 
 
+@pytest.mark.slow
 def test_sqrtm_to_a_tolerance_differentiates_as_the_fixed_count():
     """Its derivatives, reverse mode and reverse over forward, are those of the fixed
     Denman-Beavers count, and both agree with central differences."""

@@ -254,6 +254,7 @@ def test_unknown_formulation_is_refused(paper):
         wormjax.assemble(paper, formulation="literal")
 
 
+@pytest.mark.slow
 def test_modal_damping_derivatives_at_zero_ratio_match_finite_differences(paper):
     """At zeta = 0 the JVP skips the square root's own tangent (it is multiplied by 0):
     d/d zeta is the modal shape and d/d K vanishes, as central differences of the damping

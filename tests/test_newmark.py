@@ -495,6 +495,7 @@ def test_default_chunk_of_a_batch_keeps_its_states_in_the_budget(n_steps, design
     assert default_chunk(n_steps, designs=designs, state_size=56) <= chunk
 
 
+@pytest.mark.slow
 def test_progress_reports_between_chunks_and_costs_nothing_when_off():
     sysm = sdof()
     calls = _progress_calls(300)
@@ -571,6 +572,7 @@ def test_paper_preset_runs_and_stays_finite():
     assert np.all(np.isfinite(np.asarray(out.stats.peak)))
 
 
+@pytest.mark.slow
 def test_envelope_holds_the_extremes_between_samples():
     """Save(envelope=True): each decimated sample carries the min and max of its bin of the
     full history, so the decimated history reaches the reductions' peaks."""

@@ -82,6 +82,7 @@ def mathieu(eps, zeta, ratio):
     return one_dof(1.0, 2.0 * zeta * w0, w0**2, kt=eps * w0**2, f=f, mesh_frequency=ratio)
 
 
+@pytest.mark.slow
 def test_parametric_instability_grows_at_the_predicted_rate():
     sysm = mathieu(0.3, 0.01, 2.0)   # principal tongue: f_mesh = 2 f0
     steps = 400
@@ -145,6 +146,7 @@ def test_rigid_mode_is_deflated_not_counted():
     assert len(stability.multipliers(damped, dt)) == 4
 
 
+@pytest.mark.slow
 def test_gradient_of_radius_matches_finite_differences():
     def radius(k, eps, c):
         w0 = 2.0 * np.pi

@@ -196,7 +196,8 @@ def mathieu_periodic_solution(t, *, w0, zeta, eps, fm, F, harmonics=40):
     return np.real(np.exp(1j * np.outer(t, ks * W)) @ coeff)
 
 
-@pytest.mark.parametrize("fm", [0.7, pytest.param(3.1, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("fm", [0.7, 3.1])
 def test_mathieu_orbit_converges_to_the_harmonic_series_at_second_order(fm):
     w0, zeta, eps, F = 2.0 * np.pi, 0.05, 0.4, 3.0
     f = fluctuation.Harmonic(0.0, jnp.array([1.0]), jnp.array([0.0]))   # K = w0^2 (1 + eps cos)

@@ -61,6 +61,7 @@ def test_apply_is_the_textbook_step(gamma, beta):
     np.testing.assert_allclose(np.asarray(step.acceleration(op, q, v, f_now)), a, rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_linearise_and_transpose_describe_the_step():
     sysm = small_system()
     dt = 1e-2

@@ -48,6 +48,7 @@ def _segments(system, bounds, *, t_end=2.0, dt=0.01, save=None):
     return outs
 
 
+@pytest.mark.slow
 def test_segments_continue_the_one_shot_run():
     system = small_system()
     ref = newmark.integrate(system, t_end=2.0, dt=0.01, save=_save())
@@ -67,6 +68,7 @@ def test_segments_continue_the_one_shot_run():
     assert joined.count == ref.stats.count
 
 
+@pytest.mark.slow
 def test_a_segment_without_the_whole_runs_clock_differs():
     # the check above can fail: a segment started as a new run (its clock at 0, its initial
     # state reduced again) gives other states and another RMS

@@ -27,6 +27,7 @@ def _steady_peak(params, mu):
     return wormjax.peak_amplitude(params.replace(mu=mu), "theta_gy", steps_per_period=STEPS)
 
 
+@pytest.mark.slow
 def test_steady_jacfwd_equals_grad(paper):
     f = lambda mu: _steady_peak(paper, mu)  # noqa: E731
     forward = float(jax.jit(jax.jacfwd(f))(0.06))
@@ -104,6 +105,7 @@ def unstable():
     return p
 
 
+@pytest.mark.slow
 def test_nan_value_has_nan_derivatives_in_both_modes(unstable):
     f = lambda p: wormjax.peak_amplitude(p, "theta_gy", steps_per_period=STEPS)  # noqa: E731
     value, g = jax.jit(jax.value_and_grad(f))(unstable)
@@ -114,6 +116,7 @@ def test_nan_value_has_nan_derivatives_in_both_modes(unstable):
     assert np.isnan(float(tangent))
 
 
+@pytest.mark.slow
 def test_sweep_gradients_are_nan_exactly_where_the_value_is(paper):
     r = wormjax.sweep_gradients(paper, {"mu": [0.06, 0.075]}, "peak:theta_gy", steps_per_period=STEPS)
     value = r.metrics["peak:theta_gy"]
@@ -124,6 +127,7 @@ def test_sweep_gradients_are_nan_exactly_where_the_value_is(paper):
         assert np.isnan(grad[1]), name
 
 
+@pytest.mark.slow
 def test_tune_never_steps_from_a_nan_gradient_and_says_so(unstable):
     with pytest.warns(UserWarning, match="no step was taken"):
         r = wormjax.tune(unstable, ["k_g"], iterations=3, steps_per_period=STEPS)

@@ -51,8 +51,8 @@ def test_progress_bar_on_stderr_and_quiet(tmp_path, capsys):
     rc, _, err = run(["simulate", "--t-end", "0.02", "--dt", "1e-5", "--out", str(tmp_path / "a")], capsys)
     assert rc == 0 and "100%" in err
     # stderr is not a terminal here: a few plain lines, no carriage-return redraws
-    # (the estimate, the three stages and the bar's lines)
-    assert "\r" not in err and len(err.splitlines()) <= common.PROGRESS_MARKS + 5, err
+    # (the estimate, the three stages, the bar's lines and the last line with the whole time)
+    assert "\r" not in err and len(err.splitlines()) <= common.PROGRESS_MARKS + 6, err
     assert "[1/3] compiling and integrating" in err and "[3/3] figures and files" in err
     rc, _, err = run(["simulate", *SHORT, "--out", str(tmp_path / "b")], capsys)
     assert rc == 0 and "%" not in err
@@ -538,7 +538,7 @@ def test_the_estimate_of_the_default_simulate_holds_within_a_factor_of_2(tmp_pat
                                "--overwrite"], env=env, capture_output=True, text=True, timeout=300)
         wall = time.monotonic() - start
         assert done.returncode == 0, done.stderr
-        expected = float(re.search(r"expected about (\d+) s", done.stderr).group(1))
+        expected = float(re.search(r"expected about ([0-9.]+) s", done.stderr).group(1))
         seen.append((call, expected, round(wall, 1)))
     print(seen)
     for call, expected, wall in seen:

@@ -33,6 +33,7 @@ import difflib
 import os
 import re
 import sys
+import time
 import warnings
 
 
@@ -168,7 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sweep", help="grid or zip sweep of parameters ([sweep] or --set)")
     add_common(p, "results/sweep")
-    p.add_argument("--set", action="append", metavar="NAME=V1,V2,...", help="values of a swept parameter (SI)")
+    p.add_argument("--set", action="append", metavar="NAME=V1,V2,...",
+                   help="values of a swept parameter, in SI (speeds in rpm as NAME_rpm=, angles in degrees as "
+                        "NAME_deg=; a speed is shown in rpm)")
     p.add_argument("--mode", choices=("grid", "zip"))
     p.add_argument("--metrics", help="comma-separated metrics, e.g. peak:theta_gx,efficiency,floquet_radius")
     p.add_argument("--response", choices=("steady", "transient"),
@@ -268,6 +271,7 @@ def _main(argv=None) -> int:
     from wormjax._app.config import ConfigError
     from wormjax._app.output import ResultsFolderError
 
+    started = time.monotonic()   # the stages' clock
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _command_of(argv)
     args = argparse.Namespace(command=command)
@@ -277,7 +281,7 @@ def _main(argv=None) -> int:
             args = parser.parse_args(_attach_negative_values(argv))
         except SystemExit as done:  # --help, --version
             return int(done.code or 0)
-        args.argv = argv
+        args.argv, args.started = argv, started
         args.terminated = _terminated   # a SIGTERM that arrived, for the commands' last check
         if getattr(args, "func", None) is None:
             parser.print_help(sys.stderr)

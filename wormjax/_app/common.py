@@ -28,20 +28,39 @@ MEMORY_LIMIT = 1e9  # bytes of histories held in memory (--memory-limit); above 
 PLOT_POINTS = 20_000  # samples of a streamed history drawn in time_histories.png (bins of min and max)
 DISK_MARGIN = 1.1  # free space asked for beyond the estimated size of the files
 TIME_LIMIT = 600.0  # s of expected run time
-# Stated costs of the estimate: one Newmark step with histories kept took 0.9 us on the
-# project's 2 shared CPU cores (wormjax simulate --t-end 300: 53 s for 6e7 steps); a
-# vmapped sweep step costs about 9 us per batch of 64 points (README, Performance).
-STEP_COST = 1e-6  # s per step of one run
-SWEEP_STEP_COST = 2e-7  # s per step and parameter set of a sweep
-TUNE_EVALUATION_COST = 6.0  # one tuning iteration (forward, gradient, Floquet) in forward runs
-START_COST = 10.0  # s: compilation, Floquet radius, figures
-# simulate, from its stages timed one by one on those cores (the default run): starting
-# Python and JAX, the time-step check, compiling the run, the Floquet radius, the load report
-# and natural frequencies, figures and files; afresh, or with the programs loaded from the
-# compilation cache; and a step with histories kept (a long run alone).
-SIMULATE_START_COST = 14.0  # s, compiled afresh
-SIMULATE_CACHED_START_COST = 6.5  # s, the programs loaded from the compilation cache
-SIMULATE_STEP_COST = 5e-7  # s per step, with a margin for a loaded machine
+# The estimate's costs, from the documented call of each command timed stage by stage on the
+# project's machine (2 CPU cores shared with other work, load 6-10 while they were timed),
+# divided by 1.3 so that the estimate stays within a factor of 2 of the wall time on that
+# machine idle or loaded (benchmarks/bench_cli.py records estimate and wall side by side).
+# A fixed cost is a pair (compiled afresh, programs loaded from the compilation cache); a work
+# cost is seconds per unit of the work counted.
+STARTUP_COSTS = (8.5, 5.0)  # Python, JAX and wormjax imported, JAX started, the drive assembled
+FIXED_COSTS = {
+    "simulate:run": (11.0, 2.8),       # the run's compilation and the Floquet radius
+    "simulate:report": (0.8, 0.8),     # load report and natural frequencies
+    "simulate:files": (1.0, 1.0),      # figures and files
+    "modes:modal": (0.5, 0.5),
+    "modes:floquet": (5.5, 1.5),
+    "modes:files": (1.4, 1.2),
+    "sweep:run": (29.0, 3.6),
+    "sweep:files": (1.8, 1.8),
+    "tune:run": (30.0, 4.0),
+    "tune:files": (1.5, 1.5),
+    "response:run": (18.0, 1.0),
+    "response:files": (3.5, 3.0),
+    "contact:branch": (30.0, 3.0),
+    "contact:sweeps": (4.0, 0.3),
+    "contact:files": (2.5, 2.5),
+    "check:report": (3.0, 1.0),
+    "check:files": (0.2, 0.2),
+}
+SIMULATE_STEP_COST = 5e-7  # s per step of a run from rest with histories kept
+SWEEP_STEP_COST = 2e-7  # s per step and point of a sweep of runs from rest
+STEADY_STEP_COST = 3.5e-7  # s per step of one mesh period and point of a steady sweep or speed response
+TUNE_STEP_COST = 4e-5  # s per step of the objective, per iteration (value, gradient and Floquet radius)
+BRANCH_POINTS = 25  # points of a continued branch counted in the estimate (at most --max-points)
+BRANCH_POINT_STEP_COST = 3e-4  # s per step of one period, per branch point (Newton with 2n + 1 tangents)
+CONTACT_STEP_COST = 1e-6  # s per step of the brute-force sweeps' time stepping
 HISTORY_COPIES = 2  # the integrator's arrays and their copies on the host while the files are written
 PROGRESS_MARKS = 4  # lines of progress written into a stream that is not a terminal
 
@@ -85,19 +104,33 @@ class TextProgress:
 
 
 class Stages:
-    """The stages of a run, one line each on stderr as it starts (``[2/4] Floquet radius
-    (6.3 s)``, the time since the command started); nothing with ``--quiet``."""
+    """The stages of a run as its estimate counts them, one line each on stderr as it starts
+    (``[2/3] load report and natural frequencies (9.1 s of about 14 s)``, the time since the
+    command started), and a last line with the whole time; nothing with ``--quiet``.
 
-    def __init__(self, args, command: str, count: int):
+    Args:
+        args: the command line (``quiet``; ``started``, when the command started).
+        command: the command's name. est: its :func:`estimate` (``stages``, ``expected_seconds``).
+    """
+
+    def __init__(self, args, command: str, est: dict):
         self.on = not getattr(args, "quiet", False)
-        self.command, self.count, self.done = command, count, 0
-        self.start = time.monotonic()
+        self.command, self.plan, self.expected = command, est["stages"], est["expected_seconds"]
+        self.start = getattr(args, "started", None) or time.monotonic()
+        args.stages = self
 
-    def __call__(self, name: str) -> None:
-        self.done += 1
+    def _say(self, text: str) -> None:
         if self.on:
-            print(f"wormjax {self.command}: [{self.done}/{self.count}] {name} "
-                  f"({time.monotonic() - self.start:.1f} s)", file=sys.stderr, flush=True)
+            print(f"wormjax {self.command}: {text} ({time.monotonic() - self.start:.1f} s of about "
+                  f"{_duration(self.expected)})", file=sys.stderr, flush=True)
+
+    def __call__(self, key: str) -> None:
+        """Say that the stage ``key`` of the plan starts."""
+        index = next(i for i, stage in enumerate(self.plan) if stage["key"] == key)
+        self._say(f"[{index + 1}/{len(self.plan)}] {self.plan[index]['text']}")
+
+    def done(self) -> None:
+        self._say("done")
 
 
 class UsageError(Exception):
@@ -206,18 +239,47 @@ def start_cache(args, command: str) -> str | None:
         path = None if given.strip().lower() in _cache.OFF_WORDS else given
     else:
         path = _cache.cache_dir_from_environment()
-    args.cache_warm = False
+    args.cache_warm, args.cache_mark = False, None
     if path is None:
         return _cache.use_compilation_cache(enable=False)
     try:
         folder = _cache.use_compilation_cache(path)
-        # programs kept by an earlier call: the estimate counts them loaded, not compiled
-        args.cache_warm = any(os.scandir(folder))
+        # the same run finished before with this cache: the estimate counts its programs loaded
+        args.cache_mark = os.path.join(folder, RUN_MARKS, _run_key(args))
+        args.cache_warm = os.path.exists(args.cache_mark)
         return folder
     except OSError as err:
         print(f"wormjax {command}: warning: compilation cache {path}: {err.strerror or err}; the run goes on "
               "without it (give --cache-dir DIR or --no-cache)", file=sys.stderr)
         return None
+
+
+RUN_MARKS = "wormjax-runs"   # in the cache folder: one empty file per run that finished with it
+
+
+def _run_key(args) -> str:
+    """A name for the programs a command line compiles: its words, but for those that say
+    where the results and the cache go and how the run is reported, and the text of its
+    configuration file."""
+    import hashlib
+
+    ignored_values, ignored = ("--out", "--cache-dir"), ("--overwrite", "--quiet", "--force")
+    words, skip = [], False
+    for word in getattr(args, "argv", ()):
+        if skip or word in ignored or word.split("=", 1)[0] in ignored_values and "=" in word:
+            skip = False
+            continue
+        if word in ignored_values:
+            skip = True
+            continue
+        words.append(word)
+    digest = hashlib.sha256("\0".join(words).encode())
+    if getattr(args, "config", None):
+        try:
+            digest.update(open(args.config, "rb").read())
+        except OSError:   # the configuration's own check names the problem
+            pass
+    return digest.hexdigest()[:32]
 
 
 def results_folder(args, default: str):
@@ -249,6 +311,22 @@ def finish(args, folder, cfg, **extra):
     folder.commit(command=["wormjax", *args.argv], wormjax_version=__version__,
                   configuration=_config.resolve(cfg), **extra)
     say(args, f"\nwrote {', '.join([*folder.written, 'manifest.json'])} to {folder.path}")
+    done(args)
+
+
+def done(args) -> None:
+    """The command's last line on stderr, its whole time beside its estimate; and the mark
+    that the compilation cache now holds this run's programs (:func:`start_cache`)."""
+    stages = getattr(args, "stages", None)
+    if stages is not None:
+        stages.done()
+    mark = getattr(args, "cache_mark", None)
+    if mark:
+        try:
+            os.makedirs(os.path.dirname(mark), exist_ok=True)
+            open(mark, "a").close()
+        except OSError:   # the cache folder went away: the next estimate counts a compilation
+            pass
 
 
 def say(args, text: str = "") -> None:
@@ -276,28 +354,92 @@ def format_bytes(n: float) -> str:
 
 
 def _duration(s: float) -> str:
-    return f"{s:.0f} s" if s < 3600 else f"{s / 3600:.3g} h"
+    return f"{s:.2g} s" if s < 10 else f"{s:.0f} s" if s < 3600 else f"{s / 3600:.3g} h"
+
+
+def _stage_plan(cfg, command: str, steps: int, *, points: int, iterations: int, response: str,
+                speeds: int, sweep_periods: int, max_points: int, orbit_periods: int,
+                cached: bool) -> list[dict]:
+    """The stages of a command after its start, each with its text and expected seconds."""
+    def fixed(key):
+        return FIXED_COSTS[key][1 if cached else 0]
+
+    def stage(key, text, seconds):
+        return dict(key=key, text=text, seconds=seconds)
+
+    each = "one mesh period of" if response == "steady" else "from rest,"
+    if command == "simulate":
+        return [stage("run", f"compiling and integrating {steps} steps, then the Floquet radius",
+                      fixed("simulate:run") + steps * SIMULATE_STEP_COST),
+                stage("report", "load report and natural frequencies", fixed("simulate:report")),
+                stage("files", "figures and files", fixed("simulate:files"))]
+    if command == "modes":
+        return [stage("modal", "natural frequencies, mode shapes and resonant speeds", fixed("modes:modal")),
+                stage("floquet", f"compiling the period map ({steps} steps) and the Floquet radius",
+                      fixed("modes:floquet")),
+                stage("files", "figure and files", fixed("modes:files"))]
+    if command == "sweep":
+        cost = STEADY_STEP_COST if response == "steady" else SWEEP_STEP_COST
+        return [stage("run", f"compiling and sweeping {points} points, each {each} {steps} steps",
+                      fixed("sweep:run") + points * steps * cost),
+                stage("files", "figure and files", fixed("sweep:files"))]
+    if command == "tune":
+        return [stage("run", f"compiling the objective and its gradient, then {iterations} iterations, each "
+                             f"{each} {steps} steps", fixed("tune:run") + (iterations + 1) * steps * TUNE_STEP_COST),
+                stage("files", "figure and files", fixed("tune:files"))]
+    if command == "response" and cfg.contact == "linear":
+        return [stage("run", f"compiling and solving the operating state at {points} speeds ({steps} steps a "
+                             "period)", fixed("response:run") + points * steps * STEADY_STEP_COST),
+                stage("files", "resonances, figure and files", fixed("response:files"))]
+    if command == "response":
+        branch = min(max_points, BRANCH_POINTS)
+        return [stage("branch", f"the operating state at the first speed and the continued branch (counted as "
+                                f"{branch} points of {steps} steps a period)",
+                      fixed("contact:branch") + branch * orbit_periods * steps * BRANCH_POINT_STEP_COST),
+                stage("sweeps", f"up and down sweeps: {2 * speeds} speeds x {sweep_periods} mesh periods",
+                      fixed("contact:sweeps") + 2 * speeds * sweep_periods * steps * CONTACT_STEP_COST),
+                stage("files", "resonances, figure and files", fixed("contact:files"))]
+    if command == "check":
+        return [stage("report", "geometry check, parameter table and load report", fixed("check:report")),
+                stage("files", "files", fixed("check:files"))]
+    raise ValueError(f"no estimate for the command {command!r}")
 
 
 def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points: int = 1,
              iterations: int = 0, response: str = "transient", memory_limit: float = MEMORY_LIMIT,
-             cached: bool = False) -> dict:
-    """Steps, bytes of the histories held in memory and written, and expected run time (s)
-    of a command, from the stated costs ``STEP_COST``, ``SWEEP_STEP_COST`` and ``START_COST``
-    (a steady state costs about one mesh period of steps); simulate's from its own measured
-    stages, ``SIMULATE_START_COST`` (``SIMULATE_CACHED_START_COST`` where ``cached``: the
-    compilation cache holds programs) and ``SIMULATE_STEP_COST``.
+             cached: bool = False, speeds: int = 0, sweep_periods: int = 0, max_points: int = BRANCH_POINTS,
+             orbit_periods: int = 1) -> dict:
+    """Steps, bytes of the histories held in memory and written, and the expected time of a
+    command: ``STARTUP_COSTS`` and then its stages (``stages``: key, text, seconds), each a
+    fixed cost of ``FIXED_COSTS`` (``cached``: the compilation cache holds this run's
+    programs) and the work it counts (steps, points, iterations, speeds, periods) at the
+    costs beside them.
 
-    Histories that need more than ``memory_limit`` bytes are streamed: ``streamed`` is then
-    True, ``segment_steps`` the steps of each segment (a multiple of ``every``),
-    ``segments`` their number and ``history_memory_bytes`` what one segment holds;
-    ``history_disk_bytes`` is the disk the files need while they are written (a streamed
-    history is written in parts, then assembled: twice its size)."""
+    Args:
+        cfg: the configuration (of the slowest speed, for a speed response).
+        command: simulate, modes, sweep, tune, response (a contact law's where ``cfg.contact``
+            is one) or check.
+        every, history: steps per history sample and whether histories are kept (simulate).
+        points: parameter sets of a sweep, speeds of a linear speed response.
+        iterations: of a tuning. response: "steady" (one mesh period a point) or "transient".
+        speeds, sweep_periods, max_points, orbit_periods: of a contact speed response (its
+            speeds, the sweeps' mesh periods per speed, the branch's most points and its
+            orbits' length in mesh periods).
+        memory_limit: bytes the histories may hold.
+
+    Returns:
+        A dict: ``steps`` (of one run, or one mesh period), ``stages``, ``expected_seconds``
+        and the histories' sizes. Histories that need more than ``memory_limit`` bytes are
+        streamed: ``streamed`` is then True, ``segment_steps`` the steps of each segment (a
+        multiple of ``every``), ``segments`` their number and ``history_memory_bytes`` what
+        one segment holds; ``history_disk_bytes`` is the disk the files need while they are
+        written (a streamed history is written in parts, then assembled: twice its size).
+    """
     from wormjax._model import assembly as model
     from wormjax._response.drive import channel_names
 
     sim = cfg.simulation
-    if response == "steady":
+    if response == "steady" or command in ("modes", "check", "response"):
         steps = max(1, int(round(1.0 / (float(model.mesh_frequency(cfg.params)) * sim.dt))))
     else:
         steps = int(math.ceil(sim.t_end / sim.dt - 1e-9))
@@ -314,24 +456,34 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
         segment_steps = per_segment * every
         segments = -(-steps // segment_steps)
         memory = HISTORY_COPIES * per_segment * per_sample
-    start, step_cost = START_COST, STEP_COST
-    if command in ("sweep", "response"):
-        step_cost = SWEEP_STEP_COST
-        run_time = steps * points * step_cost
-    elif command == "tune":
-        run_time = steps * (iterations + 1) * TUNE_EVALUATION_COST * step_cost
-    elif command == "simulate":
-        start = SIMULATE_CACHED_START_COST if cached else SIMULATE_START_COST
-        step_cost = SIMULATE_STEP_COST
-        run_time = steps * step_cost
-    else:
-        run_time = steps * step_cost
+    startup = STARTUP_COSTS[1 if cached else 0]
+    stages = _stage_plan(cfg, command, steps, points=points, iterations=iterations, response=response,
+                         speeds=speeds, sweep_periods=sweep_periods, max_points=max_points,
+                         orbit_periods=orbit_periods, cached=cached)
     return dict(steps=steps, points=points, history_samples=samples, history_memory_bytes=memory,
                 history_file_bytes=file_bytes, history_disk_bytes=file_bytes * (2 if streamed else 1),
                 streamed=streamed, segment_steps=segment_steps, segments=segments,
-                expected_seconds=start + run_time, start_seconds=start, cached=cached,
-                step_cost_s=step_cost,
-                memory_limit_bytes=memory_limit, time_limit_s=TIME_LIMIT)
+                expected_seconds=startup + sum(s["seconds"] for s in stages), start_seconds=startup,
+                stages=stages, cached=cached, response=response, sweep_periods=sweep_periods, memory_limit_bytes=memory_limit, time_limit_s=TIME_LIMIT)
+
+
+def _what_to_change(args, cfg, command: str, est: dict) -> tuple[str, str]:
+    """The option (with its value) that shortens a run refused for its expected time, and
+    what to change."""
+    sim = cfg.simulation
+    if command == "simulate" or (command in ("sweep", "tune") and est["response"] == "transient"):
+        return f"--t-end {sim.t_end:g}", "shorten --t-end, raise --dt, or give --force"
+    if command == "sweep":
+        return f"--set ({est['points']} points)", "sweep fewer values, raise --dt, or give --force"
+    if command == "tune":
+        return f"--iterations {cfg.tune.iterations}", "give fewer --iterations, raise --dt, or give --force"
+    if command == "response" and cfg.contact != "linear":
+        sweeps = next(s for s in est["stages"] if s["key"] == "sweeps")
+        if sweeps["seconds"] > 0.5 * est["expected_seconds"]:
+            return (f"--sweep-periods {est['sweep_periods']}",
+                    "give fewer --sweep-periods or speeds (--speed), raise --dt, or give --force")
+        return f"--speed {getattr(args, 'speed', '')}", "give a shorter speed range, raise --dt, or give --force"
+    return f"--speed {getattr(args, 'speed', '')}", "give fewer speeds, raise --dt, or give --force"
 
 
 def check_resources(args, cfg, command: str, **kwargs) -> dict:
@@ -348,22 +500,25 @@ def check_resources(args, cfg, command: str, **kwargs) -> dict:
     check_disk(args, cfg, est, every=kwargs.get("every", 1))   # not solved by --force
     if not force:
         if est["expected_seconds"] > TIME_LIMIT:
+            option, change = _what_to_change(args, cfg, command, est)
+            largest = max(est["stages"], key=lambda s: s["seconds"])
             raise UsageError(
-                f"--t-end {sim.t_end:g}: {est['steps'] * est['points']:.3g} steps at --dt {sim.dt:g} are expected "
-                f"to take about {_duration(est['expected_seconds'])}, above the limit of {_duration(TIME_LIMIT)}: "
-                "shorten --t-end, raise --dt, or give --force")
+                f"{option}: expected to take about {_duration(est['expected_seconds'])}, above the limit of "
+                f"{_duration(TIME_LIMIT)} ({largest['text']}: about {_duration(largest['seconds'])} at --dt "
+                f"{sim.dt:g}): {change}")
         # the one check that needs the drive's matrices, last
-        for warning in newmark.check_time_step(model.assemble(cfg.params, formulation=cfg.formulation).system, sim.dt):
-            raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
-                             "(or give --force to run anyway)")
+        if command != "check":
+            for warning in newmark.check_time_step(model.assemble(cfg.params, formulation=cfg.formulation).system,
+                                                   sim.dt):
+                raise UsageError(f"--dt {sim.dt:g}: {warning.replace(f'dt = {sim.dt:g} s ', '')} "
+                                 "(or give --force to run anyway)")
     if not args.quiet:
         memory = (f", histories {format_bytes(est['history_memory_bytes'])} in memory and "
                   f"{format_bytes(est['history_file_bytes'])} on disk" if est["history_samples"] else "")
-        runs = f" x {est['points']} points" if est["points"] > 1 else ""
-        start = (f" ({_duration(est['start_seconds'])} of it starting, compiling{' from the cache' if est['cached'] else ''}"
-                 " and the reports)" if command == "simulate" else "")
-        print(f"wormjax {command}: {est['steps']} steps{runs}{memory}, expected about "
-              f"{_duration(est['expected_seconds'])}{start}", file=sys.stderr)
+        parts = "; ".join(f"{s['text']} {_duration(s['seconds'])}" for s in est["stages"])
+        cache = "the compilation cache holding its programs" if est["cached"] else "compiled afresh"
+        print(f"wormjax {command}: expected about {_duration(est['expected_seconds'])} ({cache}): starting and "
+              f"assembling the drive {_duration(est['start_seconds'])}; {parts}{memory}", file=sys.stderr)
         if est["streamed"]:
             print(f"wormjax {command}: the histories ({est['history_samples']} samples) do not fit the memory "
                   f"limit of {format_bytes(limit)} (--memory-limit): streamed to {HISTORY_NPZ} in {est['segments']} "

@@ -71,32 +71,25 @@ def cmd_sweep(args) -> int:
     check_response_flags(args, cfg.sweep.response)
     folder = common.results_folder(args, "results/sweep")
     est = common.check_resources(args, cfg, "sweep", history=False, points=cfg.sweep.size,
-                          response=cfg.sweep.response)
+                                 response=cfg.sweep.response)
     common.announce(args, cfg)
     from wormjax._app import plots  # matplotlib, imported after every refusal
+    stages = common.Stages(args, "sweep", est)
+    stages("run")
     rows, metrics = run_sweep(cfg, progress=common.progress_bar(args, f"sweep ({cfg.sweep.size} runs)"))
-    names = list(cfg.sweep.names)
+    stages("files")
+    rows = [in_rpm(row) for row in rows]   # a speed said in rpm, as --set and --speed take it
+    names = [rpm_name(n) for n in cfg.sweep.names]
     header = names + metrics
     folder.write_csv("sweep.csv", header, [[row[h] for h in header] for row in rows])
     folder.write_json(common.SUMMARY_JSON, dict(sweep=cfg.sweep.to_dict(), rows=rows,
                                          unstable_points=sum(r["floquet_radius"] > 1.0 for r in rows)))
-    x_name = names[0]
-    groups: dict = {}
-    for row in rows:
-        label = ", ".join(f"{n}={row[n]:.4g}" for n in names[1:]) or "all"
-        groups.setdefault(label, []).append(row)
-    xs = sorted({row[x_name] for row in rows})
-    curves = {m: {label: [next((r[m] for r in g if r[x_name] == x), math.nan) for x in xs]
-                  for label, g in groups.items()} for m in metrics}
-    stability = {label: [next((r["floquet_radius"] for r in g if r[x_name] == x), math.nan) for x in xs]
-                 for label, g in groups.items()}
-    fig = plots.sweep_curves(xs, {metric_label(m): c for m, c in curves.items()}, xlabel=param_label(x_name),
-                             stability=stability,
-                             title=f"sweep of {', '.join(names)}: {common.drive_label(cfg)}, "
-                                   f"{response_text(cfg, cfg.sweep.response)}")
+    fig = sweep_figure(cfg, rows, metrics)
     folder.write_figure("sweep.png", fig)
     plots.close(fig)
-    text = summary_table(rows, header, title=f"sweep ({cfg.sweep.mode}, {len(rows)} runs)")
+    labels = [param_label(n) for n in names] + [metric_label(m) for m in metrics]
+    text = summary_table([dict(zip(labels, (row[h] for h in header))) for row in rows], labels,
+                         title=f"sweep ({cfg.sweep.mode}, {len(rows)} runs)")
     folder.write_text(common.TABLE_TXT, text + "\n")
     common.say(args, text)
     unstable = [r for r in rows if r["floquet_radius"] > 1.0]
@@ -114,12 +107,67 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def param_label(name: str) -> str:
-    """A parameter's name with its SI unit, for an axis: ``"k_g [N/m]"``."""
+def sweep_figure(cfg, rows: list[dict], metrics: list[str]):
+    """sweep.png: each metric against the first swept parameter, one curve for each value of
+    the others (named with its unit), the Floquet-unstable points hollow and apart.
+
+    Args:
+        cfg: the configuration (its [sweep]). rows: :func:`run_sweep`'s rows, speeds in rpm
+            (:func:`in_rpm`). metrics: their metrics.
+
+    Returns:
+        The matplotlib figure.
+    """
+    from wormjax._app import plots
+
+    names = [rpm_name(n) for n in cfg.sweep.names]
+    x_name = names[0]
+    groups: dict = {}
+    for row in rows:
+        label = ", ".join(value_label(n, row[n]) for n in names[1:]) or None   # None: one curve, no legend
+        groups.setdefault(label, []).append(row)
+    xs = sorted({row[x_name] for row in rows})
+
+    def along(group, key):
+        return [next((r[key] for r in group if r[x_name] == x), math.nan) for x in xs]
+
+    curves = {metric_label(m): {label: along(g, m) for label, g in groups.items()} for m in metrics}
+    return plots.sweep_curves(xs, curves, xlabel=param_label(x_name),
+                              stability={label: along(g, "floquet_radius") for label, g in groups.items()},
+                              title=f"sweep of {', '.join(names)}: {common.drive_label(cfg)}, "
+                                    f"{response_text(cfg, cfg.sweep.response)}")
+
+
+def param_unit(name: str) -> str:
+    """A parameter's unit (``"-"`` where it has none): SI, or rpm for ``<speed>_rpm``."""
     from wormjax._model.params import field_info
 
-    unit = next((info["unit"] for info in field_info() if info["name"] == name), "")
-    return f"{name} [{unit or '-'}]"
+    if name.endswith("_rpm"):
+        return "rpm"
+    return next((info["unit"] for info in field_info() if info["name"] == name), "") or "-"
+
+
+def rpm_name(name: str) -> str:
+    """The name a parameter is shown by: ``<name>_rpm`` for a speed (rad/s), else its own."""
+    return f"{name}_rpm" if param_unit(name) == "rad/s" else name
+
+
+def in_rpm(row: dict) -> dict:
+    """A row of a sweep with every speed (rad/s) in rpm, under its :func:`rpm_name`."""
+    from wormjax._model.params import RPM
+
+    return {rpm_name(k): (v / RPM if rpm_name(k) != k else v) for k, v in row.items()}
+
+
+def value_label(name: str, value: float) -> str:
+    """A parameter's value with its unit, for a legend: ``"k_g = 3.5e+07 N/m"``."""
+    unit = param_unit(name)
+    return f"{name} = {value:.4g}" + ("" if unit == "-" else f" {unit}")
+
+
+def param_label(name: str) -> str:
+    """A parameter's name with its SI unit, for an axis: ``"k_g [N/m]"``."""
+    return f"{name} [{param_unit(name)}]"
 
 
 def metric_label(metric: str) -> str:
@@ -170,12 +218,15 @@ def cmd_tune(args) -> int:
     est = common.check_resources(args, cfg, "tune", history=False, iterations=tc.iterations, response=tc.response)
     common.announce(args, cfg)
     from wormjax._app import plots  # matplotlib, imported after every refusal
+    stages = common.Stages(args, "tune", est)
+    stages("run")
     progress = common.progress_bar(args, f"tune ({tc.iterations} iterations)")
     result = tune.tune(cfg.params, tc.parameters, channel=tc.channel, bounds=bounds, iterations=tc.iterations,
                        learning_rate=tc.learning_rate, formulation=cfg.formulation, contact=cfg.contact,
                        margin=args.margin,
                        **response_options(cfg, tc.response),
                        progress=None if progress is None else (lambda i, n, rec: progress(i / n, i, n)))
+    stages("files")
     from wormjax._response.drive import CHANNEL_UNITS, VIBRATION_PREFIX
 
     unit = CHANNEL_UNITS[VIBRATION_PREFIX + tc.channel]
@@ -185,10 +236,7 @@ def cmd_tune(args) -> int:
     folder.write_json(common.SUMMARY_JSON, dict(result.to_dict(), peak_is="smooth peak (soft maximum of |vibration|) "
                                                                  f"of {tc.channel}, {unit}, in the "
                                                                  f"{response_text(cfg, tc.response)}"))
-    fig = plots.tuning_path(result.path, tc.parameters, peak_label=f"smooth peak of {tc.channel} [{unit}]",
-                            units={p: param_label(p) for p in tc.parameters},
-                            title=f"tuning of {', '.join(tc.parameters)}: smooth peak of {tc.channel} "
-                                  f"({response_text(cfg, tc.response)})")
+    fig = tune_figure(cfg, result)
     folder.write_figure("path.png", fig)
     plots.close(fig)
     shown = {f"smooth peak [{unit}]": "peak", "Floquet radius": "floquet_radius",
@@ -201,6 +249,20 @@ def cmd_tune(args) -> int:
     common.say(args, text)
     common.finish(args, folder, cfg, estimate=est)
     return 0
+
+
+def tune_figure(cfg, result):
+    """path.png: the smooth peak, the Floquet radius and each parameter over the iterations
+    of a :class:`wormjax._design.tune.TuneResult`."""
+    from wormjax._app import plots
+    from wormjax._response.drive import CHANNEL_UNITS, VIBRATION_PREFIX
+
+    tc = cfg.tune
+    unit = CHANNEL_UNITS[VIBRATION_PREFIX + result.channel]
+    return plots.tuning_path(result.path, result.parameters, peak_label=f"smooth peak of {result.channel} [{unit}]",
+                             units={p: param_unit(p) for p in result.parameters},
+                             title=f"tuning of {', '.join(result.parameters)}: smooth peak of {result.channel} "
+                                   f"({response_text(cfg, tc.response)})")
 
 
 # --- response -----------------------------------------------------------------------------
@@ -266,9 +328,12 @@ def cmd_response(args) -> int:
     est = common.check_resources(args, slowest, "response", history=False, points=len(speeds), response="steady")
     common.announce(args, cfg)
     from wormjax._app import plots  # matplotlib, imported after every refusal
+    stages = common.Stages(args, "response", est)
+    stages("run")
     result = speed.speed_response(cfg.params, speeds, channels=tuple(channels), dt=cfg.simulation.dt,
                                   formulation=cfg.formulation,
                                   progress=common.progress_bar(args, f"speed response ({len(speeds)} speeds)"))
+    stages("files")
     rows = result.rows()
     header = list(rows[0])
     folder.write_csv("speed_response.csv", header, [[row[h] for h in header] for row in rows])
@@ -280,9 +345,7 @@ def cmd_response(args) -> int:
         unstable_speeds_rpm=unstable, unstable_bands_rpm=result.unstable_bands(), resonances=result.resonances,
         dynamic_factor_max=float(np.nanmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor))
         else None))
-    fig = plots.speed_response(result, title=f"speed response: {common.drive_label(cfg)}, "
-                                             f"operating state, dt <= "
-                                             f"{cfg.simulation.dt:g} s")
+    fig = response_figure(cfg, result)
     folder.write_figure("speed_response.png", fig)
     plots.close(fig)
     worst = int(np.nanargmax(result.dynamic_factor)) if np.any(np.isfinite(result.dynamic_factor)) else None
@@ -306,32 +369,41 @@ def cmd_response(args) -> int:
     return 0
 
 
-CONTINUATION_PERIODS = 3000
-
-
 def _contact_response(args, cfg, speeds, channels, periods) -> int:
     """``wormjax response`` with a contact law: the continued branch and the up/down sweeps."""
     from wormjax._design import speed
     from wormjax._model.params import RPM
 
     slowest = dataclasses.replace(cfg, params=cfg.params.replace(worm_speed=min(speeds) * RPM))
-    # mesh periods: those of the two sweeps, and the branch's (about 100 points of 3 Newton
-    # steps, each a period with 2n + 1 = 29 tangents, counted as 10 periods)
     folder = common.results_folder(args, "results/response")
-    est = common.check_resources(args, slowest, "response", history=False,
-                          points=2 * len(speeds) * periods + CONTINUATION_PERIODS, response="steady")
-    common.announce(args, cfg)
-    from wormjax._app import plots  # matplotlib, imported after every refusal
     # the branch options given on the command line; contact_speed_response's defaults for the rest
     branch = {name: value for name, value in (("max_points", args.max_points), ("periods", args.periods),
                                               ("accept_residual", args.accept_residual)) if value is not None}
+    est = common.check_resources(args, slowest, "response", history=False, response="steady", speeds=len(speeds),
+                                 sweep_periods=periods, orbit_periods=branch.get("periods", 1),
+                                 max_points=branch.get("max_points", speed.MAX_BRANCH_POINTS))
+    common.announce(args, cfg)
+    from wormjax._app import plots  # matplotlib, imported after every refusal
+    stages = common.Stages(args, "response", est)
+    stages("branch")
+    bar = common.progress_bar(args, f"continuation and sweeps ({len(speeds)} speeds)")
+    sweeping = []
+
+    def progress(fraction, done, total):
+        # contact_speed_response gives the branch the first half of its progress, the sweeps the second
+        if fraction > 0.5 and not sweeping:
+            sweeping.append(True)
+            stages("sweeps")
+        if bar is not None:
+            bar(fraction, done, total)
+
     try:
         result = speed.contact_speed_response(
             cfg.params, speeds, contact=cfg.contact, channels=tuple(channels), dt=cfg.simulation.dt,
-            formulation=cfg.formulation, sweep_periods=periods, **branch,
-            progress=common.progress_bar(args, f"continuation and sweeps ({len(speeds)} speeds)"))
+            formulation=cfg.formulation, sweep_periods=periods, **branch, progress=progress)
     except speed.StartOrbitError as err:
         raise common.UsageError(f"--periods {args.periods}: {err}") from None
+    stages("files")
     rows = result.rows()
     header = list(rows[0])
     folder.write_csv("speed_response.csv", header, [[row[h] for h in header] for row in rows])
@@ -342,9 +414,7 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
                      [[r["mode"], r["frequency"], r["harmonic"], r["resonant_rpm"]] for r in result.resonances])
     summary = result.summary()
     folder.write_json(common.SUMMARY_JSON, dict(summary, folds=result.folds, resonances=result.resonances))
-    fig = plots.contact_speed_response(
-        result, title=f"speed response: {common.drive_label(cfg)}, {cfg.contact} contact, "
-                      f"{result.settings['steps_per_period']} steps per mesh period")
+    fig = contact_figure(cfg, result)
     folder.write_figure("speed_response.png", fig)
     plots.close(fig)
     orbits = "" if result.settings["periods"] == 1 else f" of {result.settings['periods']}-period orbits"
@@ -363,6 +433,23 @@ def _contact_response(args, cfg, speeds, channels, periods) -> int:
     common.say(args, text)
     common.finish(args, folder, cfg, estimate=est)
     return 0
+
+
+def response_figure(cfg, result):
+    """speed_response.png of a :class:`wormjax._design.speed.SpeedResponse`."""
+    from wormjax._app import plots
+
+    return plots.speed_response(result, title=f"speed response: {common.drive_label(cfg)}, operating state, "
+                                              f"dt <= {cfg.simulation.dt:g} s")
+
+
+def contact_figure(cfg, result):
+    """speed_response.png of a :class:`wormjax._design.speed.ContactSpeedResponse`."""
+    from wormjax._app import plots
+
+    return plots.contact_speed_response(
+        result, title=f"speed response: {common.drive_label(cfg)}, {cfg.contact} contact, "
+                      f"{result.settings['steps_per_period']} steps per mesh period")
 
 
 def fold_text(folds) -> str:

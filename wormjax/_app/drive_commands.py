@@ -24,20 +24,20 @@ def run_simulation(cfg, *, progress=None, every: int | None = None, history: boo
                    segment_steps: int | None = None, on_segment=None, stages=None):
     """(response, summary dict) of the run a configuration describes (in segments of
     ``segment_steps`` steps, each passed to ``on_segment``, where given: wormjax.simulate);
-    ``stages``: a :class:`wormjax._app.common.Stages` told as each stage starts."""
+    ``stages``: a :class:`wormjax._app.common.Stages` told as each stage starts (run, report)."""
     from wormjax._model import assembly as model
     from wormjax._response import simulation
 
     sim = cfg.simulation
     stage = stages or (lambda name: None)
-    stage(f"compiling and integrating {sim.n_steps} steps, then the Floquet radius")
+    stage("run")
     response = simulation.simulate(
         cfg.params, t_end=sim.t_end, dt=sim.dt, formulation=cfg.formulation, contact=cfg.contact,
         settle_time=sim.settle,
         dofs=sim.dofs, every=common.history_every(sim) if every is None else every, gamma=sim.gamma, beta=sim.beta,
         progress=progress, history=history, envelope=history, segment_steps=segment_steps, on_segment=on_segment)
     summary = response.summary()
-    stage("load report and natural frequencies")
+    stage("report")
     summary["load"] = model.load_report(cfg.params, formulation=cfg.formulation)
     summary["mesh_frequency"] = float(model.mesh_frequency(cfg.params))
     summary["natural_frequencies_mean_f"] = _natural_frequencies(cfg.params, cfg.formulation)
@@ -88,10 +88,10 @@ def cmd_simulate(args) -> int:
     from wormjax._app import plots  # matplotlib, imported after every refusal
     if est["streamed"]:
         return simulate_streamed(args, cfg, folder, est, every)
-    stages = common.Stages(args, "simulate", 3)
+    stages = common.Stages(args, "simulate", est)
     response, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every,
                                        history=history, stages=stages)
-    stages("figures and files")
+    stages("files")
     folder.write_json(common.SUMMARY_JSON, summary)
     folder.write_text(common.CONFIG_TOML, common.config_text(cfg))
     text = summary_text(summary)
@@ -113,23 +113,44 @@ def cmd_simulate(args) -> int:
                      F_n=np.asarray(response.channel("F_n")), F_n_min=envelope["F_n"][0],
                      F_n_max=envelope["F_n"][1], every=np.array(every),
                      transmission_error=np.asarray(response.channel("transmission_error")))
-    shown = [d for d in ("theta_wy", "theta_gx", "theta_gy", "y1") if d in names] or names[:4]
-    series = {d: vib[:, names.index(d)] for d in shown}
-    fig = plots.time_histories(t, series, settle_time=cfg.simulation.settle,
-                               envelopes={d: envelope[d] for d in shown} if every > 1 else None,
-                               title=f"{common.drive_label(cfg)}: "
-                                     "vibration about equilibrium")
-    folder.write_figure("time_histories.png", fig)
-    plots.close(fig)
-    keep = t >= cfg.simulation.settle
-    if keep.sum() > 8:
-        fig = plots.spectra(t[keep], {d: s[keep] for d, s in series.items()}, summary["mesh_frequency"],
-                            natural=summary["natural_frequencies_mean_f"], title="amplitude spectra after settling")
-        folder.write_figure("spectra.png", fig)
+    series = {d: vib[:, names.index(d)] for d in shown_dofs(names)}
+    envelopes = {d: envelope[d] for d in series} if every > 1 else None
+    for name, fig in history_figures(cfg, t, series, summary, envelopes=envelopes).items():
+        folder.write_figure(name, fig)
         plots.close(fig)
     common.say(args, text)
     common.finish(args, folder, cfg, estimate=est)
     return 0
+
+
+def shown_dofs(names) -> list[str]:
+    """The DOFs the figures of a run draw: the main rotations and the worm bearing's y1."""
+    return [d for d in ("theta_wy", "theta_gx", "theta_gy", "y1") if d in names] or list(names[:4])
+
+
+def history_figures(cfg, t, series: dict, summary: dict, *, envelopes: dict | None = None) -> dict:
+    """time_histories.png and spectra.png (after settling, where it holds more than 8 samples)
+    of a run held in memory.
+
+    Args:
+        cfg: the configuration. t: (k,) sample times (s). series: DOF -> (k,) vibration.
+        summary: the run's summary (Floquet report, mesh and natural frequencies).
+        envelopes: DOF -> (min, max) over each sample's steps, or None.
+
+    Returns:
+        File name -> matplotlib figure.
+    """
+    from wormjax._app import plots
+
+    out = {"time_histories.png": plots.time_histories(
+        t, series, settle_time=cfg.simulation.settle, envelopes=envelopes, floquet=summary.get("floquet"),
+        title=f"{common.drive_label(cfg)}: vibration about equilibrium")}
+    keep = np.asarray(t) >= cfg.simulation.settle
+    if keep.sum() > 8:
+        out["spectra.png"] = plots.spectra(np.asarray(t)[keep], {d: np.asarray(s)[keep] for d, s in series.items()},
+                                           summary["mesh_frequency"], natural=summary["natural_frequencies_mean_f"],
+                                           title="amplitude spectra after settling")
+    return out
 
 
 # The arrays of history.npz in the order a run in memory writes them.
@@ -165,10 +186,10 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
                       F_n=segment.channel("F_n"), F_n_min=envelope["F_n"][0], F_n_max=envelope["F_n"][1],
                       transmission_error=segment.channel("transmission_error"))
 
-    stages = common.Stages(args, "simulate", 3)
+    stages = common.Stages(args, "simulate", est)
     _, summary = run_simulation(cfg, progress=common.progress_bar(args, "simulate"), every=every,
                                 segment_steps=est["segment_steps"], on_segment=append, stages=stages)
-    stages("figures and files")
+    stages("files")
     summary["history_streamed"] = dict(segments=est["segments"], segment_steps=est["segment_steps"],
                                        memory_limit_bytes=est["memory_limit_bytes"])
     path = stream.close()
@@ -181,12 +202,13 @@ def simulate_streamed(args, cfg, folder, est: dict, every: int) -> int:
         f"{common.format_bytes(est['memory_limit_bytes'])}); wormjax._app.output.open_npz_member maps one array without loading it")
     folder.write_text(common.TABLE_TXT, text + "\n")
     t = open_npz_member(path, "t")
-    shown = [d for d in ("theta_wy", "theta_gx", "theta_gy", "y1") if d in names] or names[:4]
+    shown = shown_dofs(names)
     cols = [names.index(d) for d in shown]
     t_plot, series, low, high = binned_history(path, cols)
     fig = plots.time_histories(t_plot, {d: series[:, j] for j, d in enumerate(shown)},
                                settle_time=cfg.simulation.settle,
                                envelopes={d: (low[:, j], high[:, j]) for j, d in enumerate(shown)},
+                               floquet=summary.get("floquet"),
                                title=f"{common.drive_label(cfg)}: "
                                      f"vibration about equilibrium ({len(t_plot)} of {len(t)} samples drawn)")
     folder.write_figure("time_histories.png", fig)
@@ -230,14 +252,17 @@ def binned_history(path, cols, *, points: int = common.PLOT_POINTS, block_rows: 
 # --- modes --------------------------------------------------------------------------------
 
 
-def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
-    """Modal analysis, Floquet radius and resonant speeds of a configuration (plain data)."""
+def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4, stages=None):
+    """Modal analysis, Floquet radius and resonant speeds of a configuration (plain data);
+    ``stages``: a :class:`wormjax._app.common.Stages` told as each stage starts (modal, floquet)."""
     from wormjax._model import modal
     from wormjax._model import assembly as model
     from wormjax._response import steady_state
     from wormjax._design import speed
     from wormjax._model.params import RPM
 
+    stage = stages or (lambda name: None)
+    stage("modal")
     m = modal.modes(cfg.params, formulation=cfg.formulation)
     f_mesh = float(model.mesh_frequency(cfg.params))
     rpm0 = float(cfg.params.worm_speed) / RPM
@@ -245,10 +270,19 @@ def modes_result(cfg, *, rpm_range=(0.1, 2.0), harmonics: int = 4):
     mean = m.states["mean"]
     natural = sorted(float(f) for i, f in enumerate(mean.frequencies) if i not in mean.rigid and np.isfinite(f))
     resonances = speed.resonances(cfg.params, harmonics=harmonics, formulation=cfg.formulation)
+    stage("floquet")
     radius = float(steady_state.floquet_radius(cfg.params, dt=cfg.simulation.dt, formulation=cfg.formulation))
     return dict(modes=m, natural=natural, mesh_frequency=f_mesh, operating_rpm=rpm0, per_rpm=per_rpm,
                 rpm=np.linspace(rpm_range[0] * rpm0, rpm_range[1] * rpm0, 200), resonances=resonances,
                 floquet_radius=radius, harmonics=harmonics)
+
+
+def campbell_figure(res: dict):
+    """campbell.png of :func:`modes_result`'s result (rpm, natural, per_rpm, harmonics, operating_rpm)."""
+    from wormjax._app import plots
+
+    return plots.campbell(res["rpm"], res["natural"], res["per_rpm"], harmonics=res["harmonics"],
+                          operating_rpm=res["operating_rpm"], title="interference diagram (mean f)")
 
 
 def mode_numbers(state) -> list[int]:
@@ -271,9 +305,12 @@ def cmd_modes(args) -> int:
     if args.harmonics < 1:
         raise common.UsageError(f"--harmonics {args.harmonics}: must be >= 1")
     folder = common.results_folder(args, "results/modes")
+    est = common.check_resources(args, cfg, "modes", history=False)
     common.announce(args, cfg)
     from wormjax._app import plots  # matplotlib, imported after every refusal
-    res = modes_result(cfg, harmonics=args.harmonics)
+    stages = common.Stages(args, "modes", est)
+    res = modes_result(cfg, harmonics=args.harmonics, stages=stages)
+    stages("files")
     m = res["modes"]
     rows = []
     for level_name, state in m.states.items():
@@ -287,8 +324,7 @@ def cmd_modes(args) -> int:
                      **{f"frequencies_{k}": s.frequencies for k, s in m.states.items()})
     folder.write_csv("campbell.csv", ["mode", "frequency_Hz", "harmonic", "resonant_rpm"],
                      [[r["mode"], r["frequency"], r["harmonic"], r["resonant_rpm"]] for r in res["resonances"]])
-    fig = plots.campbell(res["rpm"], res["natural"], res["per_rpm"], harmonics=res["harmonics"],
-                         operating_rpm=res["operating_rpm"], title="interference diagram (mean f)")
+    fig = campbell_figure(res)
     folder.write_figure("campbell.png", fig)
     plots.close(fig)
     near = sorted(res["resonances"], key=lambda r: abs(r["resonant_rpm"] - res["operating_rpm"]))[:5]
@@ -308,9 +344,8 @@ def cmd_modes(args) -> int:
     text += [f"warning: {w}" for w in m.warnings()]
     folder.write_text(common.TABLE_TXT, "\n".join(text) + "\n")
     common.say(args, "\n".join(text))
-    common.finish(args, folder, cfg)
+    common.finish(args, folder, cfg, estimate=est)
     return 0
-
 
 
 # --- check --------------------------------------------------------------------------------
@@ -350,10 +385,16 @@ def check_text(cfg) -> tuple[str, dict]:
 def cmd_check(args) -> int:
     cfg = common.build_config(args)
     folder = common.results_folder(args, "") if args.out else None
+    est = common.check_resources(args, cfg, "check", history=False)
+    stages = common.Stages(args, "check", est)
+    stages("report")
     text, data = check_text(cfg)
     common.say(args, text)
-    if folder is not None:
-        folder.write_json(common.SUMMARY_JSON, data)
-        folder.write_text(common.TABLE_TXT, text + "\n")
-        common.finish(args, folder, cfg)
+    stages("files")
+    if folder is None:
+        common.done(args)
+        return 0
+    folder.write_json(common.SUMMARY_JSON, data)
+    folder.write_text(common.TABLE_TXT, text + "\n")
+    common.finish(args, folder, cfg, estimate=est)
     return 0

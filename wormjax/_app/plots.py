@@ -8,6 +8,8 @@ function returns a ``matplotlib.figure.Figure``; write it with
 
 from __future__ import annotations
 
+import textwrap
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -18,15 +20,43 @@ import numpy as np  # noqa: E402
 from wormjax._response.drive import CHANNEL_UNITS, VIBRATION_PREFIX  # noqa: E402
 
 
+WIDE_RANGE = 10.0  # a log axis only where the positive values span more than this factor
+
+
 def _unit(name: str) -> str:
     return CHANNEL_UNITS.get(name, CHANNEL_UNITS.get(VIBRATION_PREFIX + name, ""))
 
 
+def title(fig, text: str, *, fontsize: float = 9) -> None:
+    """The figure's title, wrapped to the figure's width (a character about 0.6 em wide)."""
+    width = max(20, int(fig.get_figwidth() * 72.0 / (0.6 * fontsize)))
+    fig.suptitle(textwrap.fill(text, width), fontsize=fontsize)
+
+
+def scale_y(ax, values, *, log: bool | None = None) -> None:
+    """A log y axis where the finite values are positive and span more than ``WIDE_RANGE``
+    (or where ``log`` says so), else a linear one with plain tick labels."""
+    y = np.asarray(values, dtype=float).ravel()
+    y = y[np.isfinite(y)]
+    wide = bool(y.size) and bool(np.all(y > 0)) and y.max() / y.min() > WIDE_RANGE
+    if wide if log is None else log:
+        ax.set_yscale("log")
+    else:
+        ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 4), useOffset=False)
+
+
+def unstable_note(ax, floquet: dict) -> None:
+    """Say above the panel that the run is Floquet-unstable (its vibration grows)."""
+    ax.set_title(f"Floquet-unstable: radius {floquet['radius']:.6g} > 1, the vibration grows (no operating state)",
+                 loc="left", fontsize=8, color="C3")
+
+
 def time_histories(t, series: dict, *, title: str | None = None, settle_time: float | None = None,
-                   envelopes: dict | None = None):
+                   envelopes: dict | None = None, floquet: dict | None = None):
     """One panel per entry of ``series`` (name -> (k,) history), against t (s); a dotted
     line, named in the legend, marks ``settle_time`` (peaks are taken after it).
-    ``envelopes`` (name -> (min, max) histories): shaded, the extremes between samples."""
+    ``envelopes`` (name -> (min, max) histories): shaded, the extremes between samples.
+    ``floquet`` (the run's Floquet report: radius, stable): an unstable run says so."""
     names = list(series)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.9 * len(names) + 0.6), sharex=True, squeeze=False)
     for ax, name in zip(axes[:, 0], names):
@@ -41,11 +71,17 @@ def time_histories(t, series: dict, *, title: str | None = None, settle_time: fl
             ax.axvline(settle_time, color="0.5", ls=":", lw=0.8, label=settle_label(settle_time))
     if settle_time or envelopes:
         axes[0, 0].legend(fontsize=7, loc="upper right")
+    if floquet and not floquet.get("stable", True):
+        unstable_note(axes[0, 0], floquet)
     axes[-1, 0].set_xlabel("t [s]")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    _finish(fig, title)
     return fig
+
+
+def _finish(fig, text: str | None, fontsize: float = 9) -> None:
+    if text:
+        title(fig, text, fontsize=fontsize)
+    fig.tight_layout()
 
 
 def settle_label(settle_time: float) -> str:
@@ -86,9 +122,7 @@ def spectra(t, series: dict, mesh_frequency: float, *, harmonics: int = 8, natur
         ax.grid(alpha=0.3, which="both")
     axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("frequency [Hz]  (dashed: harmonics k f_mesh; dotted: natural frequencies)")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    _finish(fig, title)
     return fig
 
 
@@ -117,49 +151,42 @@ def campbell(rpm, natural, mesh_frequency_per_rpm: float, *, harmonics: int = 4,
     ax.set_ylabel("frequency [Hz]")
     ax.legend(fontsize=8, loc="upper left")
     ax.grid(alpha=0.3)
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
+    _finish(fig, title)
     return fig
 
 
 def sweep_curves(x, curves: dict, *, xlabel: str, stability=None, title: str | None = None,
-                 logy: bool = False):
-    """One panel per metric (name -> {label: (n,) values}) against x; if ``stability``
-    ({label: (n,) Floquet radii}) is given, points with radius > 1 are drawn hollow.
-    A panel whose name starts with "Floquet radius" has a linear axis (``logy`` applies to
-    the others) and a dashed line at radius 1, the stability limit. Name the panels with
-    their units, e.g. ``"peak theta_gx [rad]"``."""
+                 logy: bool | None = None):
+    """One panel per metric (name -> {label: (n,) values}) against x. With ``stability``
+    ({label: (n,) Floquet radii}) the points of radius > 1 are drawn hollow and apart: the
+    line joins only neighbouring stable points. A label of None draws no legend entry (a
+    sweep of one parameter). A panel whose name starts with "Floquet radius" has a linear
+    axis and a dashed line at radius 1, the stability limit; the others a log axis where
+    their values span more than ``WIDE_RANGE`` (``logy``: always or never). Name the
+    panels with their units, e.g. ``"peak theta_gx [rad]"``."""
     names = list(curves)
     fig, axes = plt.subplots(len(names), 1, figsize=(7, 2.4 * len(names) + 0.6), sharex=True, squeeze=False)
     x = np.asarray(x, dtype=float)
     for ax, name in zip(axes[:, 0], names):
         for i, (label, y) in enumerate(curves[name].items()):
             y = np.asarray(y, dtype=float)
-            ax.plot(x, y, "-", color=f"C{i}", lw=1.0, label=label)
             radius = None if stability is None else stability.get(label)
-            if radius is None:
-                ax.plot(x, y, "o", color=f"C{i}", ms=4)
-            else:
-                radius = np.asarray(radius, dtype=float)
-                ok = radius <= 1.0
-                ax.plot(x[ok], y[ok], "o", color=f"C{i}", ms=4)
-                ax.plot(x[~ok], y[~ok], "o", mfc="none", color=f"C{i}", ms=6)
+            ok = np.ones(x.shape, dtype=bool) if radius is None else np.asarray(radius, dtype=float) <= 1.0
+            ax.plot(x, np.where(ok, y, np.nan), "o-", color=f"C{i}", lw=1.0, ms=4, label=label)
+            if not ok.all():
+                ax.plot(x[~ok], y[~ok], "o", mfc="none", color=f"C{i}", ms=6, ls="none")
         radius_panel = is_radius(name)
         if radius_panel:
             ax.axhline(1.0, color="C3", ls="--", lw=0.8, label="radius 1: stability limit")
             ax.ticklabel_format(axis="y", style="plain", useOffset=False)
-            ax.legend(fontsize=7)
-        elif logy:
-            ax.set_yscale("log")
+        else:
+            scale_y(ax, [v for y in curves[name].values() for v in np.ravel(y)], log=logy)
         ax.set_ylabel(name, fontsize=8)
         ax.grid(alpha=0.3)
-        if len(curves[name]) > 1 or radius_panel:
+        if any(label is not None for label in curves[name]) or radius_panel:
             ax.legend(fontsize=7)
     axes[-1, 0].set_xlabel(xlabel)
-    if title:
-        fig.suptitle(title + ("" if stability is None else "  (hollow: Floquet radius > 1)"), fontsize=9)
-    fig.tight_layout()
+    _finish(fig, None if title is None else title + ("" if stability is None else "  (hollow: Floquet radius > 1)"))
     return fig
 
 
@@ -184,9 +211,7 @@ def sensitivity_bars(names, autodiff, finite_difference=None, *, title: str | No
     ax.set_xlabel("d log(peak) / d log(p)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="x")
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
+    _finish(fig, title)
     return fig
 
 
@@ -194,28 +219,31 @@ def tuning_path(path, names, *, peak_label: str = "smooth peak amplitude", units
                 title: str | None = None):
     """Objective, Floquet radius and normalised parameters per iteration of a tuning run
     (``path``: list of dicts with 'peak' (the smooth peak), 'floquet_radius' and the
-    parameter values). peak_label: its axis label with unit; units: name -> legend label
-    (e.g. ``{"k_g": "k_g [N/m]"}``)."""
+    parameter values). peak_label: its axis label with unit; units: name -> the
+    parameter's unit (e.g. ``{"k_g": "N/m"}``), for the legend."""
     units = units or {}
     it = np.arange(len(path))
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
-    axes[0].semilogy(it, [p["peak"] for p in path], "o-", ms=3)
+    peaks = [p["peak"] for p in path]
+    axes[0].plot(it, peaks, "o-", ms=3)
+    scale_y(axes[0], peaks)
     axes[0].set_ylabel(peak_label, fontsize=8)
     axes[1].plot(it, [p["floquet_radius"] for p in path], "o-", ms=3)
     axes[1].axhline(1.0, color="C3", ls="--", lw=0.8, label="radius 1: stability limit")
+    axes[1].ticklabel_format(axis="y", style="plain", useOffset=False)
     axes[1].set_ylabel("Floquet radius [-]", fontsize=8)
     axes[1].legend(fontsize=7)
     for name in names:
         v = np.array([p[name] for p in path])
-        axes[2].plot(it, v / v[0], "o-", ms=3, label=f"{units.get(name, name)}, start {v[0]:.4g}")
+        unit = units.get(name, "")
+        axes[2].plot(it, v / v[0], "o-", ms=3, label=f"{name}, start {v[0]:.4g}{' ' + unit if unit not in ('', '-') else ''}")
     axes[2].set_ylabel("value / start value [-]", fontsize=8)
+    axes[2].ticklabel_format(axis="y", style="plain", useOffset=False)
     axes[2].legend(fontsize=8)
-    axes[2].set_xlabel("iteration")
+    axes[2].set_xlabel("iteration [-]")
     for ax in axes:
         ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    _finish(fig, title)
     return fig
 
 
@@ -233,7 +261,8 @@ def speed_response(response, *, title: str | None = None):
                              squeeze=False)
     axes = axes[:, 0]
     for ax, name in zip(axes, names):
-        ax.semilogy(rpm, response.peaks[name], "-", lw=1.0)
+        ax.plot(rpm, response.peaks[name], "-", lw=1.0)
+        scale_y(ax, response.peaks[name])
         ax.set_ylabel(f"peak {name} [{_unit(name) or '-'}]", fontsize=8)
     axes[-2].plot(rpm, response.dynamic_factor, "-", lw=1.0, color="C1")
     axes[-2].set_ylabel("K_v = max F_n / F_static [-]", fontsize=8)
@@ -257,9 +286,7 @@ def speed_response(response, *, title: str | None = None):
                      va="top", transform=axes[0].get_xaxis_transform())
     axes[-1].legend(fontsize=7)
     axes[-1].set_xlabel("worm speed [rpm]")
-    if title:
-        fig.suptitle(title + "  (dotted: resonance mode/harmonic)", fontsize=9)
-    fig.tight_layout()
+    _finish(fig, None if title is None else title + "  (dotted: resonance mode/harmonic)")
     return fig
 
 
@@ -300,8 +327,9 @@ def contact_speed_response(response, *, title: str | None = None):
                     label="sweep up (time stepping)" if ax is axes[0] else None)
             ax.plot(response.sweep_rpm, sweeps["down"], "v", color="C2", ms=4, mfc="none",
                     label="sweep down (time stepping)" if ax is axes[0] else None)
-        if log and np.all(np.isfinite(y)) and np.all(y > 0):
-            ax.set_yscale("log")
+        if log:
+            scale_y(ax, np.concatenate([np.ravel(y), *([] if sweeps is None else
+                                                        [np.ravel(v) for v in sweeps.values()])]))
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
         for res in response.resonances:
@@ -310,7 +338,5 @@ def contact_speed_response(response, *, title: str | None = None):
     axes[-1].ticklabel_format(axis="y", style="plain", useOffset=False)
     axes[0].legend(fontsize=7)
     axes[-1].set_xlabel("worm speed [rpm]")
-    if title:
-        fig.suptitle(title + "  (dotted: resonance)", fontsize=9)
-    fig.tight_layout()
+    _finish(fig, None if title is None else title + "  (dotted: resonance)")
     return fig

@@ -50,7 +50,11 @@ def call(words, cache: str, out: str, timeout: float = 1800.0) -> dict:
     wall = time.monotonic() - start
     row = dict(command="wormjax " + " ".join(words), status=done.returncode, wall_s=round(wall, 2),
                load_before=load_before, load_after=os.getloadavg()[0])
-    expected = re.search(r"expected about ([0-9.]+) (s|h)", done.stderr)
+    expected = re.search(r"expected (?:to take )?about ([0-9.]+) (s|h)", done.stderr)
+    if done.returncode == 2 and expected is not None:   # refused before any work, above the time limit
+        row.update(refused=done.stderr.strip().splitlines()[-1],
+                   expected_s=float(expected.group(1)) * (3600.0 if expected.group(2) == "h" else 1.0))
+        return row
     if done.returncode != 0 or expected is None:
         row["error"] = done.stderr.strip().splitlines()[-1:] or ["no estimate"]
         return row
@@ -72,21 +76,25 @@ def run(quick: bool = False) -> dict:
                 row = call(words, cache, os.path.join(scratch, f"out{i}"))
                 rows.append(dict(row, compiled=when))
     ratios = [r["ratio"] for r in rows if "ratio" in r]
+    rows = [r for r in rows if not ("refused" in r and r["compiled"] == "cached")]   # a refusal compiles nothing
     return dict(rows=rows, factor=FACTOR, within_factor=sum(r.get("within_factor", False) for r in rows),
-                calls=len(rows), ratio_min=min(ratios, default=None), ratio_max=max(ratios, default=None))
+                calls=sum("ratio" in r for r in rows), refused=sum("refused" in r for r in rows), ratio_min=min(ratios, default=None), ratio_max=max(ratios, default=None))
 
 
 def report(res: dict) -> str:
     lines = [f"{'command':92s} {'compiled':8s} {'expected s':>10s} {'wall s':>8s} {'wall/exp':>8s} {'load':>9s}"]
     for r in res["rows"]:
         load = f"{r['load_before']:.1f}-{r['load_after']:.1f}"
+        if "refused" in r:
+            lines.append(f"{r['command'][:92]:92s} {r['compiled']:8s} {r['expected_s']:10.0f} refused before any work")
+            continue
         if "error" in r:
             lines.append(f"{r['command'][:92]:92s} {r['compiled']:8s} error: {r['error'][0][:80]}")
             continue
         lines.append(f"{r['command'][:92]:92s} {r['compiled']:8s} {r['expected_s']:10.0f} {r['wall_s']:8.1f} "
                      f"{r['ratio']:8.2f} {load:>9s}")
     lines.append(f"{res['within_factor']} of {res['calls']} calls within a factor of {res['factor']:g} of their "
-                 f"estimate (wall / expected {res['ratio_min']} to {res['ratio_max']})")
+                 f"estimate (wall / expected {res['ratio_min']} to {res['ratio_max']}); {res['refused']} refused")
     return "\n".join(lines)
 
 

@@ -13,7 +13,7 @@ sweeps over B parameter sets, gradient cost and the 64-point sweep against batch
 (bench_scaling, and bench_sweep where present); the same sweep on 1 and 2 CPU devices and in
 two processes with jax.distributed (bench_devices); the estimate of the limit (bench_limit);
 the other engineers' bench_trajectory; the contact laws' step cost against the linear
-mesh (bench_contact). Compile time is reported apart everywhere; every
+mesh (bench_contact); the command line's estimates against its wall time (bench_cli). Compile time is reported apart everywhere; every
 ratio is measured side by side in the same run (best of k).
 """
 
@@ -37,7 +37,7 @@ import jax  # noqa: E402
 import wormjax  # noqa: E402,F401
 import wormjax._app.output  # noqa: E402
 from wormjax._design import devices  # noqa: E402
-from benchmarks import (bench_alternatives, bench_contact, bench_devices, bench_limit,  # noqa: E402
+from benchmarks import (bench_alternatives, bench_cli, bench_contact, bench_devices, bench_limit,  # noqa: E402
                         bench_scaling, bench_steady)
 
 RESULTS = ROOT / "benchmarks" / "results"
@@ -115,6 +115,10 @@ def targets(res: dict) -> list[dict]:
     for law in ("one_sided", "backlash"):
         add(f"{law} run / linear run per step (simulate, history off)",
             ((ct.get("simulate") or {}).get(law) or {}).get("ratio"), 1.5, "<=")
+    cl = res.get("cli") or {}
+    if cl.get("calls"):
+        add(f"command-line calls within a factor of {cl['factor']:g} of their estimate (bench_cli)",
+            cl["within_factor"] / cl["calls"], 1.0, ">=", "")
     mem = sw.get("gradient_memory") or {}
     if "peak_rss_MB" in mem:
         add(f"peak memory, {mem['steps']}-step gradient (bench_sweep)", mem["peak_rss_MB"] / 1024, 2.0, "<=", " GB")
@@ -204,6 +208,11 @@ def table(res: dict) -> str:
         lines.append("")
         lines.append("Operating state and the default call (bench_steady)")
         lines.extend("  " + line for line in bench_steady.report(st).splitlines())
+    cl = res.get("cli")
+    if cl and "rows" in cl:
+        lines.append("")
+        lines.append("The command line's estimates against its wall time (bench_cli, fresh processes)")
+        lines.extend("  " + line for line in bench_cli.report(cl).splitlines())
     lines.append("")
     lines.append("Targets")
     for t in res.get("targets", []):
@@ -293,6 +302,7 @@ def main(argv=None) -> int:
     res["devices"] = bench_devices.run(args.quick)
     res["steady"] = bench_steady.run(args.quick)
     res["contact"] = bench_contact.run(args.quick)
+    res["cli"] = bench_cli.run(args.quick)
     res["targets"] = targets(res)
     res["wall_s"] = time.perf_counter() - start
     text = table(res)

@@ -20,6 +20,7 @@ from wormjax._app import common
     (["response", "--speed", "300:3000:300000"], "--speed 300:3000:300000", "fewer speeds"),
     (["response", "--contact", "one_sided", "--speed", "700:760:13", "--sweep-periods", "100000"],
      "--sweep-periods 100000", "fewer --sweep-periods"),
+    (["response", "--contact", "one_sided", "--speed", "700:760:13"], "--dt 5e-06 (17143 steps", "raise --dt"),
     (["simulate", "--t-end", "10000", "--history", "off"], "--t-end 10000", "shorten --t-end"),
 ])
 def test_a_run_expected_above_the_limit_is_refused_naming_what_to_change(tmp_path, capsys, argv, option, change):

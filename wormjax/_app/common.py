@@ -48,7 +48,7 @@ FIXED_COSTS = {
     "tune:files": (1.5, 1.5),
     "response:run": (18.0, 1.0),
     "response:files": (3.5, 3.0),
-    "contact:branch": (30.0, 3.0),
+    "contact:branch": (25.0, 0.5),
     "contact:sweeps": (4.0, 0.3),
     "contact:files": (2.5, 2.5),
     "check:report": (3.0, 1.0),
@@ -58,8 +58,15 @@ SIMULATE_STEP_COST = 5e-7  # s per step of a run from rest with histories kept
 SWEEP_STEP_COST = 2e-7  # s per step and point of a sweep of runs from rest
 STEADY_STEP_COST = 3.5e-7  # s per step of one mesh period and point of a steady sweep or speed response
 TUNE_STEP_COST = 4e-5  # s per step of the objective, per iteration (value, gradient and Floquet radius)
-BRANCH_POINTS = 25  # points of a continued branch counted in the estimate (at most --max-points)
-BRANCH_POINT_STEP_COST = 3e-4  # s per step of one period, per branch point (Newton with 2n + 1 tangents)
+# A continued branch: one Newton evaluation (a period with 2n + 1 tangents) costs about
+# BRANCH_EVALUATION_STEP_COST per step of the period, and the evaluations grow with the steps
+# too (each step's contact state is a piece of the map Newton corrects across): the branch
+# costs BRANCH_SQUARE_COST per (step of a period) squared (650:750:5 rpm at 1077 steps a
+# period: 8.3 s; 700:760:13 at 17143: not a quarter of the way after 1380 s), at most --max-points points of
+# BRANCH_EVALUATIONS evaluations each.
+BRANCH_SQUARE_COST = 5.5e-6
+BRANCH_EVALUATION_STEP_COST = 3.4e-5
+BRANCH_EVALUATIONS = 16
 CONTACT_STEP_COST = 1e-6  # s per step of the brute-force sweeps' time stepping
 HISTORY_COPIES = 2  # the integrator's arrays and their copies on the host while the files are written
 PROGRESS_MARKS = 4  # lines of progress written into a stream that is not a terminal
@@ -392,10 +399,11 @@ def _stage_plan(cfg, command: str, steps: int, *, points: int, iterations: int, 
                              "period)", fixed("response:run") + points * steps * STEADY_STEP_COST),
                 stage("files", "resonances, figure and files", fixed("response:files"))]
     if command == "response":
-        branch = min(max_points, BRANCH_POINTS)
-        return [stage("branch", f"the operating state at the first speed and the continued branch (counted as "
-                                f"{branch} points of {steps} steps a period)",
-                      fixed("contact:branch") + branch * orbit_periods * steps * BRANCH_POINT_STEP_COST),
+        period = orbit_periods * steps
+        branch = min(BRANCH_SQUARE_COST * period**2,
+                     max_points * BRANCH_EVALUATIONS * BRANCH_EVALUATION_STEP_COST * period)
+        return [stage("branch", f"the operating state at the first speed and the continued branch ({period} steps "
+                                "an orbit; its work grows with their square)", fixed("contact:branch") + branch),
                 stage("sweeps", f"up and down sweeps: {2 * speeds} speeds x {sweep_periods} mesh periods",
                       fixed("contact:sweeps") + 2 * speeds * sweep_periods * steps * CONTACT_STEP_COST),
                 stage("files", "resonances, figure and files", fixed("contact:files"))]
@@ -407,7 +415,7 @@ def _stage_plan(cfg, command: str, steps: int, *, points: int, iterations: int, 
 
 def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points: int = 1,
              iterations: int = 0, response: str = "transient", memory_limit: float = MEMORY_LIMIT,
-             cached: bool = False, speeds: int = 0, sweep_periods: int = 0, max_points: int = BRANCH_POINTS,
+             cached: bool = False, speeds: int = 0, sweep_periods: int = 0, max_points: int = 400,
              orbit_periods: int = 1) -> dict:
     """Steps, bytes of the histories held in memory and written, and the expected time of a
     command: ``STARTUP_COSTS`` and then its stages (``stages``: key, text, seconds), each a
@@ -482,7 +490,9 @@ def _what_to_change(args, cfg, command: str, est: dict) -> tuple[str, str]:
         if sweeps["seconds"] > 0.5 * est["expected_seconds"]:
             return (f"--sweep-periods {est['sweep_periods']}",
                     "give fewer --sweep-periods or speeds (--speed), raise --dt, or give --force")
-        return f"--speed {getattr(args, 'speed', '')}", "give a shorter speed range, raise --dt, or give --force"
+        return (f"--dt {sim.dt:g} ({est['steps']} steps a mesh period at the lowest speed)",
+                "raise --dt (the continued branch's work grows with the square of the steps a period), "
+                "lower --max-points, or give --force")
     return f"--speed {getattr(args, 'speed', '')}", "give fewer speeds, raise --dt, or give --force"
 
 

@@ -489,7 +489,7 @@ def test_sweep_figure_units_stability_line_and_warning(tmp_path, capsys, figures
     radius = _radius_panel(fig)
     assert radius.get_yscale() == "linear"
     assert any(list(line.get_ydata()) == [1.0, 1.0] for line in radius.get_lines())
-    title = fig.texts[0].get_text()
+    title = " ".join(fig.texts[0].get_text().split())   # wrapped to the figure's width
     assert "cast_iron" in title and "operating state" in title and "dt = 2e-05 s" in title
     assert "peak amplitudes are not meaningful" not in out
 

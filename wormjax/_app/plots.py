@@ -28,9 +28,11 @@ def _unit(name: str) -> str:
 
 
 def title(fig, text: str, *, fontsize: float = 9) -> None:
-    """The figure's title, wrapped to the figure's width (a character about 0.6 em wide)."""
+    """The figure's title, wrapped to the figure's width (a character about 0.6 em wide),
+    never inside ``name = value``."""
     width = max(20, int(fig.get_figwidth() * 72.0 / (0.6 * fontsize)))
-    fig.suptitle(textwrap.fill(text, width), fontsize=fontsize)
+    kept = textwrap.fill(text.replace(" = ", "\0=\0"), width).replace("\0", " ")
+    fig.suptitle(kept, fontsize=fontsize)
 
 
 def scale_y(ax, values, *, log: bool | None = None) -> None:

@@ -51,14 +51,14 @@ def call(words, cache: str, out: str, timeout: float = 1800.0) -> dict:
     row = dict(command="wormjax " + " ".join(words), status=done.returncode, wall_s=round(wall, 2),
                load_before=load_before, load_after=os.getloadavg()[0])
     expected = re.search(r"expected (?:to take )?about ([0-9.]+) (s|h)", done.stderr)
+    if expected is not None:
+        row["expected_s"] = float(expected.group(1)) * (3600.0 if expected.group(2) == "h" else 1.0)
     if done.returncode == 2 and expected is not None:   # refused before any work, above the time limit
-        row.update(refused=done.stderr.strip().splitlines()[-1],
-                   expected_s=float(expected.group(1)) * (3600.0 if expected.group(2) == "h" else 1.0))
+        row["refused"] = done.stderr.strip().splitlines()[-1]
         return row
     if done.returncode != 0 or expected is None:
         row["error"] = done.stderr.strip().splitlines()[-1:] or ["no estimate"]
         return row
-    row["expected_s"] = float(expected.group(1)) * (3600.0 if expected.group(2) == "h" else 1.0)
     row["ratio"] = round(wall / row["expected_s"], 2)
     row["stages"] = [dict(stage=m.group(1), started_s=float(m.group(2)))
                      for m in re.finditer(r"\] (.*) \(([0-9.]+) s of about", done.stderr)]
@@ -78,7 +78,8 @@ def run(quick: bool = False) -> dict:
     ratios = [r["ratio"] for r in rows if "ratio" in r]
     rows = [r for r in rows if not ("refused" in r and r["compiled"] == "cached")]   # a refusal compiles nothing
     return dict(rows=rows, factor=FACTOR, within_factor=sum(r.get("within_factor", False) for r in rows),
-                calls=sum("ratio" in r for r in rows), refused=sum("refused" in r for r in rows), ratio_min=min(ratios, default=None), ratio_max=max(ratios, default=None))
+                calls=sum("ratio" in r for r in rows), refused=sum("refused" in r for r in rows),
+                ratio_min=min(ratios, default=None), ratio_max=max(ratios, default=None))
 
 
 def report(res: dict) -> str:

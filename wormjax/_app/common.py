@@ -62,8 +62,8 @@ TUNE_STEP_COST = 4e-5  # s per step of the objective, per iteration (value, grad
 # BRANCH_EVALUATION_STEP_COST per step of the period, and the evaluations grow with the steps
 # too (each step's contact state is a piece of the map Newton corrects across): the branch
 # costs BRANCH_SQUARE_COST per (step of a period) squared (650:750:5 rpm at 1077 steps a
-# period: 8.3 s; 700:760:13 at 17143: not a quarter of the way after 1380 s), at most --max-points points of
-# BRANCH_EVALUATIONS evaluations each.
+# period: 8.3 s; 700:760:13 at 17143: not a quarter of the way after 1380 s), at most
+# --max-points points of BRANCH_EVALUATIONS evaluations each.
 BRANCH_SQUARE_COST = 5.5e-6
 BRANCH_EVALUATION_STEP_COST = 3.4e-5
 BRANCH_EVALUATIONS = 16
@@ -472,7 +472,8 @@ def estimate(cfg, command: str, *, every: int = 1, history: bool = True, points:
                 history_file_bytes=file_bytes, history_disk_bytes=file_bytes * (2 if streamed else 1),
                 streamed=streamed, segment_steps=segment_steps, segments=segments,
                 expected_seconds=startup + sum(s["seconds"] for s in stages), start_seconds=startup,
-                stages=stages, cached=cached, response=response, sweep_periods=sweep_periods, memory_limit_bytes=memory_limit, time_limit_s=TIME_LIMIT)
+                stages=stages, cached=cached, response=response, sweep_periods=sweep_periods,
+                memory_limit_bytes=memory_limit, time_limit_s=TIME_LIMIT)
 
 
 def _what_to_change(args, cfg, command: str, est: dict) -> tuple[str, str]:

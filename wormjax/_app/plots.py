@@ -238,7 +238,8 @@ def tuning_path(path, names, *, peak_label: str = "smooth peak amplitude", units
     for name in names:
         v = np.array([p[name] for p in path])
         unit = units.get(name, "")
-        axes[2].plot(it, v / v[0], "o-", ms=3, label=f"{name}, start {v[0]:.4g}{' ' + unit if unit not in ('', '-') else ''}")
+        shown = "" if unit in ("", "-") else f" {unit}"
+        axes[2].plot(it, v / v[0], "o-", ms=3, label=f"{name}, start {v[0]:.4g}{shown}")
     axes[2].set_ylabel("value / start value [-]", fontsize=8)
     axes[2].ticklabel_format(axis="y", style="plain", useOffset=False)
     axes[2].legend(fontsize=8)

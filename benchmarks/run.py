@@ -15,7 +15,8 @@ two processes with jax.distributed (bench_devices); the estimate of the limit (b
 the other engineers' bench_trajectory; the contact laws' step cost against the linear
 mesh (bench_contact); the values and gradients of a Saltelli plan's operating states
 (bench_sensitivity); a calibration of mu and k_g to a 0.3 s history from rest
-(bench_calibration). Compile time is reported apart everywhere; every
+(bench_calibration); the command line's estimates against its wall time (bench_cli).
+Compile time is reported apart everywhere; every
 ratio is measured side by side in the same run (best of k).
 """
 
@@ -39,8 +40,8 @@ import jax  # noqa: E402
 import wormjax  # noqa: E402,F401
 import wormjax._app.output  # noqa: E402
 from wormjax._design import devices  # noqa: E402
-from benchmarks import (bench_alternatives, bench_calibration, bench_contact, bench_devices,  # noqa: E402
-                        bench_limit, bench_scaling, bench_sensitivity, bench_steady)
+from benchmarks import (bench_alternatives, bench_calibration, bench_cli, bench_contact,  # noqa: E402
+                        bench_devices, bench_limit, bench_scaling, bench_sensitivity, bench_steady)
 
 RESULTS = ROOT / "benchmarks" / "results"
 QUICK_RESULTS = ROOT / "benchmarks" / "results" / "quick"   # git-ignored scratch: --quick never touches latest.*
@@ -123,6 +124,10 @@ def targets(res: dict) -> list[dict]:
     cal = res.get("calibration") or {}
     if cal.get("record_s") == 0.3:
         add("calibration of 2 parameters to a 0.3 s history from rest, wall s", cal.get("wall_s"), 60.0, "<=", " s")
+    cl = res.get("cli") or {}
+    if cl.get("calls"):
+        add(f"command-line calls within a factor of {cl['factor']:g} of their estimate (bench_cli)",
+            cl["within_factor"] / cl["calls"], 1.0, ">=", "")
     mem = sw.get("gradient_memory") or {}
     if "peak_rss_MB" in mem:
         add(f"peak memory, {mem['steps']}-step gradient (bench_sweep)", mem["peak_rss_MB"] / 1024, 2.0, "<=", " GB")
@@ -222,6 +227,11 @@ def table(res: dict) -> str:
         lines.append("")
         lines.append("Calibration (bench_calibration, a fresh process)")
         lines.append("  " + bench_calibration.report(cal))
+    cl = res.get("cli")
+    if cl and "rows" in cl:
+        lines.append("")
+        lines.append("The command line's estimates against its wall time (bench_cli, fresh processes)")
+        lines.extend("  " + line for line in bench_cli.report(cl).splitlines())
     lines.append("")
     lines.append("Targets")
     for t in res.get("targets", []):
@@ -313,6 +323,7 @@ def main(argv=None) -> int:
     res["contact"] = bench_contact.run(args.quick)
     res["sensitivity"] = _optional("bench_sensitivity", args.quick)
     res["calibration"] = bench_calibration.run(args.quick)
+    res["cli"] = bench_cli.run(args.quick)
     res["targets"] = targets(res)
     res["wall_s"] = time.perf_counter() - start
     text = table(res)

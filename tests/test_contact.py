@@ -171,7 +171,6 @@ def test_drive_start_up_matches_dense_numpy_loop():
     a = model.assemble(p, contact="one_sided")
     s = a.system
     n_steps = r.n_steps
-    t = np.arange(n_steps + 1) * dt
     f_levels = np.asarray(step.levels(s, dt, jnp.arange(n_steps + 1)))
     out = ref.newmark_contact_dense(np.asarray(s.M), np.asarray(s.C), np.asarray(s.Kc), np.asarray(s.kt_force),
                                     np.asarray(s.kt_deflection), np.asarray(s.F), law="one_sided",

@@ -33,7 +33,8 @@ marked *required*; the defaults are the module constants below (``DEFAULT_*``)::
     [sweep]
     mode = "grid"               # "grid" (outer product) | "zip" (equal lengths)
     response = "steady"         # "steady" (operating state) | "transient" (t_end from rest)
-    metrics = ["peak:theta_gx", "efficiency", "floquet_radius"]
+    metrics = ["peak:theta_gx", "efficiency"]  # left out: the peaks of theta_gy, theta_wy,
+                                # theta_gx, efficiency, floquet_radius
     [sweep.values]              # required, at least one; Params scalar fields (or _deg/_rpm)
     mu = [0.05, 0.06]
 

@@ -94,12 +94,15 @@ def test_sweep_and_its_gradients_equal_single_runs(paper):
     values = {"mu": [0.05, 0.06]}
     r = wormjax.sweep(paper, values, metrics=("peak:theta_gy", "floquet_radius"), **FAST)
     g = wormjax.sweep_gradients(paper, values, "peak:theta_gy", wrt=("mu",), **FAST)
-    f = jax.jit(jax.value_and_grad(lambda mu: wormjax.peak_amplitude(paper.replace(mu=mu), "theta_gy", **FAST)))
+    peak = lambda mu: float(wormjax.steady_state(paper.replace(mu=mu), **FAST).peak("theta_gy"))  # noqa: E731
+    h = 1e-7
     for i, mu in enumerate(values["mu"]):
-        value, grad = f(mu)
-        assert float(r.metrics["peak:theta_gy"][i]) == pytest.approx(float(value), rel=1e-10)
-        assert float(g.metrics["peak:theta_gy"][i]) == pytest.approx(float(value), rel=1e-10)
-        assert float(g.gradients["peak:theta_gy"]["mu"][i]) == pytest.approx(float(grad), rel=1e-8)
+        assert float(r.metrics["peak:theta_gy"][i]) == pytest.approx(peak(mu), rel=1e-10)
+        assert float(g.metrics["peak:theta_gy"][i]) == pytest.approx(peak(mu), rel=1e-10)
+        central = (peak(mu + h) - peak(mu - h)) / (2 * h)
+        assert float(g.gradients["peak:theta_gy"]["mu"][i]) == pytest.approx(central, rel=1e-5)
+    assert float(r.metrics["floquet_radius"][0]) == pytest.approx(
+        float(wormjax.floquet_radius(paper.replace(mu=0.05), **FAST)), rel=1e-12)
 
 
 def test_tune_lowers_the_smooth_peak_within_its_bounds(paper):

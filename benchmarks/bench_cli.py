@@ -37,6 +37,14 @@ COMMANDS = (
     ("simulate",),
 )
 QUICK = COMMANDS[:3]
+# Refusals as a user meets them: the process started, JAX and wormjax imported, the refusal
+# printed ({full}: a results folder that is not empty). The aim is at most 2.5 s each.
+REFUSALS = (
+    ("simulate", "--out", "{full}"),
+    ("sweep", "--set", "mu=0.05,0.06", "--out", "{full}"),
+    ("simulate", "--t_end", "1"),
+)
+REFUSAL_AIM_S = 2.5
 FACTOR = 2.0   # the estimate holds where wall / expected is within [1 / FACTOR, FACTOR]
 
 
@@ -66,9 +74,31 @@ def call(words, cache: str, out: str, timeout: float = 1800.0) -> dict:
     return row
 
 
-def run(quick: bool = False) -> dict:
-    """Estimate and wall of each documented command, afresh then from the cache."""
+def refusals() -> list[dict]:
+    """The wall time of each refusal of ``REFUSALS``, in a fresh process, with its status."""
     rows = []
+    with tempfile.TemporaryDirectory(prefix="bench_cli-refusal-") as scratch:
+        full = os.path.join(scratch, "full")
+        os.mkdir(full)
+        pathlib.Path(full, "keep.txt").write_text("keep")
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        for words in REFUSALS:
+            words = [w.format(full=full) for w in words]
+            load_before = os.getloadavg()[0]
+            start = time.monotonic()
+            done = subprocess.run([sys.executable, "-m", "wormjax", *words], env=env, capture_output=True,
+                                  text=True, timeout=120, cwd=scratch)
+            rows.append(dict(command="wormjax " + " ".join(words).replace(full, "FULL"), status=done.returncode,
+                             wall_s=round(time.monotonic() - start, 2), load_before=load_before,
+                             line=done.stderr.strip().splitlines()[-1:]))
+    return rows
+
+
+def run(quick: bool = False) -> dict:
+    """Estimate and wall of each documented command, afresh then from the cache, and the
+    wall of each refusal."""
+    rows = []
+    refused_early = refusals()
     with tempfile.TemporaryDirectory(prefix="bench_cli-") as scratch:
         for i, words in enumerate(QUICK if quick else COMMANDS):
             cache = os.path.join(scratch, f"cache{i}")
@@ -77,7 +107,8 @@ def run(quick: bool = False) -> dict:
                 rows.append(dict(row, compiled=when))
     ratios = [r["ratio"] for r in rows if "ratio" in r]
     rows = [r for r in rows if not ("refused" in r and r["compiled"] == "cached")]   # a refusal compiles nothing
-    return dict(rows=rows, factor=FACTOR, within_factor=sum(r.get("within_factor", False) for r in rows),
+    return dict(rows=rows, refusals=refused_early, refusal_aim_s=REFUSAL_AIM_S,
+                slowest_refusal_s=max(r["wall_s"] for r in refused_early), factor=FACTOR, within_factor=sum(r.get("within_factor", False) for r in rows),
                 calls=sum("ratio" in r for r in rows), refused=sum("refused" in r for r in rows),
                 ratio_min=min(ratios, default=None), ratio_max=max(ratios, default=None))
 
@@ -94,6 +125,9 @@ def report(res: dict) -> str:
             continue
         lines.append(f"{r['command'][:92]:92s} {r['compiled']:8s} {r['expected_s']:10.0f} {r['wall_s']:8.1f} "
                      f"{r['ratio']:8.2f} {load:>9s}")
+    for r in res.get("refusals", []):
+        lines.append(f"{r['command'][:92]:92s} {'refusal':8s} {'':>10s} {r['wall_s']:8.1f} {'':>8s} "
+                     f"{r['load_before']:9.1f}  exit {r['status']}")
     lines.append(f"{res['within_factor']} of {res['calls']} calls within a factor of {res['factor']:g} of their "
                  f"estimate (wall / expected {res['ratio_min']} to {res['ratio_max']}); {res['refused']} refused")
     return "\n".join(lines)

@@ -35,8 +35,6 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
-import scipy.stats
 
 from wormjax import _defaults
 from wormjax._design import measurements as _measurements
@@ -123,6 +121,8 @@ def _solve(z0, params, xs, ys, sigmas, lo, hi, *, problem, max_steps, rtol, atol
     def fn(z, _):
         r, model, jac = pieces(z)
         return r, jax.lax.stop_gradient((r, model, jac))
+
+    import optimistix as optx   # imported on use: a command that refuses or does not fit starts faster
 
     sol = optx.least_squares(fn, optx.LevenbergMarquardt(rtol=rtol, atol=atol), z0, has_aux=True,
                              max_steps=max_steps, throw=False)
@@ -354,6 +354,8 @@ def calibrate(params, data, fit=("mu", "k_g"), *, bounds=None, starts: int = 1, 
     sigma = new
     theta = _theta(fitted["z"], lo, hi, q)
     any_estimated = any(e.any() for e in estimated)
+    import scipy.stats
+
     quantile = float(scipy.stats.t.ppf(0.5 + LEVEL / 2, n - total) if any_estimated
                      else scipy.stats.norm.ppf(0.5 + LEVEL / 2))
     return _result(fit, np.asarray(theta), fitted["jac"] * ratio[:, None], fitted["r"] * ratio, fitted["model"],

@@ -11,10 +11,15 @@ and the last logged line before it.
     python benchmarks/xla_compile_crash.py --log crash.log tests/test_cli.py tests/test_sweep.py
     python benchmarks/xla_compile_crash.py --log loop.log --compile-loop 120
 
-``--compile-loop N`` is the minimal reproduction: one process compiles the operating-state
+    python benchmarks/xla_compile_crash.py --log fill.log --headroom 300
+
+``--compile-loop N`` measures what a program holds: one process compiles the operating-state
 peak of the paper preset at N different steps per period (N distinct programs, each kept
-alive by JAX's cache) and logs the memory maps after each; it stops at N or where the
-process dies.
+alive by JAX's cache) and logs the memory maps after each. ``--headroom H`` is the minimal
+reproduction: one process fills its map table with anonymous one-page mappings to within H
+of ``vm.max_map_count``, then compiles one more such program; below about 760 the process
+dies in XLA's compiler (``LLVM compilation error: Cannot allocate memory``, then signal 11),
+with 3000 it compiles.
 """
 
 from __future__ import annotations
@@ -85,30 +90,59 @@ for i in range(int(sys.argv[2])):
 '''
 
 
-def compile_loop(log: pathlib.Path, programs: int) -> int:
-    """The minimal reproduction (module docstring); the child's exit status."""
+FILL = r'''
+import mmap, sys
+import wormjax
+
+def maps():
+    with open("/proc/self/maps") as f:
+        return sum(1 for _ in f)
+
+log = open(sys.argv[1], "a", buffering=1)
+limit, headroom = int(open("/proc/sys/vm/max_map_count").read()), int(sys.argv[2])
+p = wormjax.paper_preset()
+float(wormjax.peak_amplitude(p, "theta_gy", steps_per_period=100))   # JAX started, one program
+keep = []
+protections = (mmap.PROT_READ, mmap.PROT_READ | mmap.PROT_WRITE)   # alternate: no two merge
+while maps() < limit - headroom:
+    for _ in range(100):
+        keep.append(mmap.mmap(-1, mmap.PAGESIZE, prot=protections[len(keep) % 2]))
+log.write(f"filled to {maps()} maps of {limit}; compiling one more program\n")
+float(wormjax.peak_amplitude(p, "theta_gy", steps_per_period=101))
+log.write(f"compiled; {maps()} maps\n")
+'''
+
+
+def child(log: pathlib.Path, source: str, *words) -> int:
+    """Run ``source`` in a fresh Python process with faulthandler; its exit status."""
     with tempfile.TemporaryDirectory() as folder:
-        script = pathlib.Path(folder) / "loop.py"
-        script.write_text(LOOP)
-        return subprocess.run([sys.executable, "-X", "faulthandler", str(script), str(log), str(programs)],
+        script = pathlib.Path(folder) / "child.py"
+        script.write_text(source)
+        return subprocess.run([sys.executable, "-X", "faulthandler", str(script), str(log), *map(str, words)],
                               cwd=ROOT).returncode
+
+
+def compile_loop(log: pathlib.Path, programs: int) -> int:
+    """The maps of N programs (module docstring); the child's exit status."""
+    return child(log, LOOP, programs)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--log", required=True, help="the per-test log (appended)")
-    parser.add_argument("--compile-loop", type=int, metavar="N", help="the minimal reproduction (N programs)")
+    parser.add_argument("--compile-loop", type=int, metavar="N", help="the maps of N programs in one process")
+    parser.add_argument("--headroom", type=int, metavar="H", help="the minimal reproduction: H maps left, then compile")
     parser.add_argument("files", nargs="*", help="test files (default: the whole slow tier)")
     args = parser.parse_args(argv)
     log = pathlib.Path(args.log).resolve()
     with open("/proc/sys/vm/max_map_count") as f:
         print(f"vm.max_map_count = {f.read().strip()}", flush=True)
-    if args.compile_loop:
+    if args.compile_loop or args.headroom is not None:
         start = time.perf_counter()
-        code = compile_loop(log, args.compile_loop)
+        code = compile_loop(log, args.compile_loop) if args.compile_loop else child(log, FILL, args.headroom)
         lines = log.read_text().splitlines() if log.exists() else []
         what = "killed by signal %d" % -code if code < 0 else f"exit status {code}"
-        print(f"compile loop: {len(lines)} programs logged, {time.perf_counter() - start:.0f} s: {what}")
+        print(f"{len(lines)} lines logged, {time.perf_counter() - start:.0f} s: {what}")
         if lines:
             print("last logged:", lines[-1])
         return 0

@@ -235,7 +235,10 @@ def _command_of(argv) -> str:
 
 
 def _interrupted(args, command: str) -> int:
-    what, status = ("terminated (SIGTERM)", common.EXIT_TERMINATED) if _terminated else ("interrupted", common.EXIT_INTERRUPTED)
+    from wormjax._app.output import terminated
+
+    what, status = (("terminated (SIGTERM)", common.EXIT_TERMINATED) if terminated(_terminated)
+                    else ("interrupted", common.EXIT_INTERRUPTED))
     folder = getattr(args, "results", None)
     progress = getattr(args, "progress", None)
     start = "\n" if progress is not None and progress.open_line else ""
@@ -263,7 +266,7 @@ def _cache_warning(command: str):
     return show
 
 
-_terminated: list = []   # the SIGTERM of the current run, once it has arrived
+_terminated: list = []   # the SIGTERM or SIGINT of the current run, once it has arrived
 
 
 def main(argv=None) -> int:
@@ -296,7 +299,7 @@ def _main(argv=None) -> int:
         except SystemExit as done:  # --help, --version
             return int(done.code or 0)
         args.argv, args.started = argv, started
-        args.terminated = _terminated   # a SIGTERM that arrived, for the commands' last check
+        args.terminated = _terminated   # a signal that arrived, for the commands' last check
         if getattr(args, "func", None) is None:
             parser.print_help(sys.stderr)
             return common.EXIT_USAGE

@@ -311,7 +311,7 @@ def announce(args, cfg) -> None:
 
 def finish(args, folder, cfg, **extra):
     """Complete the results folder: manifest.json with the command line, the version and
-    the resolved configuration, then the rename into place. A SIGTERM that arrived but whose
+    the resolved configuration, then the rename into place. A SIGTERM or SIGINT that arrived but whose
     interrupt was lost (raised where Python ignores exceptions, e.g. inside a garbage-collection
     callback) still stops the command here, before anything is committed."""
     from wormjax import __version__

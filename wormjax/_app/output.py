@@ -337,14 +337,17 @@ def prepare_results_folder(path, overwrite: bool = False, *, replaces=(), option
 def sigterm_as_interrupt(arrived: list | None = None):
     """While the block runs, SIGTERM (a scheduler's or ``kill``'s) raises KeyboardInterrupt,
     so that it takes the interrupt's way out (the temporary results folder removed); a second
-    one during that clean-up is ignored. Only in the main thread (signals go nowhere else);
-    the previous handler is restored afterwards.
+    one during that clean-up is ignored. SIGINT (Ctrl-C) raises it as Python's own handler
+    does, and is recorded too: an interrupt raised where Python ignores exceptions (inside
+    JAX's garbage-collection callback) is still seen by the commands' last check. Only in the
+    main thread (signals go nowhere else); the previous handlers are restored afterwards.
 
     Args:
-        arrived: a list the signal number is appended to when SIGTERM arrives (default a new one).
+        arrived: a list the signal number is appended to when SIGTERM or SIGINT arrives
+            (default a new one).
 
     Yields:
-        That list: empty unless the block was terminated.
+        That list: empty unless the block was interrupted or terminated.
     """
     import signal
     import threading
@@ -361,10 +364,22 @@ def sigterm_as_interrupt(arrived: list | None = None):
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, handler)
+    previous_int = signal.getsignal(signal.SIGINT)
+    if previous_int is signal.default_int_handler:   # a handler of the caller's own is kept
+        signal.signal(signal.SIGINT, handler)
     try:
         yield arrived
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if previous_int is signal.default_int_handler:
+            signal.signal(signal.SIGINT, previous_int)
+
+
+def terminated(arrived: list) -> bool:
+    """Whether the signal that interrupted a :func:`sigterm_as_interrupt` block was SIGTERM."""
+    import signal
+
+    return bool(arrived) and arrived[0] == signal.SIGTERM
 
 
 def script_exit(main, name: str) -> int:
@@ -380,7 +395,7 @@ def script_exit(main, name: str) -> int:
             print(f"{name}: {err}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
-            what, status = ("terminated (SIGTERM)", 143) if arrived else ("interrupted", 130)
+            what, status = ("terminated (SIGTERM)", 143) if terminated(arrived) else ("interrupted", 130)
             print(f"{name}: {what}; nothing was written", file=sys.stderr)
             return status
 

@@ -46,7 +46,7 @@ WORKER = textwrap.dedent("""
     import jax
     mode, number, address, values, kw = sys.argv[1], int(sys.argv[2]), sys.argv[3], json.loads(sys.argv[4]), json.loads(sys.argv[5])
     if mode == "devices":
-        from wormjax.devices import use_cpu_devices
+        from wormjax import use_cpu_devices
         use_cpu_devices(number)
     else:
         jax.config.update("jax_num_cpu_devices", 1)

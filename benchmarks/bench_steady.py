@@ -62,7 +62,7 @@ def _grid(quick):
 
 _SWEEP_SCRIPT = """
 import json, sys, time, warnings
-from wormjax.devices import use_cpu_devices
+from wormjax import use_cpu_devices
 devices = use_cpu_devices()          # every core, as the wormjax command does
 import numpy as np, wormjax
 from wormjax._design import sweep

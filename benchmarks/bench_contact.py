@@ -7,7 +7,7 @@ Cases (paper preset, dt = 1e-5 s, compiled, best of k rounds that run the three 
 turn, side by side in this process;
 issue target: a one-sided or backlash run costs at most 1.5x the linear run per step):
 
-1. ``simulate(history=False, floquet=False)`` of 0.5 s (0.1 s quick) with each law: the run
+1. ``simulate(history=False, floquet=False)`` of 0.5 s (0.05 s quick) with each law: the run
    a user makes, with every channel reduced (a law's channels read the velocities and the
    law's loads at every step).
 2. The bare stepping: a ``lax.scan`` of ``step.apply`` over the same steps, nothing kept.
@@ -60,9 +60,9 @@ def _simulate(p, law, t_end):
 def run(quick: bool = False) -> dict:
     """Every case; per-step times (us) and the ratios to the linear mesh."""
     p = wormjax.paper_preset()
-    t_end = 0.1 if quick else 0.5
+    t_end = 0.05 if quick else 0.5
     n_steps = int(round(t_end / DT))
-    repeats = 3 if quick else 7
+    repeats = 2 if quick else 7
     out = {"dt": DT, "t_end": t_end, "steps": n_steps, "repeats": repeats}
     for case, make in (("simulate", lambda law: _simulate(p, law, t_end)),
                        ("bare_step", lambda law: _bare(p, law, n_steps))):

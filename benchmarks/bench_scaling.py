@@ -122,7 +122,7 @@ def sweep(quick: bool, batches=(1, 8, 64, 512), t_end=None, repeats=None, timeou
     """Each B in a fresh process with a time limit (on this machine some batch sizes of the
     vmapped run do not finish: they are reported as such rather than stalling the suite)."""
     t_end = (0.01 if quick else 0.1) if t_end is None else t_end
-    repeats = (2 if quick else 3) if repeats is None else repeats
+    repeats = (1 if quick else 3) if repeats is None else repeats
     timeout = (15.0 if quick else 60.0) if timeout is None else timeout
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
     rows = []
@@ -155,7 +155,7 @@ def gradient_sweep(quick: bool, designs: int = 8, t_end=None, repeats=None) -> d
     alternately (best of k): what a sweep of gradients costs over the sweep."""
     params, _ = alt.paper()
     t_end = (0.02 if quick else 0.1) if t_end is None else t_end
-    repeats = (3 if quick else 7) if repeats is None else repeats
+    repeats = (2 if quick else 7) if repeats is None else repeats
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
     fn = alt.peak_function(params, t_end, chunk_steps=wormjax._integrate.plan.default_chunk(n_steps, designs=designs))
     mus = jnp.linspace(0.05, 0.08, designs)
@@ -204,7 +204,7 @@ def numpy_batched(n_batch=64, n_steps=1000, dt=DEFAULT_DT):
 
 def run(quick: bool = False, sizes: dict | None = None) -> dict:
     s = dict(points=None, batches=(1, 64) if quick else (1, 8, 32, 64, 512), sweep_t_end=None,
-             numpy_batch_steps=300 if quick else 1000)
+             numpy_batch_steps=200 if quick else 1000)
     s.update(sizes or {})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -2,7 +2,7 @@
 with their values and gradients with respect to 3 (mu, k_w, k_g), by ``sweep_gradients``.
 
     python benchmarks/bench_sensitivity.py            # Saltelli N = 128 (896 states), scaled
-    python benchmarks/bench_sensitivity.py --quick    # N = 32 (224 states)
+    python benchmarks/bench_sensitivity.py --quick    # N = 16 (112 states), batch 64 and values only
 
 The target (issue 25): N = 8192, 57,344 states, in at most 60 s wall with compilation on the
 machine's cores. Each case runs in a fresh process with one CPU device per core (as the
@@ -66,11 +66,13 @@ def _case(base, batch, spp, kind):
 
 
 def run(quick: bool = False) -> dict:
-    base = 32 if quick else 128
+    base = 16 if quick else 128
     cases = {"sweep_gradients (batch 64)": (64, 8000, "gradient"),
              "sweep_gradients (batch 512)": (512, 8000, "gradient"),
              "sweep_gradients (batch 64, 2000 steps/period)": (64, 2000, "gradient"),
              "sweep, values only (batch 64)": (64, 8000, "forward")}
+    if quick:   # the plain call and its forward sweep: the gradients' cost side by side
+        cases = {name: case for name, case in cases.items() if case[:2] == (64, 8000)}
     rows = {name: _case(base, *settings) for name, settings in cases.items()}
     return dict(saltelli_base=base, target_states=TARGET_STATES, target_s=TARGET_S, cases=rows)
 

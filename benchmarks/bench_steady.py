@@ -95,15 +95,16 @@ def _steady_sweep(values):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _transient_sweep(p, values, designs):
+def _transient_sweep(p, values, designs, t_end=2.0):
+    """64 designs' transients of ``t_end`` seconds, scaled to ``designs`` 2 s transients."""
     sub = {"mu": values["mu"][:4], "k_w": values["k_w"][:4], "k_g": values["k_g"][:4]}   # 64 designs
-    kw = dict(metrics=("peak:theta_gy",), response="transient", t_end=2.0, dt=DT)
+    kw = dict(metrics=("peak:theta_gy",), response="transient", t_end=t_end, dt=DT)
     sweep.sweep(p, sub, **kw)
     start = time.perf_counter()
     r = sweep.sweep(p, sub, **kw)
     run_s = time.perf_counter() - start
-    return dict(measured_designs=r.size, run_s=run_s, scaled_to=designs,
-                scaled_run_s=run_s * designs / r.size)
+    return dict(measured_designs=r.size, t_end=t_end, run_s=run_s, scaled_to=designs,
+                scaled_run_s=run_s * designs / r.size * 2.0 / t_end)
 
 
 def _top_level_operations(compiled) -> int:
@@ -149,12 +150,12 @@ def _default_simulate(p, repeats):
 def run(quick: bool = False) -> dict:
     warnings.simplefilter("ignore")
     p = wormjax.paper_preset()
-    repeats = 3 if quick else 5
+    repeats = 2 if quick else 5
     values = _grid(quick)
     out = dict(steady_vs_simulate=_steady_vs_simulate(p, repeats))
     out["steady_sweep"] = _steady_sweep(values)
-    out["transient_sweep"] = _transient_sweep(p, values, out["steady_sweep"]["designs"])
-    out["steady_gradient"] = _gradient(p, 20 if quick else 100)
+    out["transient_sweep"] = _transient_sweep(p, values, out["steady_sweep"]["designs"], 0.2 if quick else 2.0)
+    out["steady_gradient"] = _gradient(p, 10 if quick else 100)
     out["default_simulate"] = _default_simulate(p, repeats)
     return out
 
@@ -167,8 +168,8 @@ def report(res: dict) -> str:
         f"{s['ratio']:.3f} (closure {s['closure']:.1e})",
         f"steady sweep of {w['designs']} designs on {w['devices']} device(s): {w['wall_s']:.1f} s with compilation "
         f"({w['run_s']:.1f} s again, {w['designs_per_s']:.0f} designs/s; {w['nan_designs']} unstable)",
-        f"  the same designs' 2 s transients: {t['run_s']:.1f} s for {t['measured_designs']}, "
-        f"scaled to {t['scaled_to']}: {t['scaled_run_s']:.0f} s",
+        f"  the same designs' 2 s transients: {t['run_s']:.1f} s for {t['measured_designs']} "
+        f"({t.get('t_end', 2.0):g} s each), scaled to {t['scaled_to']} of 2 s: {t['scaled_run_s']:.0f} s",
         f"steady peak value_and_grad / forward: {g['ratio']:.2f} ({g['value_and_grad_s'] * 1e3:.2f} / "
         f"{g['forward_s'] * 1e3:.2f} ms; {g['value_and_grad_operations']} / {g['forward_operations']} "
         f"top-level operations)",

@@ -187,7 +187,8 @@ def run(quick: bool = False) -> dict:
             "gradient_memory": memory, "quick": quick}
 
 
-def _table(res: dict) -> str:
+def report(res: dict) -> str:
+    """The figures of :func:`run` as lines of text."""
     th, gc, mem = res["throughput"], res["gradient_cost"], res["gradient_memory"]
     lines = [
         f"sweep: {th['points']} points x {th['steps']} steps (paper preset, mu x k_g, dt = {th['dt']:g} s)",
@@ -213,4 +214,4 @@ if __name__ == "__main__":
     from wormjax._design.devices import use_cpu_devices
 
     use_cpu_devices()   # every core, as in benchmarks/run.py and the wormjax command
-    print(_table(run(quick="--quick" in sys.argv[1:])))
+    print(report(run(quick="--quick" in sys.argv[1:])))

@@ -97,7 +97,7 @@ def run(quick: bool = False) -> dict:
     system, label = _system()
     dt = 1e-5
     t_end = 0.2 if quick else 1.0
-    numpy_steps = 5_000 if quick else 20_000
+    numpy_steps = 2_000 if quick else 20_000
     repeats = 2 if quick else 3
     obs = _mesh_force(system)
     settle = 0.01
@@ -123,19 +123,21 @@ def run(quick: bool = False) -> dict:
     }
 
 
+def report(result: dict) -> str:
+    """The figures of :func:`run` as lines of text."""
+    header = f"{'case':18s} {'wormjax steps/s':>16s} {'numpy steps/s':>14s} {'ratio':>8s} {'compile s':>10s}"
+    lines = [f"system: {result['system']}, dt = {result['dt']:g} s, {result['device']}", header, "-" * len(header)]
+    lines += [f"{r['case']:18s} {r['wormjax_steps_per_s']:16.4g} {r['numpy_steps_per_s']:14.4g} "
+              f"{r['ratio']:7.1f}x {r['compile_s']:10.2f}" for r in result["rows"]]
+    lines.append(f"target >= {result['target']:g}x: {'met' if result['met'] else 'NOT met'}")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs")
     args = parser.parse_args(argv)
-    result = run(quick=args.quick)
-    print(f"system: {result['system']}, dt = {result['dt']:g} s, {result['device']}")
-    header = f"{'case':18s} {'wormjax steps/s':>16s} {'numpy steps/s':>14s} {'ratio':>8s} {'compile s':>10s}"
-    print(header)
-    print("-" * len(header))
-    for r in result["rows"]:
-        print(f"{r['case']:18s} {r['wormjax_steps_per_s']:16.4g} {r['numpy_steps_per_s']:14.4g} "
-              f"{r['ratio']:7.1f}x {r['compile_s']:10.2f}")
-    print(f"target >= {result['target']:g}x: {'met' if result['met'] else 'NOT met'}")
+    print(report(run(quick=args.quick)))
     return 0
 
 

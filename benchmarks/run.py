@@ -1,27 +1,39 @@
 """The whole benchmark suite in one command.
 
-    python benchmarks/run.py            # full suite (under 10 minutes on 2 cores)
-    python benchmarks/run.py --quick    # smaller sizes (about a minute)
+    python benchmarks/run.py            # full suite
+    python benchmarks/run.py --quick    # smaller sizes: QUICK_FIGURE
+    python benchmarks/run.py --from-json benchmarks/results/latest.json   # redraw a saved run
 
-Prints a table, writes every figure with the machine, CPU count, jax version and date to
-``benchmarks/results/latest.json`` (atomic write) and draws
-``benchmarks/results/latest.png``; ``--quick`` writes to ``benchmarks/results/quick/``
-instead (git-ignored) and refuses to write over the committed full-suite results. Cases (paper preset): the operating state, a 10,000-design steady sweep, its
-gradient and the default simulate call (bench_steady); one trajectory against numpy,
-numba, ROSS, solve_ivp and diffrax (bench_alternatives); cost growth with the horizon,
-sweeps over B parameter sets, gradient cost and the 64-point sweep against batched numpy
-(bench_scaling, and bench_sweep where present); the same sweep on 1 and 2 CPU devices and in
-two processes with jax.distributed (bench_devices); the estimate of the limit (bench_limit);
-the other engineers' bench_trajectory; the contact laws' step cost against the linear
-mesh (bench_contact); the values and gradients of a Saltelli plan's operating states
+Prints a table, writes every figure with the machine, CPU count, jax version, date and load
+to ``benchmarks/results/latest.json`` (atomic write), draws ``benchmarks/results/latest.png``
+and writes the table into benchmarks/README.md, between ``TABLE_START`` and ``TABLE_END``
+(atomic write; nothing else of the file changes). ``--from-json`` redraws all three from a
+saved full run. ``--quick`` writes to ``benchmarks/results/quick/`` instead (git-ignored),
+refuses to write over the committed full-suite results and never touches the README.
+
+Cases (paper preset): the operating state, a 10,000-design steady sweep, its gradient and the
+default simulate call (bench_steady); one trajectory against numpy, numba, ROSS, solve_ivp and
+diffrax (bench_alternatives); cost growth with the horizon, sweeps over B parameter sets,
+gradient cost and the 64-point sweep against batched numpy (bench_scaling, and bench_sweep);
+the same sweep on 1 and 2 CPU devices and in two processes with jax.distributed
+(bench_devices); the estimate of the limit (bench_limit); one trajectory against numpy with
+reductions and with a decimated history (bench_trajectory); the contact laws' step cost against
+the linear mesh (bench_contact); the values and gradients of a Saltelli plan's operating states
 (bench_sensitivity); a calibration of mu and k_g to a 0.3 s history from rest
-(bench_calibration). Compile time is reported apart everywhere; every
-ratio is measured side by side in the same run (best of k).
+(bench_calibration). Compile time is reported apart everywhere; every ratio is measured side
+by side in the same run (best of k).
+
+``--quick`` runs every case at a small size with fewer repeats, and the two cases that only
+wait for processes of their own (bench_sensitivity, bench_calibration) one after the other
+beside the others, two at a time on the machine; it leaves out bench_sweep (its 64-point
+sweep is bench_devices', its memory case is about a 2e6-step gradient). The table's "Not run
+in this run" lists what a run left out.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import datetime
 import os
 import pathlib
@@ -40,10 +52,15 @@ import wormjax  # noqa: E402,F401
 import wormjax._app.output  # noqa: E402
 from wormjax._design import devices  # noqa: E402
 from benchmarks import (bench_alternatives, bench_calibration, bench_contact, bench_devices,  # noqa: E402
-                        bench_limit, bench_scaling, bench_sensitivity, bench_steady)
+                        bench_limit, bench_scaling, bench_sensitivity, bench_steady, bench_sweep,
+                        bench_trajectory)
 
 RESULTS = ROOT / "benchmarks" / "results"
 QUICK_RESULTS = ROOT / "benchmarks" / "results" / "quick"   # git-ignored scratch: --quick never touches latest.*
+README = ROOT / "benchmarks" / "README.md"
+# The full run's table goes between these two lines of README (nothing else of it is touched).
+TABLE_START = "<!-- table: written by python benchmarks/run.py -->"
+TABLE_END = "<!-- end of table -->"
 TARGETS = dict(trajectory_vs_numpy=50.0, sweep64_vs_numpy=50.0, gradient_over_forward=4.0,
                grad_2M_peak_gb=2.0)
 
@@ -72,7 +89,8 @@ def machine() -> dict:
     return dict(host=platform.node(), cpu=cpu, cpu_count=os.cpu_count(),
                 python=platform.python_version(), jax=jax.__version__,
                 jax_device=str(jax.devices()[0]), jax_devices=len(jax.devices()), platform=platform.platform(),
-                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
+                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                load_average_1min_at_start=os.getloadavg()[0])
 
 
 def targets(res: dict) -> list[dict]:
@@ -80,8 +98,7 @@ def targets(res: dict) -> list[dict]:
 
     def add(name, value, target, better, unit="x"):
         if value is None:
-            rows.append(dict(target=name, value=None, goal=f"{better} {target:g}{unit}", met=None,
-                             note="not measured"))
+            rows.append(dict(target=name, value=None, goal=f"{better} {target:g}{unit}", met=None, note=""))
             return
         met = value >= target if better == ">=" else value <= target
         miss = "" if met else (f"missed by {target / value:.2f}x" if better == ">=" else
@@ -129,6 +146,23 @@ def targets(res: dict) -> list[dict]:
         if mem.get("earlier_children_rss_MB", 0) >= mem["peak_rss_MB"]:
             rows[-1]["note"] += " (an upper bound: RUSAGE_CHILDREN includes earlier subprocesses)"
     return rows
+
+
+def skipped(res: dict, prefix: str = "") -> list[tuple[str, str]]:
+    """(case, reason) of every case of a run (nested results included) that was skipped or
+    stopped by an error."""
+    found = []
+    for key, r in res.items():
+        if not isinstance(r, dict):
+            continue
+        name = f"{prefix}{key}"
+        if "skipped" in r:
+            found.append((name, str(r["skipped"])[:120]))
+        elif "error" in r:
+            found.append((name, "error: " + (str(r["error"]).strip().splitlines() or [""])[-1][:120]))
+        else:
+            found += skipped(r, name + ": ")
+    return found
 
 
 def _fmt(x, spec=".3g"):
@@ -212,6 +246,14 @@ def table(res: dict) -> str:
         lines.append("")
         lines.append("Operating state and the default call (bench_steady)")
         lines.extend("  " + line for line in bench_steady.report(st).splitlines())
+    ct = res.get("contact")
+    if ct and "simulate" in ct:
+        lines.append("")
+        lines.append(f"Contact laws, {ct['steps']} steps at dt = {ct['dt']:g} s (bench_contact; us a step, "
+                     f"ratio to the linear mesh)")
+        for case in ("simulate", "bare_step"):
+            lines.append(f"  {case.replace('_', ' '):9s} " + "  ".join(
+                f"{law} {r['us_per_step']:.3f} us ({r['ratio']:.2f}x)" for law, r in ct[case].items()))
     sens = res.get("sensitivity")
     if sens and "cases" in sens:
         lines.append("")
@@ -222,12 +264,71 @@ def table(res: dict) -> str:
         lines.append("")
         lines.append("Calibration (bench_calibration, a fresh process)")
         lines.append("  " + bench_calibration.report(cal))
+    for key, module in (("bench_trajectory", bench_trajectory), ("bench_sweep", bench_sweep)):
+        r = res.get(key)
+        if r and "skipped" not in r and "error" not in r:
+            lines.append("")
+            lines.append(f"{key}.py")
+            lines.extend("  " + line for line in module.report(r).splitlines())
+    not_run = skipped(res)
+    if not_run:
+        lines.append("")
+        lines.append("Not run in this run")
+        lines.extend(f"  {case}: {reason}" for case, reason in not_run)
     lines.append("")
     lines.append("Targets")
+    width = max([len(t["target"]) for t in res.get("targets", [])] + [0])
     for t in res.get("targets", []):
         state = "not measured" if t["met"] is None else ("met" if t["met"] else "NOT met")
-        lines.append(f"  {t['target']:50s} {_fmt(t['value'], '.3g'):>8s}  goal {t['goal']:10s} {state} {t['note']}")
+        lines.append(f"  {t['target']:{width}s} {_fmt(t['value'], '.3g'):>8s}  goal {t['goal']:10s} "
+                     f"{state} {t['note']}".rstrip())
     return "\n".join(lines)
+
+
+def readme_section(res: dict) -> str:
+    """The generated section of benchmarks/README.md: the run's command, machine, wall time and
+    load, then ``table(res)`` as a text block, between ``TABLE_START`` and ``TABLE_END``."""
+    m = res.get("machine", {})
+    load = [m.get("load_average_1min_at_start"), res.get("load_average_1min_at_end")]
+    load_text = ("; 1-minute load average " + " at the start, ".join(f"{x:.1f}" for x in load) + " at the end"
+                 if None not in load else "")
+    wall = f"; {res['wall_s']:.0f} s wall" if "wall_s" in res else ""
+    return (f"{TABLE_START}\n`{res.get('command')}` on {m.get('date')}: {m.get('cpu')}, {m.get('cpu_count')} CPUs, "
+            f"jax {m.get('jax')}{wall}{load_text}.\n\n```text\n{table(res)}\n```\n{TABLE_END}")
+
+
+def with_section(readme: str, res: dict, path=README) -> str:
+    """``readme`` with the text between its two table markers replaced by ``readme_section(res)``.
+
+    Raises:
+        ValueError: the markers are not there once each, in order.
+    """
+    if readme.count(TABLE_START) != 1 or readme.count(TABLE_END) != 1 or readme.index(TABLE_START) > readme.index(
+            TABLE_END):
+        raise ValueError(f"{path}: needs the lines {TABLE_START!r} and {TABLE_END!r} once each, in that order")
+    head, rest = readme.split(TABLE_START)
+    return head + readme_section(res) + rest.split(TABLE_END, 1)[1]
+
+
+def save(res: dict, out: pathlib.Path) -> list[pathlib.Path]:
+    """Write ``latest.json`` and ``latest.png`` into ``out``; a full run's results in
+    ``RESULTS`` also redraw the table of benchmarks/README.md (each file atomically).
+
+    Returns:
+        The paths written.
+    """
+    res["targets"] = targets(res)
+    res["table"] = table(res)
+    readme = None
+    if not res.get("quick") and out.resolve() == RESULTS.resolve():
+        readme = with_section(README.read_text(), res)     # before any file is written
+    out.mkdir(parents=True, exist_ok=True)
+    wormjax._app.output.write_json(out / "latest.json", res)
+    figure(res, out / "latest.png")
+    written = [out / "latest.json", out / "latest.png"]
+    if readme is not None:
+        written.append(wormjax._app.output.write_text(README, readme))
+    return written
 
 
 def figure(res: dict, path):
@@ -268,11 +369,12 @@ def figure(res: dict, path):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="wormjax benchmark suite")
-    parser.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes and fewer repeats")
     parser.add_argument("--out", default=None,
-                        help=f"results folder (default {RESULTS.relative_to(ROOT)}; with --quick "
-                             f"{QUICK_RESULTS.relative_to(ROOT)}, so that a quick run never overwrites the committed results)")
-    parser.add_argument("--from-json", help="redraw the table, targets and figure of a saved run")
+                        help="results folder (default benchmarks/results; with --quick benchmarks/results/quick, "
+                             "so that a quick run never overwrites the committed results)")
+    parser.add_argument("--from-json", help="redraw the table, targets and figure of a saved run (and, for a full "
+                        "run into benchmarks/results, the table of benchmarks/README.md)")
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore")
     # Every core as a CPU device, as the wormjax command does, so that the in-process sweep of
@@ -286,23 +388,26 @@ def main(argv=None) -> int:
     if args.from_json:
         import json
         res = json.loads(pathlib.Path(args.from_json).read_text())
-        res["targets"] = targets(res)
-        res["table"] = text = table(res)
-        out = pathlib.Path(args.out)
-        wormjax._app.output.write_json(out / "latest.json", res)
-        figure(res, out / "latest.png")
-        print(text)
+        if res.get("quick") and pathlib.Path(args.out).resolve() == RESULTS.resolve():
+            parser.error(f"--from-json {args.from_json}: a quick run's results would overwrite the committed "
+                         f"full-suite results; choose another folder with --out")
+        save(res, pathlib.Path(args.out))
+        print(res["table"])
         return 0
     start = time.perf_counter()
     res = dict(quick=args.quick, command="python benchmarks/run.py" + (" --quick" if args.quick else ""),
                machine=machine())
+    # --quick: the two cases that only wait for processes of their own run one after the other
+    # beside the others, two at a time on the machine (as bench_scaling's quick horizon points).
+    beside = concurrent.futures.ThreadPoolExecutor(1) if args.quick else None
+    later = {} if beside is None else {"sensitivity": beside.submit(_optional, "bench_sensitivity", True),
+                                       "calibration": beside.submit(bench_calibration.run, True)}
     res["alternatives"] = bench_alternatives.run(args.quick)
     res["scaling"] = bench_scaling.run(args.quick)
-    if not args.quick:
-        res["bench_trajectory"] = _optional("bench_trajectory", args.quick)
-        res["bench_sweep"] = _optional("bench_sweep", args.quick)
-    else:
-        res["bench_trajectory"] = res["bench_sweep"] = dict(skipped="not run in --quick (time budget)")
+    res["bench_trajectory"] = _optional("bench_trajectory", args.quick)
+    res["bench_sweep"] = (dict(skipped="not run in --quick: its 64-point sweep is bench_devices' and its "
+                               "gradient memory is about a 2e6-step run") if args.quick
+                          else _optional("bench_sweep", args.quick))
     done = [r for r in res["scaling"]["sweep"]["rows"] if "param_steps_per_s" in r]
     blocked = (res["bench_sweep"].get("throughput") or {}).get("wormjax_param_steps_per_s")
     res["limit"] = bench_limit.run(args.quick, wormjax_steps_per_s=res["alternatives"]["wormjax"]["steps_per_s"],
@@ -311,18 +416,14 @@ def main(argv=None) -> int:
     res["devices"] = bench_devices.run(args.quick)
     res["steady"] = bench_steady.run(args.quick)
     res["contact"] = bench_contact.run(args.quick)
-    res["sensitivity"] = _optional("bench_sensitivity", args.quick)
-    res["calibration"] = bench_calibration.run(args.quick)
-    res["targets"] = targets(res)
+    res["sensitivity"] = later["sensitivity"].result() if later else _optional("bench_sensitivity", args.quick)
+    res["calibration"] = later["calibration"].result() if later else bench_calibration.run(args.quick)
     res["wall_s"] = time.perf_counter() - start
-    text = table(res)
-    res["table"] = text
+    res["load_average_1min_at_end"] = os.getloadavg()[0]
     out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    wormjax._app.output.write_json(out / "latest.json", res)
-    figure(res, out / "latest.png")
-    print(text)
-    print(f"\n{res['command']}: {res['wall_s']:.0f} s; wrote {out / 'latest.json'} and {out / 'latest.png'}")
+    written = save(res, out)
+    print(res["table"])
+    print(f"\n{res['command']}: {res['wall_s']:.0f} s; wrote " + ", ".join(str(p) for p in written))
     return 0
 
 

@@ -1,5 +1,6 @@
 """Smoke test of the benchmark suite's code paths on tiny sizes (no timing assertions)."""
 
+import json
 import math
 import pathlib
 import sys
@@ -177,3 +178,55 @@ def test_rules_are_switched_off_and_back():
         assert bench_rules._adjoints._block_chain is bench_rules._adjoints.chain_forward
     assert all(getattr(module, attr) is value for (module, attr), value in before.items())
     assert "_fold" in program()
+
+
+def _section(readme: str) -> str:
+    return readme.split(suite.TABLE_START, 1)[1].split(suite.TABLE_END, 1)[0]
+
+
+def test_readme_section_is_the_table_of_the_committed_results():
+    """benchmarks/README.md's generated section holds table() of benchmarks/results/latest.json,
+    the table that run stored beside its figures, and the full run's command."""
+    res = json.loads((suite.RESULTS / "latest.json").read_text())
+    section = _section(suite.README.read_text())
+    block = section.split("```text\n", 1)[1].rsplit("\n```", 1)[0]
+    assert block == suite.table(res) == res["table"]
+    assert f"`{res['command']}` on {res['machine']['date']}" in section
+    assert res["command"] == "python benchmarks/run.py" and not res["quick"]
+
+
+def test_only_a_full_run_into_the_results_folder_redraws_the_readme_section(tmp_path, monkeypatch, capsys):
+    saved = suite.RESULTS / "latest.json"
+    res = json.loads(saved.read_text())
+    readme = tmp_path / "README.md"
+    text = f"# Benchmarks\n\nbefore\n{suite.TABLE_START}\nold table\n{suite.TABLE_END}\nafter\n"
+    readme.write_text(text)
+    monkeypatch.setattr(suite, "README", readme)
+    monkeypatch.setattr(suite, "RESULTS", tmp_path / "results")
+
+    suite.save(dict(res, quick=True), tmp_path / "quick")
+    suite.save(dict(res), tmp_path / "elsewhere")
+    assert readme.read_text() == text and (tmp_path / "elsewhere" / "latest.json").exists()
+
+    quick_json = tmp_path / "quick" / "latest.json"
+    with pytest.raises(SystemExit) as exc:
+        suite.main(["--from-json", str(quick_json), "--out", str(tmp_path / "results")])
+    assert exc.value.code == 2 and "quick run's results" in capsys.readouterr().err
+    assert not (tmp_path / "results").exists() and readme.read_text() == text
+
+    assert suite.main(["--from-json", str(saved), "--out", str(tmp_path / "results")]) == 0
+    new = readme.read_text()
+    assert new.startswith(f"# Benchmarks\n\nbefore\n{suite.TABLE_START}\n") and new.endswith(f"{suite.TABLE_END}\nafter\n")
+    assert "old table" not in new and suite.table(res) in _section(new)
+    assert json.loads((tmp_path / "results" / "latest.json").read_text())["table"] == suite.table(res)
+
+
+def test_a_readme_without_its_markers_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# Benchmarks\n{suite.TABLE_END}\n{suite.TABLE_START}\n")
+    monkeypatch.setattr(suite, "README", readme)
+    monkeypatch.setattr(suite, "RESULTS", tmp_path / "results")
+    res = json.loads((pathlib.Path(ROOT) / "benchmarks" / "results" / "latest.json").read_text())
+    with pytest.raises(ValueError, match="once each, in that order"):
+        suite.save(res, tmp_path / "results")
+    assert not (tmp_path / "results").exists()

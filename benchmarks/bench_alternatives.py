@@ -373,7 +373,7 @@ def run(quick: bool = False, sizes: dict | None = None) -> dict:
     """All cases side by side; ``sizes`` overrides the horizons (used by the smoke test)."""
     s = dict(t_end=0.2 if quick else 2.0, numpy_steps=1_000 if quick else 10_000,
              numba_steps=20_000 if quick else 200_000, ross_steps=1_000 if quick else 10_000,
-             ivp_horizon=0.035 if quick else 0.045, ivp_limit=3.0 if quick else 40.0,
+             ivp_horizon=0.035 if quick else 0.045, ivp_limit=5.0 if quick else 40.0,
              repeats=2 if quick else 3)
     s.update(sizes or {})
     params, assembly = paper()

@@ -123,7 +123,7 @@ def sweep(quick: bool, batches=(1, 8, 64, 512), t_end=None, repeats=None, timeou
     vmapped run do not finish: they are reported as such rather than stalling the suite)."""
     t_end = (0.01 if quick else 0.1) if t_end is None else t_end
     repeats = (1 if quick else 3) if repeats is None else repeats
-    timeout = (15.0 if quick else 60.0) if timeout is None else timeout
+    timeout = 60.0 if timeout is None else timeout
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
     rows = []
     for b in batches:

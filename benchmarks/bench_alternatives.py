@@ -394,6 +394,8 @@ def run(quick: bool = False, sizes: dict | None = None) -> dict:
             if "peaks" in r:
                 r["max_rel_diff_vs_wormjax_newmark"] = relative_difference(r["peaks"], ref)
             out[f"solve_ivp_{method}"] = r
+        if quick:
+            out["solve_ivp_Radau"] = dict(skipped="not run in --quick (time budget)")
         rtol = out["solve_ivp_DOP853"].get("rtol", 1e-9)
         r = (dict(skipped="not run in --quick (time budget)") if quick
              else case_diffrax(d, s["ivp_horizon"], rtol))

@@ -71,9 +71,9 @@ def run(quick: bool = False) -> dict:
              "sweep_gradients (batch 512)": (512, 8000, "gradient"),
              "sweep_gradients (batch 64, 2000 steps/period)": (64, 2000, "gradient"),
              "sweep, values only (batch 64)": (64, 8000, "forward")}
-    if quick:   # the plain call and its forward sweep: the gradients' cost side by side
-        cases = {name: case for name, case in cases.items() if case[:2] == (64, 8000)}
-    rows = {name: _case(base, *settings) for name, settings in cases.items()}
+    # --quick: the plain call and its forward sweep, the gradients' cost side by side
+    rows = {name: (dict(skipped="not run in --quick (time budget)") if quick and settings[:2] != (64, 8000)
+                   else _case(base, *settings)) for name, settings in cases.items()}
     return dict(saltelli_base=base, target_states=TARGET_STATES, target_s=TARGET_S, cases=rows)
 
 
@@ -81,8 +81,8 @@ def report(res: dict) -> str:
     lines = [f"Saltelli plan N = {res['saltelli_base']} over 5 parameters, gradients w.r.t. mu, k_w, k_g; "
              f"scaled to {res['target_states']} states (target {res['target_s']:g} s with compilation)"]
     for name, r in res["cases"].items():
-        if "error" in r:
-            lines.append(f"  {name}: error {r['error'][-200:]}")
+        if "error" in r or "skipped" in r:
+            lines.append(f"  {name}: {r['skipped'] if 'skipped' in r else 'error ' + r['error'][-200:]}")
             continue
         lines.append(f"  {name}: {r['states']} states, compile {r['compile_s']:.1f} s, run {r['run_s']:.2f} s "
                      f"({1e3 * r['run_s'] / r['states']:.2f} ms/state) -> {r['scaled_wall_s']:.0f} s for "

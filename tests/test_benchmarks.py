@@ -230,3 +230,15 @@ def test_a_readme_without_its_markers_is_refused_before_anything_is_written(tmp_
     with pytest.raises(ValueError, match="once each, in that order"):
         suite.save(res, tmp_path / "results")
     assert not (tmp_path / "results").exists()
+
+
+def test_the_table_lists_what_a_run_left_out():
+    res = {"alternatives": {"wormjax": dict(steps=10, compile_s=1.0, run_s=0.1, steps_per_s=100.0),
+                            "ross": dict(skipped="not installed")},
+           "bench_sweep": dict(skipped="not run in --quick"),
+           "devices": {"points": 64, "steps": 100, "t_end": 0.001, "dt": 1e-5, "numpy_s": 2.0,
+                       "cases": {"2 processes": dict(error="Traceback (most recent call last):\nRuntimeError: port")}}}
+    text = suite.table(res)
+    left_out = text.split("Not run in this run\n", 1)[1].split("\n\n", 1)[0].splitlines()
+    assert left_out == ["  alternatives: ross: not installed", "  bench_sweep: not run in --quick",
+                        "  devices: cases: 2 processes: error: RuntimeError: port"]

@@ -20,12 +20,13 @@ the same sweep on 1 and 2 CPU devices and in two processes with jax.distributed
 reductions and with a decimated history (bench_trajectory); the contact laws' step cost against
 the linear mesh (bench_contact); the values and gradients of a Saltelli plan's operating states
 (bench_sensitivity); a calibration of mu and k_g to a 0.3 s history from rest
-(bench_calibration). Compile time is reported apart everywhere; every ratio is measured side
-by side in the same run (best of k).
+(bench_calibration); the command line's estimates against its wall time (bench_cli).
+Compile time is reported apart everywhere; every ratio is measured side by side in the same
+run (best of k).
 
-``--quick`` runs every case at a small size with fewer repeats, and the two cases that only
-wait for processes of their own (bench_sensitivity, bench_calibration) one after the other
-beside the others, two at a time on the machine; it leaves out bench_sweep (its 64-point
+``--quick`` runs every case at a small size with fewer repeats, and the cases that only wait
+for processes of their own (bench_sensitivity, bench_calibration, bench_cli) one after the
+other beside the others, two at a time on the machine; it leaves out bench_sweep (its 64-point
 sweep is bench_devices', its memory case is about a 2e6-step gradient). The table's "Not run
 in this run" lists what a run left out.
 """
@@ -51,9 +52,9 @@ import jax  # noqa: E402
 import wormjax  # noqa: E402,F401
 import wormjax._app.output  # noqa: E402
 from wormjax._design import devices  # noqa: E402
-from benchmarks import (bench_alternatives, bench_calibration, bench_contact, bench_devices,  # noqa: E402
-                        bench_limit, bench_scaling, bench_sensitivity, bench_steady, bench_sweep,
-                        bench_trajectory)
+from benchmarks import (bench_alternatives, bench_calibration, bench_cli, bench_contact,  # noqa: E402
+                        bench_devices, bench_limit, bench_scaling, bench_sensitivity, bench_steady,
+                        bench_sweep, bench_trajectory)
 
 RESULTS = ROOT / "benchmarks" / "results"
 QUICK_RESULTS = ROOT / "benchmarks" / "results" / "quick"   # git-ignored scratch: --quick never touches latest.*
@@ -140,6 +141,10 @@ def targets(res: dict) -> list[dict]:
     cal = res.get("calibration") or {}
     if cal.get("record_s") == 0.3:
         add("calibration of 2 parameters to a 0.3 s history from rest, wall s", cal.get("wall_s"), 60.0, "<=", " s")
+    cl = res.get("cli") or {}
+    if cl.get("calls"):
+        add(f"command-line calls within a factor of {cl['factor']:g} of their estimate (bench_cli)",
+            cl["within_factor"] / cl["calls"], 1.0, ">=", "")
     mem = sw.get("gradient_memory") or {}
     if "peak_rss_MB" in mem:
         add(f"peak memory, {mem['steps']}-step gradient (bench_sweep)", mem["peak_rss_MB"] / 1024, 2.0, "<=", " GB")
@@ -264,6 +269,11 @@ def table(res: dict) -> str:
         lines.append("")
         lines.append("Calibration (bench_calibration, a fresh process)")
         lines.append("  " + bench_calibration.report(cal))
+    cl = res.get("cli")
+    if cl and "rows" in cl:
+        lines.append("")
+        lines.append("The command line's estimates against its wall time (bench_cli, fresh processes)")
+        lines.extend("  " + line for line in bench_cli.report(cl).splitlines())
     for key, module in (("bench_trajectory", bench_trajectory), ("bench_sweep", bench_sweep)):
         r = res.get(key)
         if r and "skipped" not in r and "error" not in r:
@@ -397,11 +407,12 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     res = dict(quick=args.quick, command="python benchmarks/run.py" + (" --quick" if args.quick else ""),
                machine=machine())
-    # --quick: the two cases that only wait for processes of their own run one after the other
+    # --quick: the cases that only wait for processes of their own run one after the other
     # beside the others, two at a time on the machine (as bench_scaling's quick horizon points).
     beside = concurrent.futures.ThreadPoolExecutor(1) if args.quick else None
     later = {} if beside is None else {"sensitivity": beside.submit(_optional, "bench_sensitivity", True),
-                                       "calibration": beside.submit(bench_calibration.run, True)}
+                                       "calibration": beside.submit(bench_calibration.run, True),
+                                       "cli": beside.submit(bench_cli.run, True)}
     res["alternatives"] = bench_alternatives.run(args.quick)
     res["scaling"] = bench_scaling.run(args.quick)
     res["bench_trajectory"] = _optional("bench_trajectory", args.quick)
@@ -418,6 +429,7 @@ def main(argv=None) -> int:
     res["contact"] = bench_contact.run(args.quick)
     res["sensitivity"] = later["sensitivity"].result() if later else _optional("bench_sensitivity", args.quick)
     res["calibration"] = later["calibration"].result() if later else bench_calibration.run(args.quick)
+    res["cli"] = later["cli"].result() if later else bench_cli.run(args.quick)
     res["wall_s"] = time.perf_counter() - start
     res["load_average_1min_at_end"] = os.getloadavg()[0]
     out = pathlib.Path(args.out)

@@ -109,7 +109,7 @@ def _study(args, folder) -> int:
              f"(seed {SEED}). Each case fits mu and k_g from the preset's values (mu = {float(base.mu)}, "
              f"k_g = {float(base.k_g):g} N/m), the noise estimated from the residuals; 95 % intervals from the "
              "Gauss-Newton covariance in log-parameters.", "",
-             "| case | record [s] | channels | values | mu [95 % interval] | k_g [N/m] [95 % interval] | "
+             "| case | record [s] | channels | values | mu (95 % interval) | k_g [N/m] (95 % interval) | "
              "half-width mu, k_g [%] | correlation | covers both | wall [s] |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:

@@ -278,10 +278,13 @@ def calibrate(params, data, fit=("mu", "k_g"), *, bounds=None, starts: int = 1, 
             where the fit is multimodal.
         dt: the time step (s) of the runs (default :data:`wormjax._defaults.DT`); a steady
             record's period is round(T / dt) steps, a speed response's at its slowest speed.
-        formulation, contact, gamma, beta: as :func:`wormjax.simulate` (a contact law for
-            histories from rest only).
-        max_steps, rtol, atol: Levenberg-Marquardt's step limit and tolerances (on z and
-            on the cost).
+        formulation: the mesh formulation, as :func:`wormjax.simulate`.
+        contact: the contact law, as :func:`wormjax.simulate` (for histories from rest only).
+        gamma: Newmark's gamma, as :func:`wormjax.simulate`.
+        beta: Newmark's beta, as :func:`wormjax.simulate`.
+        max_steps: Levenberg-Marquardt's step limit.
+        rtol: its relative tolerance (on z and on the cost).
+        atol: its absolute tolerance (on z and on the cost).
         progress: callable(done, total, record) after each solve.
 
     Returns:

@@ -334,10 +334,16 @@ def global_sensitivity(params, ranges: dict, metric: str = "peak:theta_gy", *, m
             trajectories r (r (D + 1) evaluations) or DGSM points N (N gradients);
             default :data:`DEFAULT_SAMPLES`.
         seed: seed of the plan and of the bootstrap: the same seed gives the same result.
-        num_levels: Morris's grid levels (even). conf_level, resamples: the intervals.
-        dt, steps_per_period, formulation, contact: the operating state, as
-            :func:`wormjax.metrics`.
-        batch_size, shard, progress: as :func:`wormjax.sweep`.
+        num_levels: Morris's grid levels (even).
+        conf_level: the level of the intervals.
+        resamples: the bootstrap's resamples for the intervals.
+        dt: the operating state's step, as :func:`wormjax.metrics`.
+        steps_per_period: the operating state's steps per period, as :func:`wormjax.metrics`.
+        formulation: the mesh formulation, as :func:`wormjax.metrics`.
+        contact: the contact law, as :func:`wormjax.metrics`.
+        batch_size: as :func:`wormjax.sweep`.
+        shard: as :func:`wormjax.sweep`.
+        progress: as :func:`wormjax.sweep`.
 
     Returns:
         A :class:`SensitivityResult`. Bad input raises ValueError naming it before any

@@ -76,10 +76,11 @@ def test_a_second_call_loads_the_programs_and_a_corrupt_cache_warns_once(tmp_pat
     entries = sorted(p.name for p in cache.iterdir())
     assert entries, "the first call kept no program"
     second = _check(cache)
-    assert second.returncode == 0 and second.stderr == ""
+    assert second.returncode == 0 and "warning" not in second.stderr, second.stderr   # stages only
     assert sorted(p.name for p in cache.iterdir()) == entries   # every program loaded, none compiled anew
     for path in cache.iterdir():
-        path.write_bytes(b"garbage")
+        if path.is_file():   # the programs (wormjax-runs/ holds the command line's record of runs)
+            path.write_bytes(b"garbage")
     third = _check(cache)
     assert third.returncode == 0 and third.stdout == first.stdout
     assert third.stderr.count("warning") == 1 and "compilation cache failed" in third.stderr, third.stderr

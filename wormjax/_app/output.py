@@ -350,6 +350,7 @@ def sigterm_as_interrupt(arrived: list | None = None):
         That list: empty unless the block was interrupted or terminated.
     """
     import signal
+    import sys
     import threading
 
     arrived = [] if arrived is None else arrived
@@ -363,13 +364,20 @@ def sigterm_as_interrupt(arrived: list | None = None):
         arrived.append(signum)
         raise KeyboardInterrupt
 
+    def unraisable(info):
+        # the interrupt raised where Python ignores it is recorded in ``arrived``: no traceback
+        if not (arrived and info.exc_type is KeyboardInterrupt):
+            previous_hook(info)
+
     previous = signal.signal(signal.SIGTERM, handler)
     previous_int = signal.getsignal(signal.SIGINT)
     if previous_int is signal.default_int_handler:   # a handler of the caller's own is kept
         signal.signal(signal.SIGINT, handler)
+    previous_hook, sys.unraisablehook = sys.unraisablehook, unraisable
     try:
         yield arrived
     finally:
+        sys.unraisablehook = previous_hook
         signal.signal(signal.SIGTERM, previous)
         if previous_int is signal.default_int_handler:
             signal.signal(signal.SIGINT, previous_int)

@@ -135,9 +135,14 @@ def targets(res: dict) -> list[dict]:
     for law in ("one_sided", "backlash"):
         add(f"{law} run / linear run per step (simulate, history off)",
             ((ct.get("simulate") or {}).get(law) or {}).get("ratio"), 1.5, "<=")
-    plain = ((res.get("sensitivity") or {}).get("cases") or {}).get("sweep_gradients (batch 64)") or {}
-    add("57,344 states with gradients (bench_sensitivity, scaled), wall s", plain.get("scaled_wall_s"), 60.0, "<=",
-        " s")
+    sens = res.get("sensitivity") or {}
+    full = sens.get("target_run") or {}
+    if "wall_s" in full:
+        add("57,344 states with gradients (bench_sensitivity), wall s", full["wall_s"], 60.0, "<=", " s")
+    else:
+        plain = (sens.get("cases") or {}).get("sweep_gradients (default batch)") or {}
+        add("57,344 states with gradients (bench_sensitivity, scaled), wall s", plain.get("scaled_wall_s"), 60.0,
+            "<=", " s")
     cal = res.get("calibration") or {}
     if cal.get("record_s") == 0.3:
         add("calibration of 2 parameters to a 0.3 s history from rest, wall s", cal.get("wall_s"), 60.0, "<=", " s")

@@ -105,6 +105,18 @@ def test_sweep_and_its_gradients_equal_single_runs(paper):
         float(wormjax.floquet_radius(paper.replace(mu=0.05), **FAST)), rel=1e-12)
 
 
+def test_a_sweep_in_several_batches_keeps_the_points_in_order(paper):
+    """Batches run ahead of their results: the points and progress still come back in order."""
+    mus = [0.03, 0.04, 0.05, 0.06, 0.07]
+    seen = []
+    r = wormjax.sweep(paper, {"mu": mus}, metrics=("efficiency",), batch_size=2,
+                      progress=lambda frac, done, total: seen.append((done, total)))
+    assert seen == [(2, 5), (4, 5), (5, 5)]
+    for i, mu in enumerate(mus):
+        (single,) = wormjax.metrics(paper.replace(mu=mu), ("efficiency",))
+        assert float(r.metrics["efficiency"][i]) == pytest.approx(float(single), rel=1e-12)
+
+
 def test_tune_lowers_the_smooth_peak_within_its_bounds(paper):
     r = wormjax.tune(paper, ["k_g"], iterations=2, **FAST)
     assert len(r.path) == 3 and r.stopped is None

@@ -66,7 +66,7 @@ def test_a_wide_batch_runs_in_short_chunks_with_the_same_results(paper):
     mus = list(np.linspace(0.03, 0.07, 32))
     names = ("peak:y2", "rms:theta_gx")
     kw = dict(KW, t_end=0.1)
-    r = S.sweep(paper, {"mu": mus}, metrics=names, **kw)
+    r = S.sweep(paper, {"mu": mus}, metrics=names, batch_size=32, **kw)
     designs = -(-32 // len(jax.devices()))
     chunk = wormjax._integrate.plan.default_chunk(10_000, designs=designs)
     assert r.settings["chunk_steps"] == chunk < wormjax._integrate.plan.default_chunk(10_000)

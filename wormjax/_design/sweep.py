@@ -30,6 +30,7 @@ Example:
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import itertools
@@ -53,7 +54,12 @@ from wormjax._integrate import plan as _plan
 
 MODES = ("grid", "zip")
 DEFAULT_METRICS = _defaults.SWEEP_METRICS
-DEFAULT_BATCH_SIZE = 64
+# Designs each device runs at once by default: a device's arrays of that many designs stay
+# in its core's cache; the gradient of the operating state runs about twice as fast per
+# design as with 32 (benchmarks/bench_sensitivity.py).
+DESIGNS_PER_DEVICE = 16
+# Batches dispatched before the oldest one's results are read back.
+RUN_AHEAD = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,9 +241,9 @@ def _pad(points, multiple):
     return points, b
 
 
-def _batches(n_points, batch_size):
+def _batches(n_points, batch_size, shard=True):
     if batch_size is None:
-        batch_size = min(n_points, DEFAULT_BATCH_SIZE)
+        batch_size = min(n_points, DESIGNS_PER_DEVICE * len(_devices(shard)))
     if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
         raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
     return [(s, min(s + int(batch_size), n_points)) for s in range(0, n_points, int(batch_size))]
@@ -345,11 +351,19 @@ def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
     multiple = len(devices)
     mesh = jax.sharding.Mesh(np.array(devices), ("batch",)) if multiple > 1 else None
     processes = mesh is not None and jax.process_count() > 1
-    spans = _batches(points.shape[0], batch_size)
+    spans = _batches(points.shape[0], batch_size, shard)
     # Every batch padded to the first one's size: one compiled program for the whole sweep
     # (a shorter last batch would compile a second one).
     width = -(-(spans[0][1] - spans[0][0]) // multiple) * multiple
-    outs = []
+    outs, pending = [], collections.deque()
+
+    def collect():
+        i, e, b, res = pending.popleft()
+        res = _gather(res) if processes else jax.tree_util.tree_map(np.asarray, res)
+        outs.append(jax.tree_util.tree_map(lambda x: x[:b], res))
+        if progress is not None:
+            progress((i + 1) / len(spans), e, points.shape[0])
+
     for i, (s, e) in enumerate(spans):
         block, b = _pad(points[s:e], width)
         if processes:
@@ -357,11 +371,13 @@ def _evaluate(vfn, params, names, points, *, batch_size, shard, progress):
         else:
             batch = dataclasses.replace(params, **{n: jnp.asarray(block[:, j], dtype=jnp.float64)
                                                    for j, n in enumerate(names)})
-        res = vfn(batch, names=names, mesh=mesh)
-        res = _gather(res) if processes else jax.tree_util.tree_map(np.asarray, res)
-        outs.append(jax.tree_util.tree_map(lambda x: x[:b], res))
-        if progress is not None:
-            progress((i + 1) / len(spans), e, points.shape[0])
+        # Dispatched ahead of the results read back: the devices run the next batch
+        # while this process prepares one and copies another's results.
+        pending.append((i, e, b, vfn(batch, names=names, mesh=mesh)))
+        if len(pending) > RUN_AHEAD:
+            collect()
+    while pending:
+        collect()
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
 
@@ -414,7 +430,7 @@ def _devices(shard):
 def _designs_per_device(batch_size, n_points, shard) -> int:
     """The designs each device runs at once: the first batch (:func:`_batches`, which names
     a bad batch_size) split over the devices, as :func:`_evaluate` pads and splits it."""
-    start, end = _batches(n_points, batch_size)[0]
+    start, end = _batches(n_points, batch_size, shard)[0]
     return -(-(end - start) // len(_devices(shard)))
 
 
@@ -455,7 +471,7 @@ def sweep(params, values: dict, *, metrics=DEFAULT_METRICS, mode: str = "grid",
         sharpness: as :func:`wormjax.metrics`.
         chunk_steps: as :func:`wormjax.metrics`.
         adjoint: as :func:`wormjax.metrics`.
-        batch_size: points per vmapped call (default min(P, 64)).
+        batch_size: points per vmapped call (default min(P, 16 per device)).
         shard: spread each batch over ``jax.devices()`` (all processes' devices under ``jax.distributed``;
             shard=False runs every point on this process's first device).
         progress: callable(fraction, points_done, total) after each batch.

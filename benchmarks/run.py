@@ -1,7 +1,7 @@
 """The whole benchmark suite in one command.
 
     python benchmarks/run.py            # full suite
-    python benchmarks/run.py --quick    # smaller sizes: 351 s wall on 2 CPUs at load 7.5
+    python benchmarks/run.py --quick    # smaller sizes: 197 s wall on 2 idle CPUs
     python benchmarks/run.py --from-json benchmarks/results/latest.json   # redraw a saved run
 
 Prints a table, writes every figure with the machine, CPU count, jax version, date and load
@@ -67,7 +67,7 @@ TARGETS = dict(trajectory_vs_numpy=50.0, sweep64_vs_numpy=50.0, gradient_over_fo
 
 
 def _optional(name, quick):
-    """run(quick) of another engineer's bench module, if it is there."""
+    """run(quick) of a bench module, reported as skipped where it is missing."""
     try:
         module = __import__(f"benchmarks.{name}", fromlist=["run"])
     except ImportError as exc:
@@ -415,32 +415,49 @@ def main(argv=None) -> int:
     # --quick: the cases that only wait for processes of their own run one after the other
     # beside the others, two at a time on the machine (as bench_scaling's quick horizon points).
     beside = concurrent.futures.ThreadPoolExecutor(1) if args.quick else None
-    later = {} if beside is None else {"sensitivity": beside.submit(_optional, "bench_sensitivity", True),
-                                       "calibration": beside.submit(bench_calibration.run, True),
-                                       "cli": beside.submit(bench_cli.run, True)}
-    res["alternatives"] = bench_alternatives.run(args.quick)
-    res["scaling"] = bench_scaling.run(args.quick)
-    res["bench_trajectory"] = _optional("bench_trajectory", args.quick)
+    walls = {}
+
+    def timed(name, fn, *fn_args, **fn_kwargs):
+        begin = time.perf_counter()
+        try:
+            return fn(*fn_args, **fn_kwargs)
+        finally:
+            walls[name] = time.perf_counter() - begin
+
+    later = {} if beside is None else {
+        "sensitivity": beside.submit(timed, "sensitivity", _optional, "bench_sensitivity", True),
+        "calibration": beside.submit(timed, "calibration", bench_calibration.run, True),
+        "cli": beside.submit(timed, "cli", bench_cli.run, True)}
+    res["alternatives"] = timed("alternatives", bench_alternatives.run, args.quick)
+    res["scaling"] = timed("scaling", bench_scaling.run, args.quick)
+    res["bench_trajectory"] = timed("bench_trajectory", _optional, "bench_trajectory", args.quick)
     res["bench_sweep"] = (dict(skipped="not run in --quick: its 64-point sweep is bench_devices' and its "
                                "gradient memory is about a 2e6-step run") if args.quick
-                          else _optional("bench_sweep", args.quick))
+                          else timed("bench_sweep", _optional, "bench_sweep", args.quick))
     done = [r for r in res["scaling"]["sweep"]["rows"] if "param_steps_per_s" in r]
     blocked = (res["bench_sweep"].get("throughput") or {}).get("wormjax_param_steps_per_s")
-    res["limit"] = bench_limit.run(args.quick, wormjax_steps_per_s=res["alternatives"]["wormjax"]["steps_per_s"],
-                                   sweep_param_steps_per_s=max(r["param_steps_per_s"] for r in done) if done else None,
-                                   block_sweep_param_steps_per_s=blocked)
-    res["devices"] = bench_devices.run(args.quick)
-    res["steady"] = bench_steady.run(args.quick)
-    res["contact"] = bench_contact.run(args.quick)
-    res["sensitivity"] = later["sensitivity"].result() if later else _optional("bench_sensitivity", args.quick)
-    res["calibration"] = later["calibration"].result() if later else bench_calibration.run(args.quick)
-    res["cli"] = later["cli"].result() if later else bench_cli.run(args.quick)
+    res["limit"] = timed("limit", bench_limit.run, args.quick,
+                         wormjax_steps_per_s=res["alternatives"]["wormjax"]["steps_per_s"],
+                         sweep_param_steps_per_s=max(r["param_steps_per_s"] for r in done) if done else None,
+                         block_sweep_param_steps_per_s=blocked)
+    res["devices"] = timed("devices", bench_devices.run, args.quick)
+    res["steady"] = timed("steady", bench_steady.run, args.quick)
+    res["contact"] = timed("contact", bench_contact.run, args.quick)
+    res["sensitivity"] = (later["sensitivity"].result() if later
+                          else timed("sensitivity", _optional, "bench_sensitivity", args.quick))
+    res["calibration"] = later["calibration"].result() if later else timed("calibration", bench_calibration.run,
+                                                                           args.quick)
+    res["cli"] = later["cli"].result() if later else timed("cli", bench_cli.run, args.quick)
+    res["section_wall_s"] = dict(walls)
     res["wall_s"] = time.perf_counter() - start
     res["load_average_1min_at_end"] = os.getloadavg()[0]
     out = pathlib.Path(args.out)
     written = save(res, out)
     print(res["table"])
-    print(f"\n{res['command']}: {res['wall_s']:.0f} s; wrote " + ", ".join(str(p) for p in written))
+    print(f"\n{res['command']}: {res['wall_s']:.0f} s ("
+          + ", ".join(f"{k} {v:.0f} s" for k, v in res["section_wall_s"].items())
+          + ("; sensitivity, calibration and cli beside the others" if args.quick else "")
+          + "); wrote " + ", ".join(str(p) for p in written))
     return 0
 
 

@@ -57,9 +57,9 @@ FIXED_COSTS = {
     "check:files": (0.2, 0.2),
 }
 SIMULATE_STEP_COST = 5e-7  # s per step of a run from rest with histories kept
-# A sweep point's value and gradient (sweep_gradients) in forward points: about 5x
-# (benchmarks/bench_sensitivity.py, both measured side by side).
-SWEEP_GRADIENT_COST = 5.0
+# A sweep point's value and gradient (sweep_gradients) in forward points: about 4x
+# (benchmarks/bench_sensitivity.py, both measured side by side: 1.01 and 0.27 ms a state).
+SWEEP_GRADIENT_COST = 4.0
 SWEEP_STEP_COST = 2e-7  # s per step and point of a sweep of runs from rest
 STEADY_STEP_COST = 3.5e-7  # s per step of one mesh period and point of a steady sweep or speed response
 TUNE_STEP_COST = 4e-5  # s per step of the objective, per iteration (value, gradient and Floquet radius)

@@ -73,9 +73,10 @@ def test_morris_of_a_linear_function_is_its_slopes_over_the_ranges():
     X = sensitivity.sample_plan("morris", ranges, 20, 3)
     m = sensitivity.estimate("morris", ranges, X, X @ slopes, seed=3)
     widths = np.array([b - a for a, b in ranges.values()])
-    for name, expected in zip(ranges, np.abs(slopes) * widths):
-        assert m["mu_star"][name] == pytest.approx(expected, rel=1e-9)
-        assert m["sigma"][name] == pytest.approx(0.0, abs=1e-9 * expected)
+    for name, expected in zip(ranges, slopes * widths):
+        assert m["mu"][name] == pytest.approx(expected, rel=1e-9)            # signed: b lowers it
+        assert m["mu_star"][name] == pytest.approx(abs(expected), rel=1e-9)
+        assert m["sigma"][name] == pytest.approx(0.0, abs=1e-9 * abs(expected))
 
 
 @pytest.mark.parametrize("method,samples", [("sobol", 64), ("morris", 16), ("dgsm", 64)])
@@ -91,7 +92,7 @@ def test_unstable_designs_leave_their_unit_out_and_are_counted(method, samples):
     s = sensitivity.estimate(method, BOX, X, Y, G, seed=4)
     units = len(Y) // per
     assert (s["unstable"], s["dropped"], s["kept"]) == (4, 3 if per > 1 else 4, units - (3 if per > 1 else 4))
-    for values in (v for k, v in s.items() if k in ("first_order", "total_order", "mu_star", "sigma", "nu")):
+    for values in (v for k, v in s.items() if k in ("first_order", "total_order", "mu", "mu_star", "sigma", "nu")):
         assert all(math.isfinite(x) for x in values.values())
     if method == "sobol":
         keep = np.ones(units, bool)

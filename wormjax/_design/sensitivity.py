@@ -10,10 +10,11 @@ the vmapped, sharded sweep (:func:`wormjax._design.sweep.sweep` in zip mode, or
   Sobol sequence), ``N (D + 2)`` evaluations; first-order and total indices by the
   Saltelli and Jansen estimators (``SALib.analyze.sobol``), intervals by bootstrap.
 - ``"morris"``: ``samples`` = r trajectories of ``D + 1`` points on a grid of
-  ``num_levels``; mu* (mean |elementary effect|) and sigma (their standard deviation) of
+  ``num_levels``; mu (mean elementary effect, its sign the direction of the effect), mu*
+  (mean |elementary effect|) and sigma (their standard deviation) of
   ``SALib.analyze.morris``, in the metric's unit per unit of the scaled input (the range
-  mapped to [0, 1]); mu*'s interval is SALib's bootstrap, sigma's a bootstrap over the
-  trajectories.
+  mapped to [0, 1]); mu*'s interval is SALib's bootstrap, mu's and sigma's a bootstrap over
+  the trajectories.
 - ``"dgsm"``: ``samples`` = N Latin-hypercube points with exact gradients (reverse mode
   through the operating state); ``nu_i = E[(df/dx_i)^2]`` and the bound of Sobol and
   Kucherenko (2009) on the total index of a uniform input,
@@ -74,7 +75,7 @@ class SensitivityResult:
     (dgsm only, else None).
 
     Measures (name -> float; each ``*_ci`` name -> (low, high)), empty where the method
-    does not estimate them: ``first_order``, ``total_order`` (sobol); ``mu_star``,
+    does not estimate them: ``first_order``, ``total_order`` (sobol); ``mu``, ``mu_star``,
     ``sigma`` (morris); ``nu`` and ``total_order_bound`` (dgsm).
 
     unstable: evaluations with a NaN metric; dropped, kept: the estimator's units left
@@ -95,6 +96,8 @@ class SensitivityResult:
     first_order_ci: dict = dataclasses.field(default_factory=dict)
     total_order: dict = dataclasses.field(default_factory=dict)
     total_order_ci: dict = dataclasses.field(default_factory=dict)
+    mu: dict = dataclasses.field(default_factory=dict)
+    mu_ci: dict = dataclasses.field(default_factory=dict)
     mu_star: dict = dataclasses.field(default_factory=dict)
     mu_star_ci: dict = dataclasses.field(default_factory=dict)
     sigma: dict = dataclasses.field(default_factory=dict)
@@ -115,7 +118,7 @@ class SensitivityResult:
 
     def measures(self) -> dict:
         """The measures the method estimates: name of the measure -> {input: value}."""
-        keys = {"sobol": ("first_order", "total_order"), "morris": ("mu_star", "sigma"),
+        keys = {"sobol": ("first_order", "total_order"), "morris": ("mu", "mu_star", "sigma"),
                 "dgsm": ("nu", "total_order_bound")}[self.method]
         return {k: getattr(self, k) for k in keys}
 
@@ -259,7 +262,7 @@ def estimate(method: str, ranges: dict, points, values, gradients=None, *, seed:
     out["variance"] = float(np.var(Y, ddof=1)) if Y.size > 1 else math.nan
     rng = np.random.default_rng(seed)
     z = float(_normal_quantile(0.5 + conf_level / 2.0))
-    keys = {"sobol": ("first_order", "total_order"), "morris": ("mu_star", "sigma"),
+    keys = {"sobol": ("first_order", "total_order"), "morris": ("mu", "mu_star", "sigma"),
             "dgsm": ("nu", "total_order_bound")}[method]
     if out["kept"] < 2:
         for key in keys:
@@ -281,15 +284,17 @@ def estimate(method: str, ranges: dict, points, values, gradients=None, *, seed:
                                   num_levels=num_levels, seed=rng)
 
         s = analyse(X, Y)
-        # sigma's interval: the trajectories resampled with replacement
+        # mu's and sigma's intervals: the trajectories resampled with replacement
         r = out["kept"]
         Xt, Yt = X.reshape(r, per, -1), Y.reshape(r, per)
         boot = []
         for _ in range(resamples):
             pick = rng.integers(r, size=r)
-            boot.append(analyse(Xt[pick].reshape(-1, len(names)), Yt[pick].ravel())["sigma"])
-        measures = dict(mu_star=(s["mu_star"], s["mu_star_conf"]),
-                        sigma=(s["sigma"], z * np.std(np.asarray(boot), axis=0, ddof=1)))
+            again = analyse(Xt[pick].reshape(-1, len(names)), Yt[pick].ravel())
+            boot.append((again["mu"], again["sigma"]))
+        spread = np.std(np.asarray(boot), axis=0, ddof=1)
+        measures = dict(mu=(s["mu"], z * spread[0]), mu_star=(s["mu_star"], s["mu_star_conf"]),
+                        sigma=(s["sigma"], z * spread[1]))
     else:
         G = gradients[keep]
         widths = np.array([b - a for a, b in ranges.values()])

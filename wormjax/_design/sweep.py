@@ -54,9 +54,9 @@ from wormjax._integrate import plan as _plan
 
 MODES = ("grid", "zip")
 DEFAULT_METRICS = _defaults.SWEEP_METRICS
-# Designs each device runs at once by default: a device's arrays of that many designs stay
-# in its core's cache; the gradient of the operating state runs about twice as fast per
-# design as with 32 (benchmarks/bench_sensitivity.py).
+# Designs each device runs at once by default, few enough for their arrays to stay in a
+# core's cache: the operating state's gradient takes 1.01 ms a design against 1.62 ms with
+# 32 (benchmarks/bench_sensitivity.py, side by side on 2 cores).
 DESIGNS_PER_DEVICE = 16
 # Batches dispatched before the oldest one's results are read back.
 RUN_AHEAD = 2

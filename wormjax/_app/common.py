@@ -30,8 +30,9 @@ DISK_MARGIN = 1.1  # free space asked for beyond the estimated size of the files
 TIME_LIMIT = 600.0  # s of expected run time
 # The estimate's costs, from the documented call of each command timed stage by stage on the
 # project's machine (2 CPU cores shared with other work, load 6-10 while they were timed),
-# divided by 1.3 so that the estimate stays within a factor of 2 of the wall time on that
-# machine idle or loaded (benchmarks/bench_cli.py records estimate and wall side by side).
+# divided by 1.3 (benchmarks/bench_cli.py records estimate and wall side by side: at load 5.8
+# the 14 documented calls took 0.52 to 0.88 of their estimate, on the idle machine 0.34 to 0.90,
+# half of them under half of it).
 # A fixed cost is a pair (compiled afresh, programs loaded from the compilation cache); a work
 # cost is seconds per unit of the work counted.
 STARTUP_COSTS = (8.5, 5.0)  # Python, JAX and wormjax imported, JAX started, the drive assembled

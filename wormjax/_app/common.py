@@ -52,11 +52,11 @@ FIXED_COSTS = {
     "contact:branch": (25.0, 0.5),
     "contact:sweeps": (4.0, 0.3),
     "contact:files": (2.5, 2.5),
-    "sensitivity:run": (29.0, 3.6),    # as a sweep's (the same vmapped program)
-    "sensitivity:files": (1.8, 1.8),
     "check:report": (3.0, 1.0),
     "check:files": (0.2, 0.2),
 }
+# A sensitivity plan runs a sweep's vmapped program and writes a sweep's files.
+FIXED_COSTS["sensitivity:run"], FIXED_COSTS["sensitivity:files"] = FIXED_COSTS["sweep:run"], FIXED_COSTS["sweep:files"]
 SIMULATE_STEP_COST = 5e-7  # s per step of a run from rest with histories kept
 # A sweep point's value and gradient (sweep_gradients) in forward points: about 4x
 # (benchmarks/bench_sensitivity.py, both measured side by side: 1.01 and 0.27 ms a state).

@@ -104,7 +104,8 @@ def test_a_run_in_blocks_matches_a_numpy_newmark_loop(drive):
     np.testing.assert_allclose(out.final.q, q[-1], rtol=0, atol=1e-9 * np.abs(q[-1]).max())
 
 
-@pytest.mark.parametrize("block_steps", [None, 8, 256])
+@pytest.mark.parametrize("block_steps", [pytest.param(None, marks=pytest.mark.slow), 8,
+                                         pytest.param(256, marks=pytest.mark.slow)])
 def test_blocks_give_the_stepped_reductions(drive, block_steps):
     _, system, obs = drive
     stepped = _run(system, obs, 0)

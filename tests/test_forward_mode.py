@@ -66,6 +66,7 @@ def _assert_jvp_is_the_gradient(system, save, **run):
     assert float(value) == pytest.approx(float(_loss(system, save, DirectAdjoint(), **run)(theta)), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_jvp_of_a_stepped_run_is_the_reverse_mode_gradient():
     # 300 steps in chunks of 40, no history: the default adjoint's folded chunks
     save = Save(history=False, observables=_observables(), dofs=(0, 2), settle_time=0.1)

@@ -329,7 +329,7 @@ def _reduction_loss(weights, dofs=(0, 2)):
     return loss, random_system(n=4, seed=3), jnp.asarray(rng.standard_normal(4) * 0.01), obs
 
 
-@pytest.mark.parametrize("weights", [(1.0, 0.5, -0.7, 2.0, 0.3),
+@pytest.mark.parametrize("weights", [pytest.param((1.0, 0.5, -0.7, 2.0, 0.3), marks=pytest.mark.slow),
                                      pytest.param((1.0, 0, 0, 0, 0), marks=pytest.mark.slow),
                                      pytest.param((0, 0, 0, 1.0, -2.0), marks=pytest.mark.slow)],
                          ids=["all", "peaks", "sums"])
@@ -348,6 +348,7 @@ def test_folded_reverse_pass_splits_ties_as_autodiff_does():
     assert_ties_split_as_autodiff_does(random_system(n=4, seed=3), t_end=0.1, dt=2e-3, chunk_steps=16)
 
 
+@pytest.mark.slow
 def test_folded_gradient_under_vmap_equals_each_run_alone():
     loss, system, q0, obs = _reduction_loss((1.0, 0.5, -0.7, 2.0, 0.3))
     q0s = jnp.stack([q0, 2.0 * q0, -q0])

@@ -64,7 +64,8 @@ def test_simulate_and_its_metrics_agree(paper):
     r = wormjax.simulate(paper, t_end=0.01, dt=1e-4, settle_time=0.0, history=True, floquet=False)
     y = np.asarray(r.channel("theta_gy"))
     assert float(r.peak("theta_gy")) == pytest.approx(np.abs(y[1:]).max(), rel=1e-12)
-    assert float(wormjax.peak_amplitude(paper, "theta_gy", **kw)) == pytest.approx(float(r.peak("theta_gy")), rel=1e-10)
+    # one channel for both: one compiled program
+    assert float(wormjax.peak_amplitude(paper, "F_n", **kw)) == pytest.approx(float(r.peak("F_n")), rel=1e-10)
     assert float(wormjax.rms_amplitude(paper, "F_n", **kw)) == pytest.approx(float(r.rms("F_n")), rel=1e-10)
 
 
@@ -92,7 +93,8 @@ def test_modes_are_those_of_the_mean_stiffness(paper):
 
 def test_sweep_and_its_gradients_equal_single_runs(paper):
     values = {"mu": [0.05, 0.06]}
-    r = wormjax.sweep(paper, values, metrics=("peak:theta_gy", "floquet_radius"), **FAST)
+    # dt: STEPS steps of the 0.04 s mesh period, as the command line's sweep below (one program)
+    r = wormjax.sweep(paper, values, metrics=("peak:theta_gy", "floquet_radius"), dt=0.04 / STEPS)
     g = wormjax.sweep_gradients(paper, values, "peak:theta_gy", wrt=("mu",), **FAST)
     peak = lambda mu: float(wormjax.steady_state(paper.replace(mu=mu), **FAST).peak("theta_gy"))  # noqa: E731
     h = 1e-7
@@ -123,8 +125,16 @@ def test_tune_lowers_the_smooth_peak_within_its_bounds(paper):
     lo, hi = r.bounds["k_g"]
     assert all(lo <= rec["k_g"] <= hi for rec in r.path)
     assert r.best["loss"] <= r.path[0]["loss"]
-    again = wormjax.peak_amplitude(r.params, "theta_gy", smooth="lse", **FAST)
-    assert float(again) == pytest.approx(r.best["peak"], rel=1e-9)
+
+    def smooth_peak(params):   # the power mean of order 100 of |y| over the period's samples
+        y = np.abs(np.asarray(wormjax.steady_state(params, **FAST).channel("theta_gy")))
+        return y.max() * np.mean((y / y.max()) ** 100.0) ** (1.0 / 100.0)
+
+    assert smooth_peak(r.params) == pytest.approx(r.best["peak"], rel=1e-9)
+    # a second call with the same settings runs the same compiled program on its own parameters
+    other = paper.replace(mu=0.06)
+    again = wormjax.tune(other, ["k_g"], iterations=0, **FAST)
+    assert again.path[0]["peak"] == pytest.approx(smooth_peak(other), rel=1e-9)
 
 
 def test_speed_response_equals_the_operating_state_at_each_speed(paper):
@@ -174,5 +184,7 @@ def test_every_command_writes_its_results(tmp_path):
     assert (out / "sweep.csv").read_text().count("\n") == 3
     out = _command(tmp_path, "tune", "--parameters", "k_g", "--iterations", "1", "--dt", "2e-4", "--quiet", "--force")
     assert len(json.loads((out / "summary.json").read_text())["path"]) == 2
-    out = _command(tmp_path, "response", "--speed", "1200:1500:2", "--dt", "2e-4", "--quiet", "--force")
+    # the speed response above: STEPS steps of the 0.05 s period at 1200 rpm, one channel (one program)
+    out = _command(tmp_path, "response", "--speed", "1200:1500:2", "--channels", "theta_gy", "--dt", str(0.05 / STEPS),
+                   "--quiet", "--force")
     assert (out / "speed_response.csv").read_text().count("\n") == 3

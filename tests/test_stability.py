@@ -223,8 +223,8 @@ def rectangular_system(n=4, seed=1):
                                         fluctuation.Rectangular(1.4123), mesh_frequency=2.0)
 
 
-@pytest.mark.parametrize("make", [pytest.param(rectangular_system, marks=pytest.mark.slow), rigid_chain],
-                         ids=["rectangular", "rigid_chain"])
+@pytest.mark.slow
+@pytest.mark.parametrize("make", [rectangular_system, rigid_chain], ids=["rectangular", "rigid_chain"])
 def test_monodromy_is_the_jacobian_of_one_period_of_integrate(make):
     """d(q, v, a)(T) / d(q0, v0) by reverse-mode autodiff through integrate: its (q, v)
     rows are the monodromy and the numpy monodromy, its a rows the equation of motion at T

@@ -116,7 +116,7 @@ def numpy_period_samples(sysm, steps, z0, rows, ref):
 
 
 @pytest.mark.parametrize("shape", ["switch between samples", "no switch", "switch on the last step"])
-@pytest.mark.parametrize("steps", [37, 200])
+@pytest.mark.parametrize("steps", [37, pytest.param(200, marks=pytest.mark.slow)])
 def test_orbit_stats_equal_a_numpy_loop_from_the_orbit(shape, steps):
     """orbit_stats (matrix powers of the two repeated steps) against a numpy Newmark loop
     over the period from the same z0: peak, max, min, RMS, mean of two channels."""

@@ -35,6 +35,7 @@ its starting value.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import warnings
 
@@ -159,6 +160,11 @@ class RobustObjective:
             return jnp.mean(peaks) + self.k * jnp.std(peaks)
         return jnp.quantile(peaks, self.quantile)
 
+    def __hash__(self):
+        # A static setting of the compiled tuning loss (its dict field has no hash of its own).
+        return hash((tuple((k, tuple(v)) for k, v in self.uncertain.items()), self.statistic, self.k,
+                     self.quantile, self.samples, self.seed))
+
     def to_dict(self) -> dict:
         return dict(uncertain={k: list(v) for k, v in self.uncertain.items()}, statistic=self.statistic,
                     k=self.k, quantile=self.quantile, samples=self.samples, seed=self.seed)
@@ -269,10 +275,9 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
     lo = jnp.array([bounds[k][0] for k in parameters])
     hi = jnp.array([bounds[k][1] for k in parameters])
     r_max = 1.0 - margin
-    loss_fn = tuning_loss(params, parameters, lo, hi, channel=channel, objective=objective, run=run, steps=steps,
-                          margin=margin, penalty_weight=penalty_weight, sharpness=sharpness)
-
-    value_and_grad = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))
+    static = dict(parameters=parameters, channel=channel, objective=objective, run=tuple(run.items()),
+                  steps=steps, margin=margin, penalty_weight=float(penalty_weight), sharpness=float(sharpness))
+    value_and_grad = functools.partial(_loss_and_gradient, params=params, lo=lo, hi=hi, **static)
     z = to_unbounded(jnp.array([float(getattr(params, k)) for k in parameters]), lo, hi)
     optimiser = optax.adam(learning_rate)
     state = optimiser.init(z)
@@ -324,9 +329,19 @@ def tuning_loss(params, parameters, lo, hi, *, channel, objective, run, steps, m
         loss_fn(z) -> (loss, (peak, radius)): peak the smooth peak (or the objective's
         statistic over its samples), radius the Floquet radius (the largest over them).
     """
+    return functools.partial(_loss, params=params, lo=lo, hi=hi, parameters=tuple(parameters), channel=channel,
+                             objective=objective, run=tuple(run.items()), steps=steps, margin=margin,
+                             penalty_weight=penalty_weight, sharpness=sharpness)
+
+
+_SETTINGS = ("parameters", "channel", "objective", "run", "steps", "margin", "penalty_weight", "sharpness")
+
+
+def _loss(z, *, params, lo, hi, parameters, channel, objective, run, steps, margin, penalty_weight, sharpness):
+    """:func:`tuning_loss`'s loss_fn at z (run: the peak's keyword arguments as items)."""
+    run = dict(run)
     formulation, gamma, beta = run["formulation"], run["gamma"], run["beta"]
     r_max = 1.0 - margin
-    samples = None if objective is None else jnp.asarray(objective.points())
 
     def peak_and_radius(p):
         peak = _metrics.peak_amplitude(p, channel, smooth="lse", sharpness=sharpness, **run)
@@ -334,19 +349,23 @@ def tuning_loss(params, parameters, lo, hi, *, channel, objective, run, steps, m
                                             gamma=gamma, beta=beta)
         return peak, radius
 
-    def loss_fn(z):
-        values = to_bounded(z, lo, hi)
-        p = params.replace(**{k: values[i] for i, k in enumerate(parameters)})
-        if samples is None:
-            peak, radius = peak_and_radius(p)
-            excess = jax.nn.relu(radius - r_max) / margin
-            return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)
-        # every sample of the uncertain parameters, one vmapped program
-        names = tuple(objective.uncertain)
-        peaks, radii = jax.vmap(lambda x: peak_and_radius(dataclasses.replace(
-            p, **{n: x[j] for j, n in enumerate(names)})))(samples)
-        excess = jax.nn.relu(radii - r_max) / margin
-        return jnp.log(objective.reduce(peaks)) + penalty_weight * jnp.sum(excess**2), (
-            objective.reduce(peaks), jnp.max(radii))
+    values = to_bounded(z, lo, hi)
+    p = params.replace(**{k: values[i] for i, k in enumerate(parameters)})
+    if objective is None:
+        peak, radius = peak_and_radius(p)
+        excess = jax.nn.relu(radius - r_max) / margin
+        return jnp.log(peak) + penalty_weight * excess**2, (peak, radius)
+    # every sample of the uncertain parameters, one vmapped program
+    names = tuple(objective.uncertain)
+    peaks, radii = jax.vmap(lambda x: peak_and_radius(dataclasses.replace(
+        p, **{n: x[j] for j, n in enumerate(names)})))(jnp.asarray(objective.points()))
+    excess = jax.nn.relu(radii - r_max) / margin
+    return jnp.log(objective.reduce(peaks)) + penalty_weight * jnp.sum(excess**2), (
+        objective.reduce(peaks), jnp.max(radii))
 
-    return loss_fn
+
+# One compiled program per tuning setting, shared by every tune call with it: the base
+# parameters and the bounds are its arguments.
+@functools.partial(jax.jit, static_argnames=_SETTINGS)
+def _loss_and_gradient(z, *, params, lo, hi, **settings):
+    return jax.value_and_grad(functools.partial(_loss, params=params, lo=lo, hi=hi, **settings), has_aux=True)(z)

@@ -64,14 +64,17 @@ def robust_run():
 
 def test_robust_tune_minimises_the_statistic_of_separately_computed_peaks(robust_run):
     objective, result = robust_run
-    x = objective.points()
-    swept = wormjax.sweep(start(), {n: list(x[:, j]) for j, n in enumerate(UNCERTAIN)}, mode="zip",
-                          metrics=("smooth_peak:theta_gy", "floquet_radius"), steps_per_period=SPP)
-    peaks, radii = swept.metrics["smooth_peak:theta_gy"], swept.metrics["floquet_radius"]
+    peaks, radii = [], []
+    for point in objective.points():   # each sample's operating state, one at a time
+        state = wormjax.steady_state(start().replace(**dict(zip(UNCERTAIN, map(float, point)))),
+                                     steps_per_period=SPP)
+        y = np.abs(np.asarray(state.channel("theta_gy")))
+        peaks.append(y.max() * np.mean((y / y.max()) ** 100.0) ** 0.01)   # power mean of order 100
+        radii.append(state.floquet.radius)                                 # numpy's eigenvalues
     statistic = np.mean(peaks) + 2.0 * np.std(peaks)
     first = result.path[0]
     assert first["peak"] == pytest.approx(statistic, rel=1e-9)
-    assert first["floquet_radius"] == pytest.approx(np.max(radii), rel=1e-12)
+    assert first["floquet_radius"] == pytest.approx(np.max(radii), rel=1e-6)
     assert first["loss"] == pytest.approx(math.log(statistic), rel=1e-9)   # every sample inside the margin
     assert result.path[1]["k_g"] != first["k_g"] and result.best["feasible"]
     assert result.settings["objective"]["statistic"] == "mean_std"

@@ -62,6 +62,8 @@ def robust_run():
     return objective, wormjax.tune(start(), ["k_g"], iterations=1, steps_per_period=SPP, objective=objective)
 
 
+# A sample of the friction range lets the normal load cross zero: steady_state says so.
+@pytest.mark.filterwarnings("ignore:the normal mesh load falls")
 def test_robust_tune_minimises_the_statistic_of_separately_computed_peaks(robust_run):
     objective, result = robust_run
     peaks, radii = [], []

@@ -42,6 +42,13 @@ def test_samples_are_a_seeded_latin_hypercube():
     assert not np.array_equal(x, wormjax.RobustObjective(UNCERTAIN, samples=8, seed=4).points())
 
 
+def test_an_objective_is_one_setting_of_the_compiled_loss_only_with_its_ranges_in_order():
+    same = wormjax.RobustObjective({"mu": [0.05, 0.08], "k_w": [0.9e8, 1.1e8]})
+    swapped = wormjax.RobustObjective(dict(reversed(list(UNCERTAIN.items()))))
+    assert same == wormjax.RobustObjective(UNCERTAIN) and hash(same) == hash(wormjax.RobustObjective(UNCERTAIN))
+    assert swapped != wormjax.RobustObjective(UNCERTAIN)   # its samples' columns are the other way round
+
+
 @pytest.mark.parametrize("objective,parameters,message", [
     (dict(statistic="max"), ["k_g"], "statistic must be one of"),
     (dict(quantile=1.0), ["k_g"], "quantile must be in (0, 1), got quantile = 1.0"),

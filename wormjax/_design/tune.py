@@ -160,10 +160,17 @@ class RobustObjective:
             return jnp.mean(peaks) + self.k * jnp.std(peaks)
         return jnp.quantile(peaks, self.quantile)
 
+    # A static setting of the compiled tuning loss: hashed and compared by its fields, the
+    # uncertain ranges in their order (the order of the samples' columns).
+    def _key(self) -> tuple:
+        return (tuple((k, tuple(v)) for k, v in self.uncertain.items()), self.statistic, self.k,
+                self.quantile, self.samples, self.seed)
+
     def __hash__(self):
-        # A static setting of the compiled tuning loss (its dict field has no hash of its own).
-        return hash((tuple((k, tuple(v)) for k, v in self.uncertain.items()), self.statistic, self.k,
-                     self.quantile, self.samples, self.seed))
+        return hash(self._key())
+
+    def __eq__(self, other):
+        return isinstance(other, RobustObjective) and self._key() == other._key()
 
     def to_dict(self) -> dict:
         return dict(uncertain={k: list(v) for k, v in self.uncertain.items()}, statistic=self.statistic,

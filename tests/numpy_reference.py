@@ -1,8 +1,8 @@
 """Plain numpy references for the drive tests, written from the equations and not from
 wormjax's operators: null vectors by SVD, the static state, Newmark-beta in its
 acceleration (effective-mass) form, the monodromy on (q, v) and its elastic radius with
-the rigid-body mode deflated through the quotient by its invariant subspace, and the
-textbook worm-gear efficiencies."""
+the rigid-body mode deflated through the quotient by its invariant subspace, the power
+mean of a smooth peak, and the textbook worm-gear efficiencies."""
 
 from __future__ import annotations
 
@@ -17,6 +17,12 @@ def arrays(system):
     return (np.asarray(system.M), np.asarray(system.C), np.asarray(system.Kc),
             np.outer(np.asarray(system.kt_force), np.asarray(system.kt_deflection)),
             np.asarray(system.F))
+
+
+def power_mean(y, p):
+    """``(mean |y|^p)^(1/p)``, scaled by max |y| so that |y|^p does not underflow."""
+    top = np.abs(np.asarray(y)).max()
+    return top * np.mean((np.abs(np.asarray(y)) / top) ** p) ** (1.0 / p)
 
 
 def fluctuation_values(system, n_steps, dt):

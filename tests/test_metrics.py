@@ -75,7 +75,7 @@ def test_metric_dispatcher(paper, reference):
     p = M.DEFAULT_SHARPNESS
     expected = {
         "peak:y2": np.abs(y).max(), "rms:y2": np.sqrt(np.mean(y**2)),
-        "smooth_peak:y2": np.abs(y).max() * np.mean((np.abs(y) / np.abs(y).max()) ** p) ** (1.0 / p),
+        "smooth_peak:y2": numpy_reference.power_mean(y, p),
         "peak:F_n": np.abs(fn).max(),
         "min_mesh_force": fn.min(), "max_mesh_force": fn.max(),
         "efficiency": numpy_reference.worm_efficiency(paper),

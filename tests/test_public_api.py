@@ -14,6 +14,7 @@ import jax
 import numpy as np
 import pytest
 
+import numpy_reference
 import wormjax
 from wormjax._app import cli
 
@@ -127,13 +128,15 @@ def test_tune_lowers_the_smooth_peak_within_its_bounds(paper):
     assert r.best["loss"] <= r.path[0]["loss"]
 
     def smooth_peak(params):   # the power mean of order 100 of |y| over the period's samples
-        y = np.abs(np.asarray(wormjax.steady_state(params, **FAST).channel("theta_gy")))
-        return y.max() * np.mean((y / y.max()) ** 100.0) ** (1.0 / 100.0)
+        return numpy_reference.power_mean(wormjax.steady_state(params, **FAST).channel("theta_gy"), 100.0)
 
     assert smooth_peak(r.params) == pytest.approx(r.best["peak"], rel=1e-9)
-    # a second call with the same settings runs the same compiled program on its own parameters
-    other = paper.replace(mu=0.06)
+    # a second call with the same settings compiles nothing and runs on its own parameters
+    other, compiled = paper.replace(mu=0.06), []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, seconds, **_: compiled.append(event) if event.endswith("backend_compile_duration") else None)
     again = wormjax.tune(other, ["k_g"], iterations=0, **FAST)
+    assert len(compiled) == 0
     assert again.path[0]["peak"] == pytest.approx(smooth_peak(other), rel=1e-9)
 
 

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import numpy_reference
 import wormjax
 from wormjax._design import tune
 
@@ -77,9 +78,8 @@ def test_robust_tune_minimises_the_statistic_of_separately_computed_peaks(robust
     for point in objective.points():   # each sample's operating state, one at a time
         state = wormjax.steady_state(start().replace(**dict(zip(UNCERTAIN, map(float, point)))),
                                      steps_per_period=SPP)
-        y = np.abs(np.asarray(state.channel("theta_gy")))
-        peaks.append(y.max() * np.mean((y / y.max()) ** 100.0) ** 0.01)   # power mean of order 100
-        radii.append(state.floquet.radius)                                 # numpy's eigenvalues
+        peaks.append(numpy_reference.power_mean(state.channel("theta_gy"), 100.0))
+        radii.append(state.floquet.radius)   # numpy's eigenvalues
     statistic = np.mean(peaks) + 2.0 * np.std(peaks)
     first = result.path[0]
     assert first["peak"] == pytest.approx(statistic, rel=1e-9)

@@ -95,9 +95,7 @@ def test_metrics_stats_of_the_orbit_match_the_independent_numpy_orbit(paper):
         assert float(metrics.peak_amplitude(paper, dof, dt=DT)) == pytest.approx(np.abs(y).max(), rel=1e-6), dof
         assert float(metrics.rms_amplitude(paper, dof, dt=DT)) == pytest.approx(np.sqrt(np.mean(y * y)), rel=1e-6), dof
     y = ref["vib"][:, wormjax.DOF_NAMES.index("theta_gy")]
-    p = metrics.DEFAULT_SHARPNESS
-    top = np.abs(y).max()
-    smooth = top * np.mean((np.abs(y) / top) ** p) ** (1.0 / p)   # scaled: |y|^p underflows
+    smooth = numpy_reference.power_mean(y, metrics.DEFAULT_SHARPNESS)
     got = metrics.peak_amplitude(paper, "theta_gy", dt=DT, smooth="lse")
     assert float(got) == pytest.approx(smooth, rel=1e-6)
     lo, hi = metrics.metrics(paper, ("min_mesh_force", "max_mesh_force"), steps_per_period=steps)

@@ -17,7 +17,8 @@ import math
 from wormjax._app import common
 
 MEASURE_LABELS = {"first_order": "first-order index S_i", "total_order": "total index S_T,i",
-                  "mu": "Morris mu [metric / range]", "mu_star": "Morris mu* [metric / range]", "sigma": "Morris sigma [metric / range]",
+                  "mu": "Morris mu [metric / range]", "mu_star": "Morris mu* [metric / range]",
+                  "sigma": "Morris sigma [metric / range]",
                   "nu": "DGSM nu_i = E[(df/dx_i)^2]", "total_order_bound": "DGSM bound on S_T,i"}
 
 

@@ -282,9 +282,9 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
     lo = jnp.array([bounds[k][0] for k in parameters])
     hi = jnp.array([bounds[k][1] for k in parameters])
     r_max = 1.0 - margin
-    static = dict(parameters=parameters, channel=channel, objective=objective, run=tuple(run.items()),
-                  steps=steps, margin=margin, penalty_weight=float(penalty_weight), sharpness=float(sharpness))
-    value_and_grad = functools.partial(_loss_and_gradient, params=params, lo=lo, hi=hi, **static)
+    loss_fn = tuning_loss(params, parameters, lo, hi, channel=channel, objective=objective, run=run, steps=steps,
+                          margin=margin, penalty_weight=penalty_weight, sharpness=sharpness)
+    value_and_grad = functools.partial(_loss_and_gradient, **loss_fn.keywords)
     z = to_unbounded(jnp.array([float(getattr(params, k)) for k in parameters]), lo, hi)
     optimiser = optax.adam(learning_rate)
     state = optimiser.init(z)
@@ -334,11 +334,13 @@ def tuning_loss(params, parameters, lo, hi, *, channel, objective, run, steps, m
 
     Returns:
         loss_fn(z) -> (loss, (peak, radius)): peak the smooth peak (or the objective's
-        statistic over its samples), radius the Floquet radius (the largest over them).
+        statistic over its samples), radius the Floquet radius (the largest over them). Its
+        keywords are the arguments of the compiled loss and gradient :func:`tune` runs.
     """
+    # every setting but params, lo and hi hashable: they are the compiled program's static arguments
     return functools.partial(_loss, params=params, lo=lo, hi=hi, parameters=tuple(parameters), channel=channel,
                              objective=objective, run=tuple(run.items()), steps=steps, margin=margin,
-                             penalty_weight=penalty_weight, sharpness=sharpness)
+                             penalty_weight=float(penalty_weight), sharpness=float(sharpness))
 
 
 _SETTINGS = ("parameters", "channel", "objective", "run", "steps", "margin", "penalty_weight", "sharpness")

@@ -1,22 +1,48 @@
 """Settings of the whole test session.
 
-- No compiled programs are kept on disk unless WORMJAX_CACHE_DIR names a folder (the
-  command line's default is the user's cache folder).
+- The session keeps the programs it compiles in one compilation cache folder of its own,
+  made empty at the start and removed at the end (``WORMJAX_CACHE_DIR``, unless that is set
+  already). The test processes of pytest-xdist share it, so a program one of them compiled
+  is loaded by the other, and by a file that runs after JAX's in-memory caches were emptied.
+  A test that turns the cache off or moves it (test_cache, the command line's
+  ``--no-cache``) has it turned on again in that folder after it.
+- After a test whose process grew by more than ``TRIM_STEP_MB``, the process hands the memory
+  it freed back to the system (glibc's ``malloc_trim``): XLA's compiler frees hundreds of MB
+  after each large program, which the C allocator otherwise keeps.
 - After a test file, a test process that holds more than ``RSS_LIMIT_MB`` of memory or more
   than a quarter of Linux's ``vm.max_map_count`` memory maps empties JAX's in-memory caches.
   Every compiled program JAX keeps holds its own memory maps (about 750 for an operating
   state); a process that reaches the limit dies in XLA's compiler (docs/internals.md, "The
-  XLA compiler crash"). Below the limits it keeps the programs later files share.
+  XLA compiler crash"). Below the limits it keeps the programs later files share; above
+  them, a later file loads them from the session's cache folder.
 """
 
+import ctypes
+import ctypes.util
 import gc
 import os
+import shutil
+import tempfile
 
 import pytest
 
-os.environ.setdefault("WORMJAX_CACHE_DIR", "off")
+import wormjax
+from wormjax._cache import CACHE_ENV, cache_dir_from_environment
 
 RSS_LIMIT_MB = 900
+TRIM_STEP_MB = 100
+
+if CACHE_ENV not in os.environ:   # the first process of the session: the others inherit it
+    os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="wormjax-test-programs-")
+    _SESSION_CACHE = os.environ[CACHE_ENV]
+else:
+    _SESSION_CACHE = None
+PROGRAMS = cache_dir_from_environment()   # None: WORMJAX_CACHE_DIR=off, no cache
+
+
+def pytest_unconfigure(config):
+    if _SESSION_CACHE is not None and not hasattr(config, "workerinput"):
+        shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
 
 
 def _rss_mb() -> float:
@@ -34,6 +60,41 @@ def _map_limit() -> int:
         return int(limit.read())
 
 
+def _malloc_trim():
+    """The C allocator's malloc_trim, or None where the C library has none (not glibc)."""
+    name = ctypes.util.find_library("c")
+    try:
+        return ctypes.CDLL(name).malloc_trim if name else None
+    except (OSError, AttributeError):
+        return None
+
+
+_TRIM = _malloc_trim() if os.path.exists("/proc/self/status") else None
+_TRIMMED_AT = [0.0]   # the process's memory after its last trim (MB)
+
+
+def _trim() -> None:
+    if _TRIM is not None:
+        _TRIM(0)
+        _TRIMMED_AT[0] = _rss_mb()
+
+
+@pytest.fixture(autouse=True)
+def _session_compilation_cache():
+    import jax
+
+    if PROGRAMS is not None and jax.config.jax_compilation_cache_dir != os.path.abspath(PROGRAMS):
+        wormjax.use_compilation_cache(PROGRAMS)
+    yield
+
+
+@pytest.fixture(autouse=True)
+def _freed_memory_returned():
+    yield
+    if _TRIM is not None and _rss_mb() > _TRIMMED_AT[0] + TRIM_STEP_MB:
+        _trim()
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _bounded_compiled_programs():
     yield
@@ -42,3 +103,4 @@ def _bounded_compiled_programs():
 
         jax.clear_caches()
         gc.collect()
+        _trim()

@@ -131,10 +131,11 @@ def test_tune_lowers_the_smooth_peak_within_its_bounds(paper):
         return numpy_reference.power_mean(wormjax.steady_state(params, **FAST).channel("theta_gy"), 100.0)
 
     assert smooth_peak(r.params) == pytest.approx(r.best["peak"], rel=1e-9)
-    # a second call with the same settings compiles nothing and runs on its own parameters
+    # a second call with the same settings traces nothing (so neither compiles nor loads a
+    # program from the session's compilation cache) and runs on its own parameters
     other, compiled = paper.replace(mu=0.06), []
     jax.monitoring.register_event_duration_secs_listener(
-        lambda event, seconds, **_: compiled.append(event) if event.endswith("backend_compile_duration") else None)
+        lambda event, seconds, **_: compiled.append(event) if event.startswith("/jax/core/compile/") else None)
     again = wormjax.tune(other, ["k_g"], iterations=0, **FAST)
     assert len(compiled) == 0
     assert again.path[0]["peak"] == pytest.approx(smooth_peak(other), rel=1e-9)

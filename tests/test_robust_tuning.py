@@ -12,7 +12,7 @@ import numpy_reference
 import wormjax
 from wormjax._design import tune
 
-SPP = 500
+SPP = 200   # the operating states of test_public_api: their programs are shared
 UNCERTAIN = {"mu": (0.05, 0.08), "k_w": (0.9e8, 1.1e8)}
 START = dict(k_g=4e7)   # the cast-iron drive, stable over the whole friction range
 
@@ -71,6 +71,9 @@ def robust_run():
 
 
 # A sample of the friction range lets the normal load cross zero: steady_state says so.
+# Slow: the robust loss and its gradient are one program of 15 to 35 s to compile (the
+# default tier runs tune through test_public_api, and the objective's parts above).
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:the normal mesh load falls")
 def test_robust_tune_minimises_the_statistic_of_separately_computed_peaks(robust_run):
     objective, result = robust_run

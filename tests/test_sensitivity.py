@@ -130,7 +130,7 @@ def test_bad_input_is_refused_naming_it(ranges, method, samples, seed, message):
 # ---------------------------------------------------------------------------- the drive
 
 DRIVE = {"mu": (0.05, 0.075), "k_g": (4.5e7, 5.5e7)}   # crosses the bronze drive's stability limit
-RUN = dict(steps_per_period=2000)   # the command's --dt 2e-5
+RUN = dict(steps_per_period=200)   # the command's --dt 2e-4, and the steps of test_public_api's states
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +173,7 @@ def test_drive_dgsm_bound_holds_over_sobol_total_indices():
 def test_sensitivity_command_writes_its_folder(tmp_path, capsys, drive_sobol):
     out = tmp_path / "sens"
     rc = cli.main(["sensitivity", "--range", "mu=0.05:0.075", "--range", "k_g=4.5e7:5.5e7", "--samples", "4",
-                   "--seed", "7", "--dt", "2e-5", "--quiet", "--out", str(out)])
+                   "--seed", "7", "--dt", "2e-4", "--force", "--quiet", "--out", str(out)])
     text, err = capsys.readouterr()
     assert rc == 0, err
     assert set(os.listdir(out)) == {"summary.json", "samples.csv", "indices.png", "table.txt", "manifest.json"}

@@ -71,7 +71,7 @@ def robust_run():
 
 
 # A sample of the friction range lets the normal load cross zero: steady_state says so.
-# Slow: the robust loss and its gradient are one program of 15 to 35 s to compile (the
+# Slow: the robust loss and its gradient are one of the longest programs to compile (the
 # default tier runs tune through test_public_api, and the objective's parts above).
 @pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:the normal mesh load falls")

@@ -26,18 +26,17 @@ import tempfile
 
 import pytest
 
-import wormjax
-from wormjax._cache import CACHE_ENV, cache_dir_from_environment
-
 RSS_LIMIT_MB = 900
 TRIM_STEP_MB = 100
+# wormjax._cache.CACHE_ENV, named here so that pytest-xdist's controller, which runs no test,
+# never imports wormjax and JAX (about 170 MB of memory); the fixture below checks that it is.
+CACHE_ENV = "WORMJAX_CACHE_DIR"
 
 if CACHE_ENV not in os.environ:   # the first process of the session: the others inherit it
     os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="wormjax-test-programs-")
     _SESSION_CACHE = os.environ[CACHE_ENV]
 else:
     _SESSION_CACHE = None
-PROGRAMS = cache_dir_from_environment()   # None: WORMJAX_CACHE_DIR=off, no cache
 
 
 def pytest_unconfigure(config):
@@ -79,12 +78,23 @@ def _trim() -> None:
         _TRIMMED_AT[0] = _rss_mb()
 
 
+@pytest.fixture(scope="session")
+def _session_programs():
+    """The session's compilation cache folder (None: WORMJAX_CACHE_DIR=off, no cache)."""
+    from wormjax import _cache
+
+    assert _cache.CACHE_ENV == CACHE_ENV
+    return _cache.cache_dir_from_environment()
+
+
 @pytest.fixture(autouse=True)
-def _session_compilation_cache():
+def _session_compilation_cache(_session_programs):
     import jax
 
-    if PROGRAMS is not None and jax.config.jax_compilation_cache_dir != os.path.abspath(PROGRAMS):
-        wormjax.use_compilation_cache(PROGRAMS)
+    import wormjax
+
+    if _session_programs is not None and jax.config.jax_compilation_cache_dir != os.path.abspath(_session_programs):
+        wormjax.use_compilation_cache(_session_programs)
     yield
 
 

@@ -12,7 +12,7 @@ import pytest
 
 import wormjax
 from wormjax._model import fluctuation
-from wormjax._periodic import stability
+from wormjax._periodic import orbit, stability
 from wormjax._model import statics
 from wormjax._integrate.newmark import Save, integrate
 
@@ -221,6 +221,26 @@ def rectangular_system(n=4, seed=1):
     C = 0.3 * M + 1e-3 * Kc
     return wormjax._model.system.from_matrices(M, C, Kc, np.outer(u, w), rng.standard_normal(n),
                                         fluctuation.Rectangular(1.4123), mesh_frequency=2.0)
+
+
+@pytest.mark.parametrize("make", [rectangular_system, pytest.param(rigid_chain, marks=pytest.mark.slow)],
+                         ids=["two_levels", "harmonic_f"])
+def test_the_orbits_radius_is_the_monodromys_and_differentiable(make):
+    """The radius from the orbit's own period matrices (two levels: their squarings; else the
+    steps) against the monodromy's, and its derivative against central differences."""
+    base = make()
+    dt = 1.0 / float(base.mesh_frequency) / 200
+
+    def both(scale):
+        s = dataclasses.replace(base, kt_force=base.kt_force * scale)
+        return orbit.orbit_radius(s, orbit.periodic_orbit(s, steps_per_period=200)), stability.radius(s, dt)
+
+    from_orbit, from_monodromy = jax.jit(both)(1.0)
+    assert float(from_orbit) == pytest.approx(float(from_monodromy), rel=1e-12)
+    g = float(jax.jit(jax.grad(lambda x: both(x)[0]))(1.0))
+    h = 1e-5
+    fd = (float(jax.jit(both)(1.0 + h)[1]) - float(jax.jit(both)(1.0 - h)[1])) / (2 * h)
+    assert abs(fd) > 1e-6 and g == pytest.approx(fd, rel=1e-5)
 
 
 @pytest.mark.slow

@@ -151,6 +151,14 @@ def run_stats(params, *, channels=None, response: str = "steady", dt: float | No
         (:func:`wormjax._periodic.orbit.orbit_stats`), for the transient of the first DOF and the
         observables.
     """
+    return _stats_and_radius(params, channels, response, dt, steps_per_period, t_end, settle_time, formulation,
+                             contact, gamma, beta, power, chunk_steps, block_steps, adjoint, False)[0]
+
+
+def _stats_and_radius(params, channels, response, dt, steps_per_period, t_end, settle_time, formulation,
+                      contact, gamma, beta, power, chunk_steps, block_steps, adjoint, with_radius):
+    """:func:`run_stats`'s stats and, with_radius, the Floquet radius of the steady state's
+    linear orbit (the period map the orbit is solved with), else None."""
     dt = _options(response, dt, steps_per_period, t_end, settle_time, chunk_steps, block_steps)
     if response == "steady":
         # round(T / dt) needs a concrete T: resolved here, so the program takes the count.
@@ -159,15 +167,15 @@ def run_stats(params, *, channels=None, response: str = "steady", dt: float | No
     keys = None if channels is None else tuple(dict.fromkeys(channel_key(c) for c in channels))
     with _drive.forward_mode_hint():
         return _stats_program(params, keys, response, dt, steps_per_period, t_end, settle_time, formulation,
-                              contact, gamma, beta, power, chunk_steps, block_steps, adjoint)
+                              contact, gamma, beta, power, chunk_steps, block_steps, adjoint, with_radius)
 
 
 # One compiled program per option set, shared by every call (a call outside jit would otherwise
 # run op by op and trace its scans and conds anew each time).
-@functools.partial(jax.jit, static_argnums=tuple(range(1, 15)))
+@functools.partial(jax.jit, static_argnums=tuple(range(1, 16)))
 def _stats_program(params, keys, response, dt, steps_per_period, t_end, settle_time, formulation, contact,
-                   gamma, beta, power, chunk_steps, block_steps, adjoint):
-    """:func:`run_stats` once its options are checked and the steady steps resolved."""
+                   gamma, beta, power, chunk_steps, block_steps, adjoint, with_radius):
+    """:func:`_stats_and_radius` once its options are checked and the steady steps resolved."""
     assembly = _assembly.assemble(params, formulation=formulation, contact=contact)
     static = _assembly.static_equilibrium(assembly)
     obs = _drive.drive_observables(params, assembly, static)
@@ -178,11 +186,12 @@ def _stats_program(params, keys, response, dt, steps_per_period, t_end, settle_t
                              f"backlash), got contact = {contact!r}")
         obs = obs.select(keys)
     if response == "steady" and contact != "linear":
-        return _shot_stats(assembly.system, obs, None, steps_per_period, gamma, beta, power)
+        return _shot_stats(assembly.system, obs, None, steps_per_period, gamma, beta, power), None
     if response == "steady":
         orbit = _orbit.periodic_orbit(assembly.system, gamma=gamma, beta=beta, steps_per_period=steps_per_period)
         # Stats of the channels alone: no states of the period are formed.
-        return _orbit.orbit_stats(assembly.system, orbit, obs, power=power, adjoint=adjoint)
+        stats = _orbit.orbit_stats(assembly.system, orbit, obs, power=power, adjoint=adjoint)
+        return stats, (_orbit.orbit_radius(assembly.system, orbit) if with_radius else None)
     t_end = _defaults.T_END if t_end is None else t_end
     save = _newmark.Save(
         dofs=(0,), observables=obs, history=False, power=power,
@@ -191,7 +200,7 @@ def _stats_program(params, keys, response, dt, steps_per_period, t_end, settle_t
     out = _newmark.integrate(assembly.system, t_end=t_end, dt=dt, gamma=gamma, beta=beta, save=save,
                              chunk_steps=chunk_steps, check_dt=False, block_steps=block_steps,
                              adjoint=adjoint)
-    return out.stats
+    return out.stats, None
 
 
 def _shot_stats(system, obs, dt, steps_per_period, gamma, beta, power):
@@ -366,16 +375,18 @@ def metrics(params, names, *, response: str = "steady", dt: float | None = None,
     """
     _options(response, dt, steps_per_period, t_end, settle_time, chunk_steps, block_steps)
     parsed = [parse(n) for n in names]
-    stats = None
+    stats = radius = None
     if any(k in METRIC_KINDS or k in EXTRA_METRICS for k, _ in parsed):
         smooth = any(k == "smooth_peak" for k, _ in parsed)
         power = _check_smooth("lse", sharpness) if smooth else None
         needed = [ch if k in METRIC_KINDS else "F_n" for k, ch in parsed
                   if k in METRIC_KINDS or k in EXTRA_METRICS]
-        stats = run_stats(params, channels=needed, response=response, dt=dt, steps_per_period=steps_per_period,
-                          t_end=t_end, settle_time=settle_time, formulation=formulation, contact=contact,
-                          gamma=gamma, beta=beta, power=power, chunk_steps=chunk_steps,
-                          block_steps=block_steps, adjoint=adjoint)
+        # The linear steady state's orbit is solved with the period map the radius needs.
+        with_radius = (response == "steady" and contact == "linear"
+                       and any(k == "floquet_radius" for k, _ in parsed))
+        stats, radius = _stats_and_radius(params, needed, response, dt, steps_per_period, t_end, settle_time,
+                                          formulation, contact, gamma, beta, power, chunk_steps, block_steps,
+                                          adjoint, with_radius)
     out = []
     for kind, ch in parsed:
         if kind in METRIC_KINDS:
@@ -388,6 +399,8 @@ def metrics(params, names, *, response: str = "steady", dt: float | None = None,
             out.append(jnp.asarray(_assembly.efficiency(params, formulation=formulation)))
         elif kind == "back_driving_efficiency":
             out.append(jnp.asarray(_assembly.back_driving_efficiency(params, formulation=formulation)))
+        elif kind == "floquet_radius" and radius is not None:
+            out.append(radius)
         elif kind == "floquet_radius":
             out.append(_steady_state.floquet_radius(params, dt=dt, steps_per_period=steps_per_period,
                                                   formulation=formulation, gamma=gamma, beta=beta))

@@ -353,6 +353,8 @@ def _loss(z, *, params, lo, hi, parameters, channel, objective, run, steps, marg
     r_max = 1.0 - margin
 
     def peak_and_radius(p):
+        if run["response"] == "steady":   # both from the operating state's orbit
+            return _metrics.metrics(p, (f"smooth_peak:{channel}", "floquet_radius"), sharpness=sharpness, **run)
         peak = _metrics.peak_amplitude(p, channel, smooth="lse", sharpness=sharpness, **run)
         radius = _steady_state.floquet_radius(p, steps_per_period=steps, formulation=formulation,
                                             gamma=gamma, beta=beta)

@@ -52,8 +52,8 @@ from wormjax._periodic import stability as _stability
 from wormjax._model import statics as _statics
 from wormjax._integrate import step as _step
 
-__all__ = ["MARGINAL_TOL", "PeriodicOrbit", "closure", "nan_unless", "orbit_coordinates", "orbit_response",
-           "orbit_stats", "periodic_orbit", "resolve_steps"]
+__all__ = ["MARGINAL_TOL", "PeriodicOrbit", "closure", "nan_unless", "orbit_coordinates", "orbit_radius",
+           "orbit_response", "orbit_stats", "periodic_orbit", "resolve_steps"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,6 +133,25 @@ def _orbit(system, dt, gamma, beta, steps):
     return PeriodicOrbit(z0=z0_s / scale, drift=drift, elastic=elastic,
                          radius=_stability.power_radius(elastic), dt=dt, op=op, steps=steps,
                          levels=levels)
+
+
+def orbit_radius(system, orbit: PeriodicOrbit) -> jax.Array:
+    """The Floquet radius of the orbit's period map, differentiable (``orbit.radius`` is the
+    same value without derivatives, found without an eigenvalue routine).
+
+    Args:
+        system: the system of the orbit. orbit: a :class:`PeriodicOrbit`.
+
+    Returns:
+        The radius :func:`wormjax._periodic.stability.radius` gives at the orbit's step and
+        steps per period, from the orbit's own period matrices (no second period map where
+        f has two levels).
+    """
+    if orbit.levels is not None:
+        Phi = _period.two_level_map(orbit.levels, orbit.steps)[0]
+    else:
+        Phi = _period.period_map(system, orbit.op, orbit.dt, orbit.steps)[0]
+    return _stability.map_radius(system, Phi, orbit.dt)
 
 
 def resolve_steps(mesh_frequency, dt=None, steps_per_period=None, *, stacklevel: int = 4):

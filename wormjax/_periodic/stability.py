@@ -43,8 +43,8 @@ from wormjax._periodic import period as _period
 from wormjax._model import statics as _statics
 from wormjax._integrate import step as _step
 
-__all__ = ["FloquetReport", "Monodromy", "elastic_map", "elastic_multipliers", "monodromy", "multipliers",
-           "power_radius", "radius", "report", "report_of"]
+__all__ = ["FloquetReport", "Monodromy", "elastic_map", "elastic_multipliers", "map_radius", "monodromy",
+           "multipliers", "power_radius", "radius", "report", "report_of"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,12 +102,16 @@ def _period_map(system, dt, gamma, beta, steps):
     return _period.period_map(system, _step.build(system, dt, gamma, beta), dt, steps)
 
 
-def _scaled_monodromy(system, dt, gamma, beta, steps):
-    """Monodromy on (q, dt v): the same multipliers, entries of one order for eig."""
-    Psi = _period_map(system, dt, gamma, beta, steps)[0]
+def _scaled(system, Phi, dt):
+    """A period map on (q, v) as the map on (q, dt v): the same multipliers, entries of one
+    order for eig."""
     n = system.M.shape[0]
     scale = jnp.concatenate([jnp.ones(n), jnp.full(n, dt)])
-    return Psi * scale[:, None] / scale[None, :]
+    return Phi * scale[:, None] / scale[None, :]
+
+
+def _scaled_monodromy(system, dt, gamma, beta, steps):
+    return _scaled(system, _period_map(system, dt, gamma, beta, steps)[0], dt)
 
 
 def elastic_map(system, Psi):
@@ -133,6 +137,19 @@ def elastic_multipliers(system, Psi):
     decreasing modulus (Psi may be given in any diagonal scaling of (q, v))."""
     lam = jnp.linalg.eigvals(elastic_map(system, Psi))
     return lam[jnp.argsort(-jnp.abs(lam))]
+
+
+def map_radius(system, Phi, dt):
+    """The Floquet radius of a period map: the largest modulus of its elastic multipliers.
+
+    Args:
+        system: the system. Phi: (2n, 2n) the linear part of its period map on (q, v).
+        dt: the step of the map's steps (s).
+
+    Returns:
+        The radius (a scalar), differentiable in Phi and dt: :func:`radius` of the map.
+    """
+    return jnp.max(jnp.abs(jnp.linalg.eigvals(elastic_map(system, _scaled(system, Phi, dt)))))
 
 
 def power_radius(A, *, squarings: int = 40):

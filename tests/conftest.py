@@ -15,6 +15,11 @@
   state); a process that reaches the limit dies in XLA's compiler (docs/internals.md, "The
   XLA compiler crash"). Below the limits it keeps the programs later files share; above
   them, a later file loads them from the session's cache folder.
+- The tests marked ``large_compile`` (programs of several seconds and hundreds of MB) all run
+  in one pytest-xdist process, one after another (``--dist loadgroup``), each with JAX's
+  caches emptied first where the process holds more than ``LEAN_MB``: two such compilations
+  at once, beside the programs both processes hold, would not fit 2 GB.
+- pytest-xdist's controller, which runs no test, never imports wormjax (nor JAX).
 """
 
 import ctypes
@@ -26,22 +31,39 @@ import tempfile
 
 import pytest
 
-RSS_LIMIT_MB = 900
+RSS_LIMIT_MB = 600
+LEAN_MB = 650
 TRIM_STEP_MB = 100
 # wormjax._cache.CACHE_ENV, named here so that pytest-xdist's controller, which runs no test,
 # never imports wormjax and JAX (about 170 MB of memory); the fixture below checks that it is.
 CACHE_ENV = "WORMJAX_CACHE_DIR"
 
 if CACHE_ENV not in os.environ:   # the first process of the session: the others inherit it
-    os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix="wormjax-test-programs-")
-    _SESSION_CACHE = os.environ[CACHE_ENV]
+    os.environ[CACHE_ENV] = _SESSION_CACHE = tempfile.mkdtemp(prefix="wormjax-test-programs-")
 else:
     _SESSION_CACHE = None
+
+
+def pytest_collection_modifyitems(config, items):
+    # one pytest-xdist process runs them all, one after another (--dist loadgroup)
+    for item in items:
+        if item.get_closest_marker("large_compile") is not None:
+            item.add_marker(pytest.mark.xdist_group("large_compile"))
 
 
 def pytest_unconfigure(config):
     if _SESSION_CACHE is not None and not hasattr(config, "workerinput"):
         shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """A large_compile test starts with JAX's caches emptied where its process holds more than
+    LEAN_MB: its compilation's memory comes on top of what the process holds."""
+    if (item.get_closest_marker("large_compile") is not None and os.path.exists("/proc/self/status")
+            and _rss_mb() > LEAN_MB):
+        _empty_caches()
+    yield
 
 
 def _rss_mb() -> float:
@@ -109,8 +131,12 @@ def _freed_memory_returned():
 def _bounded_compiled_programs():
     yield
     if os.path.exists("/proc/self/status") and (_rss_mb() > RSS_LIMIT_MB or _maps() > _map_limit() // 4):
-        import jax
+        _empty_caches()
 
-        jax.clear_caches()
-        gc.collect()
-        _trim()
+
+def _empty_caches() -> None:
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+    _trim()

@@ -82,6 +82,7 @@ def test_every_guide_page_runs_code_in_one_tier_or_the_other():
         assert runnable(page, slow=True), f"{page.name} has no python block that runs"
 
 
+@pytest.mark.large_compile
 @pytest.mark.parametrize("page", [p for p in PAGES if runnable(p, slow=False)],
                          ids=lambda p: str(p.relative_to(DOCS)))
 def test_page(page, tmp_path, monkeypatch):

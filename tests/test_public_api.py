@@ -60,6 +60,7 @@ def test_presets_geometry_and_statics(paper):
     assert "vib.theta_gy" in wormjax.channel_names() and wormjax.CHANNEL_UNITS["F_n"] == "N"
 
 
+@pytest.mark.large_compile
 def test_simulate_and_its_metrics_agree(paper):
     kw = dict(response="transient", t_end=0.01, dt=1e-4, settle_time=0.0)
     r = wormjax.simulate(paper, t_end=0.01, dt=1e-4, settle_time=0.0, history=True, floquet=False)
@@ -70,6 +71,7 @@ def test_simulate_and_its_metrics_agree(paper):
     assert float(wormjax.rms_amplitude(paper, "F_n", **kw)) == pytest.approx(float(r.rms("F_n")), rel=1e-10)
 
 
+@pytest.mark.large_compile
 def test_steady_state_metrics_and_floquet_radius_agree(paper):
     s = wormjax.steady_state(paper, **FAST)
     assert s.n_steps == STEPS and float(s.closure) < 1e-9
@@ -92,6 +94,7 @@ def test_modes_are_those_of_the_mean_stiffness(paper):
     np.testing.assert_allclose(got[1:], expected[1:], rtol=1e-6)   # mode 0: the rigid rotation
 
 
+@pytest.mark.large_compile
 def test_sweep_and_its_gradients_equal_single_runs(paper):
     values = {"mu": [0.05, 0.06]}
     # dt: STEPS steps of the 0.04 s mesh period, as the command line's sweep below (one program)
@@ -120,6 +123,7 @@ def test_a_sweep_in_several_batches_keeps_the_points_in_order(paper):
         assert float(r.metrics["efficiency"][i]) == pytest.approx(float(single), rel=1e-12)
 
 
+@pytest.mark.large_compile
 def test_tune_lowers_the_smooth_peak_within_its_bounds(paper):
     r = wormjax.tune(paper, ["k_g"], iterations=2, **FAST)
     assert len(r.path) == 3 and r.stopped is None
@@ -141,6 +145,7 @@ def test_tune_lowers_the_smooth_peak_within_its_bounds(paper):
     assert again.path[0]["peak"] == pytest.approx(smooth_peak(other), rel=1e-9)
 
 
+@pytest.mark.large_compile
 def test_speed_response_equals_the_operating_state_at_each_speed(paper):
     rpm = [1200.0, 1500.0]
     # dt: STEPS steps per period at the lowest speed (20 Hz), the operating states' programs
@@ -173,6 +178,7 @@ def _command(tmp_path, *argv):
     return out
 
 
+@pytest.mark.large_compile
 def test_every_command_writes_its_results(tmp_path):
     out = _command(tmp_path, "simulate", *SMALL)
     summary = json.loads((out / "summary.json").read_text())

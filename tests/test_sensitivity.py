@@ -138,6 +138,7 @@ def drive_sobol():
     return wormjax.global_sensitivity(wormjax.paper_preset(), DRIVE, "peak:theta_gy", samples=4, seed=7, **RUN)
 
 
+@pytest.mark.large_compile
 def test_drive_indices_reproducible_with_a_seed(drive_sobol):
     r = drive_sobol
     again = wormjax.global_sensitivity(wormjax.paper_preset(), DRIVE, "peak:theta_gy", samples=4, seed=7, **RUN)
@@ -170,6 +171,7 @@ def test_drive_dgsm_bound_holds_over_sobol_total_indices():
 
 # ---------------------------------------------------------------------------- the command
 
+@pytest.mark.large_compile
 def test_sensitivity_command_writes_its_folder(tmp_path, capsys, drive_sobol):
     out = tmp_path / "sens"
     rc = cli.main(["sensitivity", "--range", "mu=0.05:0.075", "--range", "k_g=4.5e7:5.5e7", "--samples", "4",

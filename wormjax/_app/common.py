@@ -32,7 +32,8 @@ TIME_LIMIT = 600.0  # s of expected run time
 # project's machine (2 CPU cores shared with other work, load 6-10 while they were timed),
 # divided by 1.3 (benchmarks/bench_cli.py records estimate and wall side by side: at load 5.8
 # the 14 documented calls took 0.52 to 0.88 of their estimate, on the idle machine 0.34 to 0.90,
-# half of them under half of it).
+# half of them under half of it). sweep:run and tune:run afresh are those timings scaled by
+# 0.71 and 0.68, the compile time of their programs measured idle against the programs timed.
 # A fixed cost is a pair (compiled afresh, programs loaded from the compilation cache); a work
 # cost is seconds per unit of the work counted.
 STARTUP_COSTS = (8.5, 5.0)  # Python, JAX and wormjax imported, JAX started, the drive assembled
@@ -43,9 +44,9 @@ FIXED_COSTS = {
     "modes:modal": (0.5, 0.5),
     "modes:floquet": (5.5, 1.5),
     "modes:files": (1.4, 1.2),
-    "sweep:run": (29.0, 3.6),
+    "sweep:run": (20.5, 3.6),
     "sweep:files": (1.8, 1.8),
-    "tune:run": (30.0, 4.0),
+    "tune:run": (20.5, 4.0),
     "tune:files": (1.5, 1.5),
     "response:run": (18.0, 1.0),
     "response:files": (3.5, 3.0),

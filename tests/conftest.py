@@ -17,8 +17,8 @@
   them, a later file loads them from the session's cache folder.
 - The tests marked ``large_compile`` (programs of several seconds and hundreds of MB) all run
   in one pytest-xdist process, one after another (``--dist loadgroup``), each with JAX's
-  caches emptied first where the process holds more than ``LEAN_MB``: two such compilations
-  at once, beside the programs both processes hold, would not fit 2 GB.
+  caches emptied first where the process holds more than ``LEAN_MB``, so that two such
+  compilations never run at once and each starts beside few held programs.
 - pytest-xdist's controller, which runs no test, never imports wormjax (nor JAX).
 """
 
@@ -35,7 +35,7 @@ RSS_LIMIT_MB = 600
 LEAN_MB = 650
 TRIM_STEP_MB = 100
 # wormjax._cache.CACHE_ENV, named here so that pytest-xdist's controller, which runs no test,
-# never imports wormjax and JAX (about 170 MB of memory); the fixture below checks that it is.
+# never imports wormjax and JAX (and holds their memory); the fixture below checks that it is.
 CACHE_ENV = "WORMJAX_CACHE_DIR"
 
 if CACHE_ENV not in os.environ:   # the first process of the session: the others inherit it

@@ -149,7 +149,7 @@ def map_radius(system, Phi, dt):
     Returns:
         The radius (a scalar), differentiable in Phi and dt: :func:`radius` of the map.
     """
-    return jnp.max(jnp.abs(jnp.linalg.eigvals(elastic_map(system, _scaled(system, Phi, dt)))))
+    return jnp.max(jnp.abs(elastic_multipliers(system, _scaled(system, Phi, dt))))
 
 
 def power_radius(A, *, squarings: int = 40):

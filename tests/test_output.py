@@ -328,3 +328,39 @@ def test_script_exit_turns_sigterm_into_143_and_removes_the_folder(tmp_path, cap
     assert err.strip() == "study: terminated (SIGTERM); nothing was written"
     assert not target.exists() and list(tmp_path.iterdir()) == []
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_signal_inside_a_progress_callback_leaves_without_a_traceback(caplog):
+    """SIGTERM arriving while a ``jax.debug.callback`` (the progress report) runs raises
+    the interrupt inside JAX's callback: the call fails, the signal is recorded, and JAX's
+    log of the failed callback, which it writes for any other exception, stays silent."""
+    import logging
+    import os
+    import signal
+
+    import jax
+
+    def program(callback):
+        @jax.jit
+        def step(x):
+            jax.debug.callback(callback, x, ordered=True)
+            return x + 1.0
+        return step
+
+    def terminate(_):
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    def fail(_):
+        raise KeyboardInterrupt
+
+    caplog.set_level(logging.ERROR)
+    with O.sigterm_as_interrupt() as arrived:
+        with pytest.raises(BaseException):
+            jax.block_until_ready(program(terminate)(jnp.float64(1.0)))
+    assert O.terminated(arrived)
+    assert not [r for r in caplog.records if r.exc_info]
+
+    # the same interrupt outside the block is logged with its traceback: the filter is what silences it
+    with pytest.raises(BaseException):
+        jax.block_until_ready(program(fail)(jnp.float64(1.0)))
+    assert any(r.exc_info and r.exc_info[0] is KeyboardInterrupt for r in caplog.records)

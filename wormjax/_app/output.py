@@ -339,7 +339,9 @@ def sigterm_as_interrupt(arrived: list | None = None):
     so that it takes the interrupt's way out (the temporary results folder removed); a second
     one during that clean-up is ignored. SIGINT (Ctrl-C) raises it as Python's own handler
     does, and is recorded too: an interrupt raised where Python ignores exceptions (inside
-    JAX's garbage-collection callback) is still seen by the commands' last check. Only in the
+    JAX's garbage-collection callback) is still seen by the commands' last check, and one
+    raised inside a ``jax.debug.callback`` (the progress report) is not logged with a
+    traceback by JAX on its way out. Only in the
     main thread (signals go nowhere else); the previous handlers are restored afterwards.
 
     Args:
@@ -349,6 +351,7 @@ def sigterm_as_interrupt(arrived: list | None = None):
     Yields:
         That list: empty unless the block was interrupted or terminated.
     """
+    import logging
     import signal
     import sys
     import threading
@@ -369,6 +372,13 @@ def sigterm_as_interrupt(arrived: list | None = None):
         if not (arrived and info.exc_type is KeyboardInterrupt):
             previous_hook(info)
 
+    def quiet_callback_interrupt(record):
+        # JAX logs every exception leaving a debug callback before it re-raises it
+        exc = record.exc_info[0] if record.exc_info else None
+        return not (arrived and exc is not None and issubclass(exc, KeyboardInterrupt))
+
+    callback_log = logging.getLogger("jax._src.debugging")
+    callback_log.addFilter(quiet_callback_interrupt)
     previous = signal.signal(signal.SIGTERM, handler)
     previous_int = signal.getsignal(signal.SIGINT)
     if previous_int is signal.default_int_handler:   # a handler of the caller's own is kept
@@ -377,6 +387,7 @@ def sigterm_as_interrupt(arrived: list | None = None):
     try:
         yield arrived
     finally:
+        callback_log.removeFilter(quiet_callback_interrupt)
         sys.unraisablehook = previous_hook
         signal.signal(signal.SIGTERM, previous)
         if previous_int is signal.default_int_handler:

@@ -63,7 +63,9 @@ def test_presets_geometry_and_statics(paper):
 @pytest.mark.large_compile
 def test_simulate_and_its_metrics_agree(paper):
     kw = dict(response="transient", t_end=0.01, dt=1e-4, settle_time=0.0)
-    r = wormjax.simulate(paper, t_end=0.01, dt=1e-4, settle_time=0.0, history=True, floquet=False)
+    # a short, coarse run, and simulate says that it resolves none of the mesh's modes
+    with pytest.warns(UserWarning, match="resolves none of the modes"):
+        r = wormjax.simulate(paper, t_end=0.01, dt=1e-4, settle_time=0.0, history=True, floquet=False)
     y = np.asarray(r.channel("theta_gy"))
     assert float(r.peak("theta_gy")) == pytest.approx(np.abs(y[1:]).max(), rel=1e-12)
     # one channel for both: one compiled program

@@ -341,8 +341,8 @@ def sigterm_as_interrupt(arrived: list | None = None):
     does, and is recorded too: an interrupt raised where Python ignores exceptions (inside
     JAX's garbage-collection callback) is still seen by the commands' last check, and one
     raised inside a ``jax.debug.callback`` (the progress report) is not logged with a
-    traceback by JAX on its way out. Only in the
-    main thread (signals go nowhere else); the previous handlers are restored afterwards.
+    traceback by JAX on its way out. Only in the main thread (signals go nowhere else); the
+    previous handlers are restored afterwards.
 
     Args:
         arrived: a list the signal number is appended to when SIGTERM or SIGINT arrives

@@ -20,6 +20,10 @@
   caches emptied first where the process holds more than ``LEAN_MB``, so that two such
   compilations never run at once and each starts beside few held programs.
 - pytest-xdist's controller, which runs no test, never imports wormjax (nor JAX).
+- The default tier (``-m 'not slow'``, pyproject's addopts) has XLA's LLVM back end optimise
+  less (``DEFAULT_TIER_XLA_FLAG`` in ``XLA_FLAGS``, unless ``XLA_FLAGS`` sets the level
+  already): its tests compile many programs and run each briefly, so they spend most of
+  their time in the compiler. The slow tier, which CI runs too, compiles as users do.
 """
 
 import ctypes
@@ -38,10 +42,20 @@ TRIM_STEP_MB = 100
 # never imports wormjax and JAX (and holds their memory); the fixture below checks that it is.
 CACHE_ENV = "WORMJAX_CACHE_DIR"
 
+DEFAULT_TIER_XLA_FLAG = "--xla_backend_optimization_level=0"
+
 if CACHE_ENV not in os.environ:   # the first process of the session: the others inherit it
     os.environ[CACHE_ENV] = _SESSION_CACHE = tempfile.mkdtemp(prefix="wormjax-test-programs-")
 else:
     _SESSION_CACHE = None
+
+
+def pytest_configure(config):
+    # before pytest-xdist starts its test processes (they inherit it) and before JAX starts
+    flags = os.environ.get("XLA_FLAGS", "")
+    if (config.getoption("markexpr") == "not slow" and not hasattr(config, "workerinput")
+            and "xla_backend_optimization_level" not in flags):
+        os.environ["XLA_FLAGS"] = f"{flags} {DEFAULT_TIER_XLA_FLAG}".strip()
 
 
 def pytest_collection_modifyitems(config, items):

@@ -12,10 +12,8 @@ import numpy as np
 import pytest
 
 import wormjax
+from wormjax._design import devices
 from wormjax._design import sweep as S
-
-# End-to-end and sweep cases: each compiles its own programs; run with -m slow.
-pytestmark = pytest.mark.slow
 
 KW = dict(response="transient", t_end=0.004, dt=1e-5, settle_time=0.001)
 # fast: metrics without a time integration (compile in seconds), 5 points: a batch of 4 and
@@ -69,8 +67,12 @@ def _launch(what, folders, values, metrics, *, coordinator=True, timeout=240):
     """Run WORKER in len(folders) processes (a coordinator on 127.0.0.1 when there are
     several); returns their stdout, after checking that every one succeeded."""
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    env.pop("XLA_FLAGS", None)
     env.pop("JAX_NUM_CPU_DEVICES", None)
+    # the device count is the worker's own; XLA's other settings stay those of this process,
+    # whose sweep the workers' must equal to the bit
+    flags = [f for f in env.pop("XLA_FLAGS", "").split() if not f.startswith(devices.XLA_DEVICE_COUNT_FLAG)]
+    if flags:
+        env["XLA_FLAGS"] = " ".join(flags)
     address = f"127.0.0.1:{_free_port()}" if coordinator else "none"
     args = [what, json.dumps(KW), json.dumps(values), json.dumps(metrics), json.dumps(GRAD)]
     procs = [subprocess.Popen([sys.executable, "-c", WORKER, address, str(i), str(folder), *args], env=env,

@@ -36,7 +36,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-import wormjax  # noqa: F401,E402
+import wormjax  # noqa: E402
 from benchmarks import bench_alternatives as alt  # noqa: E402
 
 
@@ -114,7 +114,7 @@ def run(quick: bool = False, wormjax_steps_per_s: float | None = None,
     peak = peak_matmul(s["batch"])
     chain = bare_chain(s["chain_steps"])
     if wormjax_steps_per_s is None:
-        params, _ = alt.paper()
+        params = wormjax.paper_preset()
         wormjax_steps_per_s = alt.case_wormjax(params, s["t_end"], repeats=2)["steps_per_s"]
     peak_rate = peak["gflops"] * 1e9
     out = dict(work=w, peak_matmul=peak, bare_chain=chain,

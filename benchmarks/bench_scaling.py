@@ -49,7 +49,7 @@ _WRAPPER = (
 def child(mode: str, n_steps: int, repeats: int = 2) -> dict:
     """One horizon point in this process: compile and run times. For "grad" the forward
     run is also compiled and both are timed alternately (the gradient/forward ratio)."""
-    params, _ = alt.paper()
+    params = wormjax.paper_preset()
     fn = alt.peak_function(params, n_steps * DEFAULT_DT)
     mu = jnp.asarray(params.mu)
     if mode != "grad":
@@ -108,7 +108,7 @@ def horizon(quick: bool, points=None) -> dict:
 def sweep_child(b: int, t_end: float, repeats: int) -> dict:
     """One batch size in this process: jax.vmap over B values of mu, in the chunks that keep
     the B runs' states of a chunk in the cache (as simulate's docstring says to)."""
-    params, _ = alt.paper()
+    params = wormjax.paper_preset()
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
     chunk = wormjax._integrate.plan.default_chunk(n_steps, designs=b)
     fn = jax.vmap(alt.peak_function(params, t_end, chunk_steps=chunk))
@@ -153,7 +153,7 @@ def gradient_sweep(quick: bool, designs: int = 8, t_end=None, repeats=None) -> d
     """``jax.vmap`` of ``jax.value_and_grad`` of the peak over ``designs`` values of mu
     against the vmapped forward run (stepped, every channel reduced), compiled, timed
     alternately (best of k): what a sweep of gradients costs over the sweep."""
-    params, _ = alt.paper()
+    params = wormjax.paper_preset()
     t_end = (0.02 if quick else 0.1) if t_end is None else t_end
     repeats = (2 if quick else 7) if repeats is None else repeats
     n_steps = math.ceil(t_end / DEFAULT_DT - 1e-9)
@@ -170,7 +170,7 @@ def gradient_sweep(quick: bool, designs: int = 8, t_end=None, repeats=None) -> d
 
 def numpy_batched(n_batch=64, n_steps=1000, dt=DEFAULT_DT):
     """Batched numpy Newmark: one stacked dense solve per step for all parameter sets."""
-    params, _ = alt.paper()
+    params = wormjax.paper_preset()
     mus = np.linspace(0.02, 0.08, n_batch)
     systems = [wormjax.assemble(params.replace(mu=float(m))).system for m in mus]
     M = np.stack([np.asarray(s.M) for s in systems])

@@ -36,7 +36,9 @@ TIME_LIMIT = 600.0  # s of expected run time
 # tune:run afresh follow their programs' compile time.
 # A fixed cost is a pair (compiled afresh, programs loaded from the compilation cache); a work
 # cost is seconds per unit of the work counted.
-STARTUP_COSTS = (8.5, 5.0)  # Python, JAX and wormjax imported, JAX started, the drive assembled
+# Python, JAX and wormjax imported, JAX started, the drive assembled (the import about 1.2 s of
+# it on an idle machine: python -X importtime -c "import wormjax").
+STARTUP_COSTS = (7.5, 4.0)
 FIXED_COSTS = {
     "simulate:run": (11.0, 2.8),       # the run's compilation and the Floquet radius
     "simulate:report": (0.8, 0.8),     # load report and natural frequencies

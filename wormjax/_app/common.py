@@ -31,8 +31,8 @@ TIME_LIMIT = 600.0  # s of expected run time
 # The estimate's costs, from the documented call of each command timed stage by stage on the
 # project's machine (2 CPU cores shared with other work, load 6-10 while they were timed),
 # divided by 1.3 (benchmarks/bench_cli.py records estimate and wall side by side: at load 5.8
-# the 14 documented calls took 0.52 to 0.88 of their estimate, on idle machines 0.40 to 1.20 in
-# two runs of python benchmarks/run.py, 7 and 2 of them under half of it); sweep:run and
+# the 14 documented calls took 0.52 to 0.88 of their estimate, on idle machines 0.44 to 1.37 in
+# the last run of python benchmarks/run.py, 5 of them under half of it); sweep:run and
 # tune:run afresh follow their programs' compile time.
 # A fixed cost is a pair (compiled afresh, programs loaded from the compilation cache); a work
 # cost is seconds per unit of the work counted.

@@ -463,7 +463,7 @@ def _read_tune(reader: _Reader, table, params: Params) -> _config.TuneConfig:
 
 def _read_robust(reader: _Reader, table, params: Params, parameters) -> dict:
     """[tune.uncertain] and the statistic's keys of [tune] (robust tuning)."""
-    from wormjax._design import tune as _tune   # optax, only where a [tune] table is read
+    from wormjax._design import tune as _tune   # only where a [tune] table is read
 
     s = "tune"
     out = {}

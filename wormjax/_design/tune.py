@@ -42,7 +42,6 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from wormjax._design import metrics as _metrics
 from wormjax._design import sensitivity as _sensitivity
@@ -286,6 +285,8 @@ def tune(params, parameters=DEFAULT_PARAMETERS, *, channel: str = DEFAULT_CHANNE
                           margin=margin, penalty_weight=penalty_weight, sharpness=sharpness)
     value_and_grad = functools.partial(_loss_and_gradient, **loss_fn.keywords)
     z = to_unbounded(jnp.array([float(getattr(params, k)) for k in parameters]), lo, hi)
+    import optax   # imported on use: every process imports wormjax, few of them tune
+
     optimiser = optax.adam(learning_rate)
     state = optimiser.init(z)
     path, stopped = [], None

@@ -1,7 +1,7 @@
 """The whole benchmark suite in one command.
 
     python benchmarks/run.py            # full suite
-    python benchmarks/run.py --quick    # smaller sizes: about 190 to 200 s wall on 2 idle CPUs
+    python benchmarks/run.py --quick    # smaller sizes: 190 to 210 s wall on 2 idle CPUs
     python benchmarks/run.py --from-json benchmarks/results/latest.json   # redraw a saved run
 
 Prints a table, writes every figure with the machine, CPU count, jax version, date and load

@@ -26,6 +26,7 @@ from wormjax._model import presets as _presets
 from wormjax import _checks
 from wormjax import _defaults
 from wormjax._design import metrics as _metrics
+from wormjax._design import tune as _tune
 from wormjax._model.mesh import DOF_NAMES, FORMULATIONS
 from wormjax._model.params import DEGREE, RPM, SCALAR_FIELDS, Params
 
@@ -463,8 +464,6 @@ def _read_tune(reader: _Reader, table, params: Params) -> _config.TuneConfig:
 
 def _read_robust(reader: _Reader, table, params: Params, parameters) -> dict:
     """[tune.uncertain] and the statistic's keys of [tune] (robust tuning)."""
-    from wormjax._design import tune as _tune   # only where a [tune] table is read
-
     s = "tune"
     out = {}
     uncertain = []

@@ -28,35 +28,35 @@ MEMORY_LIMIT = 1e9  # bytes of histories held in memory (--memory-limit); above 
 PLOT_POINTS = 20_000  # samples of a streamed history drawn in time_histories.png (bins of min and max)
 DISK_MARGIN = 1.1  # free space asked for beyond the estimated size of the files
 TIME_LIMIT = 600.0  # s of expected run time
-# The estimate's costs, from the documented call of each command timed stage by stage on the
-# project's machine (2 CPU cores shared with other work, load 6-10 while they were timed),
-# divided by 1.3 (benchmarks/bench_cli.py records estimate and wall side by side: at load 5.8
-# the 14 documented calls took 0.52 to 0.88 of their estimate, on idle machines 0.44 to 1.37 in
-# the last run of python benchmarks/run.py, 5 of them under half of it); sweep:run and
-# tune:run afresh follow their programs' compile time.
+# The estimate's costs: 1.4 times the mean wall time of each stage of the documented call of
+# each command in the last three full runs of benchmarks/bench_cli.py (python benchmarks/run.py;
+# 2 CPU cores, load 1.3 to 1.9 while they ran). An idle machine then sees about 0.7 of the
+# estimate, and a call stays within a factor of 2 of it from 0.7 to 2.8 times those runs' wall
+# time (about load 3 on the 2 cores). A command's first stage also takes what its start differs
+# from the others' (check and the contact response assemble the drive in their first stage).
 # A fixed cost is a pair (compiled afresh, programs loaded from the compilation cache); a work
 # cost is seconds per unit of the work counted.
 # Python, JAX and wormjax imported, JAX started, the drive assembled (the import about 1.2 s of
 # it on an idle machine: python -X importtime -c "import wormjax").
-STARTUP_COSTS = (7.5, 4.0)
+STARTUP_COSTS = (5.0, 3.0)
 FIXED_COSTS = {
-    "simulate:run": (11.0, 2.8),       # the run's compilation and the Floquet radius
-    "simulate:report": (0.8, 0.8),     # load report and natural frequencies
-    "simulate:files": (1.0, 1.0),      # figures and files
-    "modes:modal": (0.5, 0.5),
-    "modes:floquet": (5.5, 1.5),
-    "modes:files": (1.4, 1.2),
-    "sweep:run": (20.5, 3.6),
-    "sweep:files": (1.8, 1.8),
-    "tune:run": (20.5, 4.0),
-    "tune:files": (1.5, 1.5),
-    "response:run": (18.0, 1.0),
-    "response:files": (3.5, 3.0),
-    "contact:branch": (25.0, 0.5),
-    "contact:sweeps": (4.0, 0.3),
-    "contact:files": (2.5, 2.5),
-    "check:report": (3.0, 1.0),
-    "check:files": (0.2, 0.2),
+    "simulate:run": (10.9, 3.7),       # the run's compilation and the Floquet radius
+    "simulate:report": (2.8, 1.3),     # load report and natural frequencies
+    "simulate:files": (2.0, 2.1),      # figures and files
+    "modes:modal": (0.8, 0.1),
+    "modes:floquet": (3.5, 1.0),
+    "modes:files": (0.5, 0.3),
+    "sweep:run": (12.8, 3.1),
+    "sweep:files": (0.8, 0.7),
+    "tune:run": (16.5, 2.4),
+    "tune:files": (1.0, 0.7),
+    "response:run": (11.7, 0.9),
+    "response:files": (1.0, 1.1),
+    "contact:branch": (22.1, 0.5),
+    "contact:sweeps": (3.4, 0.3),
+    "contact:files": (1.0, 1.5),
+    "check:report": (2.8, 0.6),
+    "check:files": (0.1, 0.1),
 }
 # A sensitivity plan runs a sweep's vmapped program and writes a sweep's files.
 FIXED_COSTS["sensitivity:run"], FIXED_COSTS["sensitivity:files"] = FIXED_COSTS["sweep:run"], FIXED_COSTS["sweep:files"]
@@ -71,9 +71,10 @@ TUNE_STEP_COST = 4e-5  # s per step of the objective, per iteration (value, grad
 # BRANCH_EVALUATION_STEP_COST per step of the period, and the evaluations grow with the steps
 # too (each step's contact state is a piece of the map Newton corrects across): the branch
 # costs BRANCH_SQUARE_COST per (step of a period) squared (650:750:5 rpm at 1077 steps a
-# period: 8.3 s; 700:760:13 at 17143: not a quarter of the way after 1380 s), at most
-# --max-points points of BRANCH_EVALUATIONS evaluations each.
-BRANCH_SQUARE_COST = 5.5e-6
+# period: 12.3 to 15.3 s with its programs cached, in the three runs above; 700:760:13 at
+# 17143: not a quarter of the way after 1380 s), at most --max-points points of
+# BRANCH_EVALUATIONS evaluations each.
+BRANCH_SQUARE_COST = 1.63e-5
 BRANCH_EVALUATION_STEP_COST = 3.4e-5
 BRANCH_EVALUATIONS = 16
 CONTACT_STEP_COST = 1e-6  # s per step of the brute-force sweeps' time stepping

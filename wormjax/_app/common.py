@@ -29,11 +29,12 @@ PLOT_POINTS = 20_000  # samples of a streamed history drawn in time_histories.pn
 DISK_MARGIN = 1.1  # free space asked for beyond the estimated size of the files
 TIME_LIMIT = 600.0  # s of expected run time
 # The estimate's costs: 1.4 times the mean wall time of each stage of the documented call of
-# each command in the last three full runs of benchmarks/bench_cli.py (python benchmarks/run.py;
-# 2 CPU cores, load 1.3 to 1.9 while they ran). An idle machine then sees about 0.7 of the
-# estimate, and a call stays within a factor of 2 of it from 0.7 to 2.8 times those runs' wall
-# time (about load 3 on the 2 cores). A command's first stage also takes what its start differs
-# from the others' (check and the contact response assemble the drive in their first stage).
+# each command over three full runs of python benchmarks/run.py (benchmarks/bench_cli.py; 2 CPU
+# cores, load 1.3 to 1.9 while it ran). An idle machine then sees about 0.7 of the estimate
+# (0.62 to 0.88 for the 14 calls of benchmarks/README.md's table), and a call stays within a
+# factor of 2 of it from 0.7 to 2.8 times those runs' wall time (about load 3 on the 2 cores).
+# A command's first stage also takes what its start differs from the others' (check and the
+# contact response assemble the drive in their first stage).
 # A fixed cost is a pair (compiled afresh, programs loaded from the compilation cache); a work
 # cost is seconds per unit of the work counted.
 # Python, JAX and wormjax imported, JAX started, the drive assembled (the import about 1.2 s of

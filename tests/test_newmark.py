@@ -471,6 +471,25 @@ def test_progress_is_reported_about_a_hundred_times_however_many_chunks():
     assert 50 <= len(calls) <= 101 and done == sorted(done) and calls[-1] == (1.0, 1000, 1000)
 
 
+def test_a_progress_run_after_an_interrupted_one_reports_to_the_end():
+    # Ctrl-C inside a progress report (a notebook's) leaves nothing in the process that stops
+    # a later run with progress: the reports of two runs are not chained to each other.
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    params = wormjax.paper_preset()
+    for _ in range(4):
+        try:
+            wormjax.simulate(params, t_end=0.01, dt=1e-5, floquet=False, progress=interrupt)
+        except BaseException as err:  # noqa: BLE001 - JAX passes the interrupt on wrapped
+            assert "KeyboardInterrupt" in f"{type(err).__name__}: {err}"
+        else:
+            raise AssertionError("the interrupt inside the progress report did not stop the run")
+        fractions = []
+        wormjax.simulate(params, t_end=0.01, dt=1e-5, floquet=False, progress=lambda f, *_: fractions.append(f))
+        assert fractions[-1] == 1.0 and fractions == sorted(fractions)
+
+
 @pytest.mark.parametrize("n_steps", [1, 100, 10_000, 65_536, 2_000_000, 10**8, 10**9])
 def test_default_chunk_stays_cached_and_bounds_the_checkpoints(n_steps):
     from wormjax._integrate.plan import CACHED_CHUNK, MAX_CHECKPOINTS, default_chunk

@@ -343,7 +343,7 @@ def test_a_signal_inside_a_progress_callback_leaves_without_a_traceback(caplog):
     def program(callback):
         @jax.jit
         def step(x):
-            jax.debug.callback(callback, x, ordered=True)
+            jax.debug.callback(callback, x)   # as the progress report
             return x + 1.0
         return step
 

@@ -391,7 +391,7 @@ def _scan_chunks(run: _Run, body, carry, starts, c: int):
         carry, rec = body(carry, start)
         if plan.progress:
             due = ((index + 1) % stride == 0) | (index == n_full - 1)
-            jax.lax.cond(due, lambda: jax.debug.callback(report, start + c, ordered=True), lambda: None)
+            jax.lax.cond(due, lambda: jax.debug.callback(report, start + c), lambda: None)
         return carry, rec
 
     return jax.lax.scan(outer, carry, (jnp.arange(n_full), starts))
@@ -419,8 +419,7 @@ def _stepped_segment(run: _Run, carry, k0: int, k1: int, keep: bool):
     if rest:
         carry, rec = _chunk(run, rest, keep)(carry, jnp.asarray(k0 + n_full * c))
         if plan.progress:
-            jax.debug.callback(functools.partial(_report_steps, total=plan.n_steps), jnp.asarray(k1),
-                               ordered=True)
+            jax.debug.callback(functools.partial(_report_steps, total=plan.n_steps), jnp.asarray(k1), carry[0][0])
         if keep:
             records.append(rec)
     return carry, records
@@ -495,11 +494,15 @@ def _block_segment(run: _Run, carry, k0: int, k1: int):
     if tail < k1:
         return _stepped_segment(run, carry, tail, k1, False)[0]
     if run.plan.progress and rest:
-        jax.debug.callback(functools.partial(_report_steps, total=run.plan.n_steps), jnp.asarray(k1), ordered=True)
+        jax.debug.callback(functools.partial(_report_steps, total=run.plan.n_steps), jnp.asarray(k1), carry[0][0])
     return carry
 
 
-def _report_steps(done, *, total):
+# The reports are not ordered callbacks: JAX chains ordered ones from run to run, and a run
+# interrupted inside its report would pass the interrupt on to the next run's reports. A report
+# after a loop takes a value of the state it follows (``after``), so that it comes after the
+# loop's own reports.
+def _report_steps(done, after=None, *, total):
     d = int(done)
     if _progress_sink:
         _progress_sink[-1](d / total, d, total)

@@ -419,7 +419,7 @@ def _stepped_segment(run: _Run, carry, k0: int, k1: int, keep: bool):
     if rest:
         carry, rec = _chunk(run, rest, keep)(carry, jnp.asarray(k0 + n_full * c))
         if plan.progress:
-            jax.debug.callback(functools.partial(_report_steps, total=plan.n_steps), jnp.asarray(k1), carry[0][0])
+            _report_after_loop(plan, k1, carry)
         if keep:
             records.append(rec)
     return carry, records
@@ -494,14 +494,18 @@ def _block_segment(run: _Run, carry, k0: int, k1: int):
     if tail < k1:
         return _stepped_segment(run, carry, tail, k1, False)[0]
     if run.plan.progress and rest:
-        jax.debug.callback(functools.partial(_report_steps, total=run.plan.n_steps), jnp.asarray(k1), carry[0][0])
+        _report_after_loop(run.plan, k1, carry)
     return carry
 
 
+def _report_after_loop(plan, k1: int, carry):
+    """The report of step k1 once a segment's last steps, outside its loop, are done: it takes
+    a value of their state, so that it comes after the loop's own reports."""
+    jax.debug.callback(functools.partial(_report_steps, total=plan.n_steps), jnp.asarray(k1), carry[0][0])
+
+
 # The reports are not ordered callbacks: JAX chains ordered ones from run to run, and a run
-# interrupted inside its report would pass the interrupt on to the next run's reports. A report
-# after a loop takes a value of the state it follows (``after``), so that it comes after the
-# loop's own reports.
+# interrupted inside its report would pass the interrupt on to the next run's reports.
 def _report_steps(done, after=None, *, total):
     d = int(done)
     if _progress_sink:
